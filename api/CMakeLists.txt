@@ -1,0 +1,17 @@
+find_package(PCL 1.10 REQUIRED COMPONENTS common io)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+
+add_library(mapfuse_api
+  src/http.cpp
+  src/api.cpp
+  src/map_service.cpp
+  src/json_io.cpp
+  src/cloud_io.cpp
+  src/grid_io.cpp
+)
+target_include_directories(mapfuse_api PUBLIC include PRIVATE src)
+target_include_directories(mapfuse_api SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+target_compile_definitions(mapfuse_api PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(mapfuse_api
+  PUBLIC mapfuse_storage mapfuse_core
+  PRIVATE mapfuse_octomap nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS} Threads::Threads)

@@ -1,0 +1,1 @@
+# Benchmarks print figures; they never assert timings. Commands and results: docs/performance.md.

@@ -1,0 +1,146 @@
+// A probabilistic occupancy map: an OctoMap OcTree plus the fast batch fusion, the change sets that
+// version it, and the queries our users run (points, rays, wall crossings, boxes, 2D projections).
+#pragma once
+
+#include <cstdint>
+#include <iosfwd>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "mapfuse/core/change_set.h"
+#include "mapfuse/core/geometry.h"
+#include "mapfuse/core/sensor_model.h"
+
+namespace octomap {
+class OcTree;
+}
+
+namespace mapfuse::core {
+
+/// Occupancy of one voxel as queries report it.
+enum class VoxelState : uint8_t { kUnknown = 0, kFree = 1, kOccupied = 2 };
+
+/// Lower-case name used on the wire ("unknown", "free", "occupied").
+[[nodiscard]] const char* ToString(VoxelState state);
+
+struct PointResult {
+  VoxelState state = VoxelState::kUnknown;
+  float probability = 0.5f;  ///< occupancy probability; 0.5 when unknown
+};
+
+struct RayQuery {
+  Eigen::Vector3d origin_map = Eigen::Vector3d::Zero();
+  Eigen::Vector3d direction_map = Eigen::Vector3d::UnitX();  ///< need not be normalised, non-zero
+  double max_range_m = 100.0;                                ///< > 0
+};
+
+struct RayResult {
+  bool hit = false;
+  Eigen::Vector3d point_map = Eigen::Vector3d::Zero();  ///< centre of the hit voxel, or where the ray stopped
+  double distance_m = 0.0;                              ///< origin to point_map
+  VoxelState stopped_by = VoxelState::kUnknown;         ///< kOccupied on a hit; kUnknown or kFree (range) otherwise
+};
+
+struct SegmentResult {
+  uint32_t occupied = 0;  ///< voxels crossed, by state
+  uint32_t free = 0;
+  uint32_t unknown = 0;
+  uint32_t occupied_runs = 0;      ///< maximal runs of consecutive occupied voxels: walls crossed
+  double occupied_length_m = 0.0;  ///< length of the segment inside occupied voxels
+  double length_m = 0.0;
+};
+
+struct LeafInfo {
+  Eigen::Vector3d center_map;
+  double size_m = 0.0;
+  float log_odds = 0.0f;
+  uint8_t depth = kTreeDepth;
+};
+
+/// 2D projection of a z-slab, row 0 at the lowest y (flip for images).
+struct Grid2d {
+  uint32_t width = 0;
+  uint32_t height = 0;
+  double resolution_m = 0.0;
+  Eigen::Vector2d origin_m = Eigen::Vector2d::Zero();  ///< world x,y of cell (0,0)'s lower-left corner
+  std::vector<int8_t> cells;  ///< row-major, -1 unknown, 0 free, 100 occupied (nav_msgs convention)
+};
+
+/// Not thread safe: one writer or any number of concurrent const readers, synchronised by the owner
+/// (SharedMap). Copy is explicit (Clone) because a map can hold millions of nodes.
+class OccupancyMap {
+ public:
+  struct Options {
+    double resolution_m = 0.05;  ///< voxel edge length, in [0.001, 10]
+    SensorModel sensor_model;
+  };
+
+  explicit OccupancyMap(const Options& options);
+  ~OccupancyMap();
+  OccupancyMap(OccupancyMap&&) noexcept;
+  OccupancyMap& operator=(OccupancyMap&&) noexcept;
+  OccupancyMap(const OccupancyMap&) = delete;
+  OccupancyMap& operator=(const OccupancyMap&) = delete;
+
+  /// Deep copy.
+  [[nodiscard]] OccupancyMap Clone() const;
+
+  [[nodiscard]] const Options& options() const { return options_; }
+
+  /// Ray-casting insertion of one scan: free space along every ray, end points occupied. Gives
+  /// exactly the tree of octomap's insertPointCloud(points, origin, max_range, lazy_eval=false,
+  /// discretize=true). Points must be finite; max_range_m < 0 means unlimited. Returns what changed.
+  ChangeSet InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
+                             double max_range_m = -1.0);
+
+  /// Applies a change set whose `before` states match this map. Inner nodes are recomputed.
+  void Apply(const ChangeSet& changes);
+
+  /// The change set from the empty map to this one (a snapshot).
+  [[nodiscard]] ChangeSet Snapshot() const;
+
+  /// The change set that turns this map into `other` (same resolution). Walks both trees.
+  [[nodiscard]] ChangeSet DiffTo(const OccupancyMap& other) const;
+
+  /// Reads a .bt (binary=true) or .ot stream. Throws Error(kInvalidArgument, "invalid_octomap" or
+  /// "resolution_mismatch"). Returns the change set that replaces this map's content by the file's.
+  [[nodiscard]] ChangeSet ChangesToReplaceWith(std::istream& in, bool binary_bt) const;
+
+  // ---- queries (const, safe to run concurrently with other const calls) ----
+  [[nodiscard]] PointResult QueryPoint(const Eigen::Vector3d& point_map) const;
+  /// Batch form over xyz triples; out must hold n results.
+  void QueryPoints(const float* xyz, size_t n, PointResult* out) const;
+  [[nodiscard]] RayResult CastRay(const RayQuery& query, bool ignore_unknown) const;
+  [[nodiscard]] SegmentResult QuerySegment(const Eigen::Vector3d& from_map, const Eigen::Vector3d& to_map) const;
+  /// Leaves intersecting the box; stops after `limit` and returns false if more remained.
+  bool LeavesInBox(const Box3d& box_map, std::optional<VoxelState> state, size_t limit,
+                   std::vector<LeafInfo>& out) const;
+  /// Projects voxels with z in [z_min, z_max] onto the xy plane: occupied if any occupied voxel in the
+  /// column, free if any free and none occupied. Covers the map's known extent.
+  [[nodiscard]] Grid2d ProjectToGrid(double z_min_m, double z_max_m) const;
+
+  [[nodiscard]] size_t NumLeaves() const;
+  [[nodiscard]] size_t NumNodes() const;
+  /// Bounds of the known space; nullopt when empty.
+  [[nodiscard]] std::optional<Box3d> KnownBounds() const;
+  [[nodiscard]] size_t MemoryUsageBytes() const;
+
+  /// OctoMap's compact binary .bt (max-likelihood) and full .ot formats.
+  void WriteBinary(std::ostream& out) const;
+  void WriteFull(std::ostream& out) const;
+
+  /// The underlying tree, for tests and tools that talk to liboctomap directly.
+  [[nodiscard]] const octomap::OcTree& tree() const;
+
+ private:
+  class Tree;
+  Options options_;
+  std::unique_ptr<Tree> tree_;
+};
+
+/// True if the occupancy probability of `log_odds` is above the model's threshold.
+[[nodiscard]] bool IsOccupied(const SensorModel& model, float log_odds);
+
+}  // namespace mapfuse::core

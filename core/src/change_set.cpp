@@ -1,0 +1,208 @@
+#include "mapfuse/core/change_set.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+
+#include "mapfuse/core/error.h"
+
+namespace mapfuse::core {
+namespace {
+
+constexpr char kMagic[4] = {'M', 'F', 'D', '1'};
+
+// Spreads the 16 bits of v to every third bit.
+uint64_t Spread3(uint64_t v) {
+  v &= 0x1fffffull;
+  v = (v | v << 32) & 0x1f00000000ffffull;
+  v = (v | v << 16) & 0x1f0000ff0000ffull;
+  v = (v | v << 8) & 0x100f00f00f00f00full;
+  v = (v | v << 4) & 0x10c30c30c30c30c3ull;
+  v = (v | v << 2) & 0x1249249249249249ull;
+  return v;
+}
+
+uint16_t Compact3(uint64_t v) {
+  v &= 0x1249249249249249ull;
+  v = (v ^ (v >> 2)) & 0x10c30c30c30c30c3ull;
+  v = (v ^ (v >> 4)) & 0x100f00f00f00f00full;
+  v = (v ^ (v >> 8)) & 0x1f0000ff0000ffull;
+  v = (v ^ (v >> 16)) & 0x1f00000000ffffull;
+  v = (v ^ (v >> 32)) & 0x1fffffull;
+  return static_cast<uint16_t>(v);
+}
+
+void PutVarint(std::string& out, uint64_t v) {
+  while (v >= 0x80) {
+    out.push_back(static_cast<char>((v & 0x7F) | 0x80));
+    v >>= 7;
+  }
+  out.push_back(static_cast<char>(v));
+}
+
+[[noreturn]] void Malformed(const std::string& what) { ThrowInvalid("invalid_diff", "malformed diff: " + what); }
+
+struct Reader {
+  std::string_view in;
+  size_t pos = 0;
+  uint64_t Varint() {
+    uint64_t v = 0;
+    for (int shift = 0; shift < 64; shift += 7) {
+      if (pos >= in.size()) Malformed("truncated varint");
+      auto byte = static_cast<uint8_t>(in[pos++]);
+      v |= uint64_t{byte & 0x7Fu} << shift;
+      if ((byte & 0x80) == 0) return v;
+    }
+    Malformed("varint too long");
+  }
+  uint8_t Byte() {
+    if (pos >= in.size()) Malformed("truncated");
+    return static_cast<uint8_t>(in[pos++]);
+  }
+  float Float() {
+    if (in.size() - pos < 4) Malformed("truncated float");
+    uint32_t bits = 0;
+    for (int i = 0; i < 4; ++i) bits |= uint32_t{static_cast<uint8_t>(in[pos + i])} << (8 * i);
+    pos += 4;
+    float f;
+    std::memcpy(&f, &bits, 4);
+    if (!std::isfinite(f)) Malformed("non-finite log-odds");
+    return f;
+  }
+};
+
+void PutFloat(std::string& out, float f) {
+  uint32_t bits;
+  std::memcpy(&bits, &f, 4);
+  for (int i = 0; i < 4; ++i) out.push_back(static_cast<char>((bits >> (8 * i)) & 0xFF));
+}
+
+bool ValidAddress(const NodeAddress& a) {
+  if (a.depth > kTreeDepth) return false;
+  if (a.morton >> 48) return false;
+  const int low_bits = 3 * (kTreeDepth - a.depth);
+  return low_bits == 0 || (a.morton & ((uint64_t{1} << low_bits) - 1)) == 0;
+}
+
+}  // namespace
+
+uint64_t MortonEncode(uint16_t kx, uint16_t ky, uint16_t kz) {
+  return Spread3(kx) | (Spread3(ky) << 1) | (Spread3(kz) << 2);
+}
+
+void MortonDecode(uint64_t morton, uint16_t& kx, uint16_t& ky, uint16_t& kz) {
+  kx = Compact3(morton);
+  ky = Compact3(morton >> 1);
+  kz = Compact3(morton >> 2);
+}
+
+ChangeSet Inverse(const ChangeSet& changes) {
+  ChangeSet out;
+  out.changes.reserve(changes.size());
+  for (const auto& c : changes.changes) out.changes.push_back({c.address, c.after, c.before});
+  return out;
+}
+
+ChangeSet Compose(const ChangeSet& first, const ChangeSet& second) {
+  ChangeSet out;
+  out.changes.reserve(first.size() + second.size());
+  auto a = first.changes.begin(), ae = first.changes.end();
+  auto b = second.changes.begin(), be = second.changes.end();
+  while (a != ae || b != be) {
+    if (b == be || (a != ae && a->address.Packed() < b->address.Packed())) {
+      out.changes.push_back(*a++);
+    } else if (a == ae || b->address.Packed() < a->address.Packed()) {
+      out.changes.push_back(*b++);
+    } else {
+      if (!(a->after == b->before)) {
+        throw Error(ErrorCode::kInternal, "internal", "change sets do not chain", "Compose: after != before");
+      }
+      if (!(a->before == b->after)) out.changes.push_back({a->address, a->before, b->after});
+      ++a;
+      ++b;
+    }
+  }
+  return out;
+}
+
+ChangeSet ComposeAll(const std::vector<ChangeSet>& sequence) {
+  if (sequence.empty()) return {};
+  // Pairwise tree reduction keeps the cost at O(n log k) instead of O(n k).
+  std::vector<ChangeSet> level = sequence;
+  while (level.size() > 1) {
+    std::vector<ChangeSet> next;
+    next.reserve((level.size() + 1) / 2);
+    for (size_t i = 0; i + 1 < level.size(); i += 2) next.push_back(Compose(level[i], level[i + 1]));
+    if (level.size() % 2) next.push_back(std::move(level.back()));
+    level = std::move(next);
+  }
+  return std::move(level.front());
+}
+
+void Normalize(ChangeSet& changes) {
+  auto& v = changes.changes;
+  std::stable_sort(v.begin(), v.end(),
+                   [](const LeafChange& x, const LeafChange& y) { return x.address.Packed() < y.address.Packed(); });
+  for (size_t i = 1; i < v.size(); ++i) {
+    if (v[i].address == v[i - 1].address) {
+      throw Error(ErrorCode::kInternal, "internal", "duplicate address in change set", "Normalize");
+    }
+  }
+  std::erase_if(v, [](const LeafChange& c) { return c.before == c.after; });
+}
+
+std::string Encode(const ChangeSet& changes) {
+  const auto& v = changes.changes;
+  std::string out;
+  out.reserve(16 + v.size() * 8);
+  out.append(kMagic, 4);
+  for (int i = 0; i < 8; ++i) out.push_back(static_cast<char>((uint64_t{v.size()} >> (8 * i)) & 0xFF));
+  uint64_t previous = 0;
+  for (const auto& c : v) {
+    const uint64_t packed = c.address.Packed();
+    PutVarint(out, packed - previous);
+    previous = packed;
+  }
+  for (const auto& c : v) out.push_back(static_cast<char>((c.before.is_leaf ? 1 : 0) | (c.after.is_leaf ? 2 : 0)));
+  for (const auto& c : v)
+    if (c.before.is_leaf) PutFloat(out, c.before.log_odds);
+  for (const auto& c : v)
+    if (c.after.is_leaf) PutFloat(out, c.after.log_odds);
+  return out;
+}
+
+ChangeSet Decode(std::string_view bytes) {
+  if (bytes.size() < 12 || std::memcmp(bytes.data(), kMagic, 4) != 0) Malformed("bad magic or header");
+  uint64_t count = 0;
+  for (int i = 0; i < 8; ++i) count |= uint64_t{static_cast<uint8_t>(bytes[4 + i])} << (8 * i);
+  // Every change takes at least 2 bytes (varint + flags): bound the allocation by the input.
+  if (count > (bytes.size() - 12) / 2) Malformed("count larger than the data");
+  Reader r{bytes, 12};
+  ChangeSet out;
+  out.changes.resize(count);
+  uint64_t packed = 0;
+  for (uint64_t i = 0; i < count; ++i) {
+    const uint64_t delta = r.Varint();
+    if (i > 0 && delta == 0) Malformed("addresses not strictly increasing");
+    if (delta > (uint64_t{1} << 53) - 1 - packed) Malformed("address out of range");
+    packed += delta;
+    out.changes[i].address = NodeAddress::FromPacked(packed);
+    if (!ValidAddress(out.changes[i].address)) Malformed("invalid node address");
+  }
+  for (uint64_t i = 0; i < count; ++i) {
+    const uint8_t flags = r.Byte();
+    if (flags > 3) Malformed("bad flags");
+    out.changes[i].before.is_leaf = flags & 1;
+    out.changes[i].after.is_leaf = flags & 2;
+  }
+  for (auto& c : out.changes)
+    if (c.before.is_leaf) c.before.log_odds = r.Float();
+  for (auto& c : out.changes)
+    if (c.after.is_leaf) c.after.log_odds = r.Float();
+  if (r.pos != bytes.size()) Malformed("trailing bytes");
+  for (const auto& c : out.changes)
+    if (c.before == c.after) Malformed("no-op change");
+  return out;
+}
+
+}  // namespace mapfuse::core

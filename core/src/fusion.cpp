@@ -1,0 +1,320 @@
+// Batch fusion of one scan. Result: exactly OctoMap's insertPointCloud(scan, origin, max_range,
+// lazy_eval=false, discretize=true) — the same free and occupied key sets (the same DDA, Amanatides &
+// Woo 1987, via OcTree::computeRayKeys) and the same node updates, early aborts at the clamping
+// bounds, expansions and prunings — but (1) duplicate keys are removed with a dense bitmap over the
+// scan's bounding box instead of a hash set, and (2) the tree is updated in one Morton-ordered
+// descent that visits every node once, instead of one root-to-leaf descent per key. The descent
+// also records the changed leaves (the version's change set) on the way.
+#include <algorithm>
+#include <cmath>
+
+#include "mapfuse/core/error.h"
+#include "mapfuse/core/occupancy_map.h"
+#include "tree.h"
+
+namespace mapfuse::core {
+
+using detail::ChildIndex;
+using detail::ChildMorton;
+using detail::ChildOf;
+using detail::HasChildren;
+using detail::Node;
+using detail::StateOf;
+
+namespace {
+
+// Dense bitmap of keys in a box; keys outside go to an overflow list.
+class KeyBitmap {
+ public:
+  static constexpr uint64_t kMaxBits = uint64_t{1} << 28;  // 32 MiB
+
+  bool Init(const uint16_t lo[3], const uint16_t hi[3]) {
+    uint64_t volume = 1;
+    for (int i = 0; i < 3; ++i) {
+      lo_[i] = lo[i];
+      dim_[i] = uint64_t{hi[i]} - lo[i] + 1;
+      volume *= dim_[i];
+      if (volume > kMaxBits) return false;
+    }
+    words_.assign((volume + 63) / 64, 0);
+    return true;
+  }
+  void Add(const octomap::OcTreeKey& k) {
+    const uint64_t x = k[0] - lo_[0], y = k[1] - lo_[1], z = k[2] - lo_[2];
+    // Unsigned wrap-around makes keys below lo huge: one comparison per axis.
+    if (x < dim_[0] && y < dim_[1] && z < dim_[2]) {
+      const uint64_t bit = x + dim_[0] * (y + dim_[1] * z);
+      words_[bit >> 6] |= uint64_t{1} << (bit & 63);
+    } else {
+      overflow_.push_back(MortonEncode(k[0], k[1], k[2]));
+    }
+  }
+  // Appends the Morton code of every key (unsorted, unique within the bitmap).
+  void Collect(std::vector<uint64_t>& out) const {
+    for (size_t w = 0; w < words_.size(); ++w) {
+      uint64_t word = words_[w];
+      while (word != 0) {
+        const int b = __builtin_ctzll(word);
+        word &= word - 1;
+        uint64_t bit = (uint64_t{w} << 6) | static_cast<uint64_t>(b);
+        const uint64_t x = bit % dim_[0];
+        bit /= dim_[0];
+        const uint64_t y = bit % dim_[1];
+        const uint64_t z = bit / dim_[1];
+        out.push_back(MortonEncode(static_cast<uint16_t>(x + lo_[0]), static_cast<uint16_t>(y + lo_[1]),
+                                   static_cast<uint16_t>(z + lo_[2])));
+      }
+    }
+    out.insert(out.end(), overflow_.begin(), overflow_.end());
+  }
+
+ private:
+  uint16_t lo_[3] = {0, 0, 0};
+  uint64_t dim_[3] = {0, 0, 0};
+  std::vector<uint64_t> words_;
+  std::vector<uint64_t> overflow_;
+};
+
+// LSD radix sort of 49-bit codes (Morton << 1 | hit), 7 passes of 7 bits.
+void RadixSort(std::vector<uint64_t>& v) {
+  std::vector<uint64_t> tmp(v.size());
+  for (int pass = 0; pass < 7; ++pass) {
+    const int shift = pass * 7;
+    size_t count[129] = {0};
+    for (uint64_t x : v) ++count[((x >> shift) & 127) + 1];
+    for (int i = 0; i < 128; ++i) count[i + 1] += count[i];
+    for (uint64_t x : v) tmp[count[(x >> shift) & 127]++] = x;
+    v.swap(tmp);
+  }
+}
+
+class BatchUpdater {
+ public:
+  BatchUpdater(detail::Tree& tree, std::vector<LeafChange>& out)
+      : tree_(tree),
+        out_(out),
+        hit_(tree.getProbHitLog()),
+        miss_(tree.getProbMissLog()),
+        min_(tree.getClampingThresMinLog()),
+        max_(tree.getClampingThresMaxLog()) {}
+
+  // codes: sorted, Morton-unique (Morton << 1 | hit). Returns true if anything changed below `node`;
+  // `entry` receives the index of the node's own entry in out_ (or -1).
+  bool Update(Node* node, bool just_created, int depth, uint64_t morton, const uint64_t* b, const uint64_t* e,
+              long& entry) {
+    entry = static_cast<long>(out_.size());
+    out_.push_back({{morton, static_cast<uint8_t>(depth)}, just_created ? LeafState{} : StateOf(node), {}});
+
+    if (depth == kTreeDepth) {
+      const float update = (*b & 1) ? hit_ : miss_;
+      if (!just_created && IsNoOp(node->getLogOdds(), update)) return Unchanged(entry);
+      float value = node->getLogOdds() + update;
+      if (value < min_) {
+        value = min_;
+      } else if (value > max_) {
+        value = max_;
+      }
+      node->setLogOdds(value);
+      return true;
+    }
+
+    bool expanded = false;
+    if (!just_created && !HasChildren(node)) {
+      // A pruned leaf: OctoMap's early abort leaves it alone unless some update changes a voxel in it.
+      const float value = node->getLogOdds();
+      bool any = false;
+      for (const uint64_t* p = b; p != e && !any; ++p) any = !IsNoOp(value, (*p & 1) ? hit_ : miss_);
+      if (!any) return Unchanged(entry);
+      for (unsigned i = 0; i < 8; ++i) tree_.NewChild(node, i)->copyData(*node);
+      expanded = true;
+    }
+
+    long child_entry[8] = {-1, -1, -1, -1, -1, -1, -1, -1};
+    bool changed = false;
+    const int shift = 3 * (kTreeDepth - 1 - depth) + 1;  // +1: the hit flag
+    const uint64_t* p = b;
+    for (unsigned i = 0; i < 8; ++i) {
+      const uint64_t* group_end = p;
+      while (group_end != e && ((*group_end >> shift) & 7u) == i) ++group_end;
+      const uint64_t child_morton = ChildMorton(morton, depth, i);
+      if (group_end != p) {
+        Node* child = ChildOf(node, i);
+        bool created = false;
+        if (child == nullptr) {
+          child = tree_.NewChild(node, i);
+          created = true;
+        }
+        const bool child_changed = Update(child, created, depth + 1, child_morton, p, group_end, child_entry[i]);
+        changed |= child_changed;
+        p = group_end;
+        if (!child_changed) {
+          child_entry[i] = -1;  // its entry was dropped
+          if (expanded) {       // but the expansion created it
+            child_entry[i] = static_cast<long>(out_.size());
+            out_.push_back({{child_morton, static_cast<uint8_t>(depth + 1)}, {}, {}});
+          }
+        }
+      } else if (expanded) {
+        child_entry[i] = static_cast<long>(out_.size());
+        out_.push_back({{child_morton, static_cast<uint8_t>(depth + 1)}, {}, {}});
+      }
+    }
+    if (!changed) return Unchanged(entry);
+
+    // Children that no update touched disappear too when the node is pruned; their entries go to
+    // late_ (out of pre-order) and are merged in by Finish().
+    if (tree_.Collapsible(node)) {
+      for (unsigned i = 0; i < 8; ++i) {
+        if (child_entry[i] < 0) {
+          late_.push_back({{ChildMorton(morton, depth, i), static_cast<uint8_t>(depth + 1)},
+                           StateOf(ChildOf(node, i)), {}});
+        }
+      }
+    }
+    const bool pruned = tree_.Prune(node);
+    if (!pruned) node->setLogOdds(detail::Tree::MaxChildLogOdds(node));
+    for (unsigned i = 0; i < 8; ++i) {
+      if (child_entry[i] < 0) continue;
+      out_[child_entry[i]].after = pruned ? LeafState{} : StateOf(ChildOf(node, i));
+    }
+    return true;
+  }
+
+  /// Merges the late entries into pre-order and drops the entries that did not change.
+  void Finish() {
+    std::erase_if(out_, [](const LeafChange& c) { return c.before == c.after; });
+    if (late_.empty()) return;
+    auto by_address = [](const LeafChange& a, const LeafChange& b) { return a.address.Packed() < b.address.Packed(); };
+    std::sort(late_.begin(), late_.end(), by_address);
+    const auto middle = static_cast<std::ptrdiff_t>(out_.size());
+    out_.insert(out_.end(), late_.begin(), late_.end());
+    std::inplace_merge(out_.begin(), out_.begin() + middle, out_.end(), by_address);
+    late_.clear();
+  }
+
+ private:
+  bool IsNoOp(float value, float update) const {
+    return (update >= 0 && value >= max_) || (update <= 0 && value <= min_);
+  }
+  bool Unchanged(long entry) {
+    out_.resize(static_cast<size_t>(entry));
+    return false;
+  }
+
+  detail::Tree& tree_;
+  std::vector<LeafChange>& out_;
+  std::vector<LeafChange> late_;
+  const float hit_, miss_, min_, max_;
+};
+
+}  // namespace
+
+ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
+                                         double max_range_m) {
+  Tree& tree = *tree_;
+  if (!origin_map.allFinite()) ThrowInvalid("invalid_origin", "sensor origin must be finite");
+  const octomap::point3d origin(origin_map.x(), origin_map.y(), origin_map.z());
+  octomap::OcTreeKey origin_key;
+  if (!tree.coordToKeyChecked(origin, origin_key)) {
+    ThrowInvalid("out_of_bounds", "sensor origin is outside the map's representable volume");
+  }
+
+  // 1. Discretise end points to unique voxel keys (computeDiscreteUpdate).
+  std::vector<uint64_t> endpoints;
+  endpoints.reserve(points_map.size());
+  for (const auto& p : points_map) {
+    if (!p.allFinite()) ThrowInvalid("invalid_points", "points must be finite");
+    octomap::OcTreeKey k;
+    if (!tree.coordToKeyChecked(octomap::point3d(p.x(), p.y(), p.z()), k)) {
+      ThrowInvalid("out_of_bounds", "a point is outside the map's representable volume");
+    }
+    endpoints.push_back(MortonEncode(k[0], k[1], k[2]));
+  }
+  std::sort(endpoints.begin(), endpoints.end());
+  endpoints.erase(std::unique(endpoints.begin(), endpoints.end()), endpoints.end());
+
+  // 2. Ray cast (computeUpdate). The bitmap box: origin and every ray end, one voxel of margin.
+  struct Ray {
+    octomap::point3d end;
+    bool occupied;
+  };
+  std::vector<Ray> rays;
+  rays.reserve(endpoints.size());
+  uint16_t lo[3] = {origin_key[0], origin_key[1], origin_key[2]};
+  uint16_t hi[3] = {origin_key[0], origin_key[1], origin_key[2]};
+  for (uint64_t code : endpoints) {
+    uint16_t k[3];
+    MortonDecode(code, k[0], k[1], k[2]);
+    const octomap::point3d p = tree.keyToCoord(octomap::OcTreeKey(k[0], k[1], k[2]));
+    Ray ray{p, true};
+    if (max_range_m >= 0.0 && !((p - origin).norm() <= max_range_m)) {
+      ray.end = origin + (p - origin).normalized() * static_cast<float>(max_range_m);
+      ray.occupied = false;
+    }
+    octomap::OcTreeKey end_key;
+    if (tree.coordToKeyChecked(ray.end, end_key)) {
+      for (int i = 0; i < 3; ++i) {
+        lo[i] = std::min(lo[i], end_key[i]);
+        hi[i] = std::max(hi[i], end_key[i]);
+      }
+    }
+    rays.push_back(ray);
+  }
+  for (int i = 0; i < 3; ++i) {
+    if (lo[i] > 0) --lo[i];
+    if (hi[i] < 0xFFFF) ++hi[i];
+  }
+
+  std::vector<uint64_t> codes;
+  KeyBitmap bitmap;
+  const bool dense = bitmap.Init(lo, hi);
+  octomap::KeyRay key_ray;
+  std::vector<uint64_t> occupied;
+  occupied.reserve(rays.size());
+  for (const Ray& ray : rays) {
+    if (tree.computeRayKeys(origin, ray.end, key_ray)) {
+      if (dense) {
+        for (const auto& k : key_ray) bitmap.Add(k);
+      } else {
+        for (const auto& k : key_ray) codes.push_back(MortonEncode(k[0], k[1], k[2]) << 1);
+      }
+    }
+    if (ray.occupied) {
+      octomap::OcTreeKey k;
+      if (tree.coordToKeyChecked(ray.end, k)) occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
+    }
+  }
+  if (dense) {
+    bitmap.Collect(codes);
+    for (auto& c : codes) c <<= 1;
+  }
+  codes.insert(codes.end(), occupied.begin(), occupied.end());
+  RadixSort(codes);
+  // Unique by Morton; occupied (flag 1) sorts after free and wins ("prefer occupied cells").
+  size_t n = 0;
+  for (size_t i = 0; i < codes.size(); ++i) {
+    if (i + 1 < codes.size() && (codes[i + 1] >> 1) == (codes[i] >> 1)) continue;
+    codes[n++] = codes[i];
+  }
+  codes.resize(n);
+
+  // 3. One ordered descent.
+  ChangeSet result;
+  if (codes.empty()) return result;
+  result.changes.reserve(codes.size() + codes.size() / 4);
+  bool created = false;
+  if (tree.root_node() == nullptr) {
+    tree.set_root(new Node());
+    tree.AddToSize(1);
+    created = true;
+  }
+  BatchUpdater updater(tree, result.changes);
+  long root_entry = -1;
+  if (updater.Update(tree.root_node(), created, 0, 0, codes.data(), codes.data() + codes.size(), root_entry)) {
+    result.changes[root_entry].after = StateOf(tree.root_node());
+  }
+  updater.Finish();
+  return result;
+}
+
+}  // namespace mapfuse::core

@@ -1,0 +1,193 @@
+#include "mapfuse/core/occupancy_map.h"
+
+#include <octomap/AbstractOcTree.h>
+
+#include <cmath>
+#include <istream>
+#include <sstream>
+
+#include "mapfuse/core/error.h"
+#include "tree.h"
+
+namespace mapfuse::core {
+
+using detail::ChildIndex;
+using detail::ChildMorton;
+using detail::ChildOf;
+using detail::HasChildren;
+using detail::Node;
+using detail::StateOf;
+
+namespace {
+
+void ConfigureTree(octomap::OcTree& tree, const SensorModel& model) {
+  tree.setProbHit(model.prob_hit);
+  tree.setProbMiss(model.prob_miss);
+  tree.setClampingThresMin(model.clamp_min);
+  tree.setClampingThresMax(model.clamp_max);
+  tree.setOccupancyThres(model.occupancy_threshold);
+}
+
+// Returns true if `node` must be removed by its parent. See docs/formats/diff.md for the semantics.
+bool ApplyRecurs(detail::Tree& tree, Node* node, bool created, int depth, uint64_t morton, const LeafChange* b,
+                 const LeafChange* e) {
+  const LeafChange* self = nullptr;
+  if (b != e && b->address.depth == depth) self = b++;
+  if (self != nullptr && self->after.is_leaf) {
+    tree.FreeChildren(node);  // deeper changes can only be removals, subsumed by this leaf
+    node->setLogOdds(self->after.log_odds);
+    return false;
+  }
+  const bool had_children = HasChildren(node);
+  while (b != e) {
+    const unsigned index = ChildIndex(b->address.morton, depth);
+    const LeafChange* group_end = b;
+    while (group_end != e && ChildIndex(group_end->address.morton, depth) == index) ++group_end;
+    Node* child = ChildOf(node, index);
+    bool child_created = false;
+    if (child == nullptr) {
+      child = tree.NewChild(node, index);
+      child_created = true;
+    }
+    if (ApplyRecurs(tree, child, child_created, depth + 1, ChildMorton(morton, depth, index), b, group_end)) {
+      tree.FreeChild(node, index);
+    }
+    b = group_end;
+  }
+  if (!HasChildren(node)) return self != nullptr || had_children || created;
+  node->setLogOdds(detail::Tree::MaxChildLogOdds(node));
+  return false;
+}
+
+void SnapshotRecurs(const Node* node, int depth, uint64_t morton, std::vector<LeafChange>& out) {
+  if (!HasChildren(node)) {
+    out.push_back({{morton, static_cast<uint8_t>(depth)}, {}, {true, node->getLogOdds()}});
+    return;
+  }
+  for (unsigned i = 0; i < 8; ++i) {
+    if (const Node* child = ChildOf(node, i)) SnapshotRecurs(child, depth + 1, ChildMorton(morton, depth, i), out);
+  }
+}
+
+void DiffRecurs(const Node* a, const Node* b, int depth, uint64_t morton, std::vector<LeafChange>& out) {
+  const LeafState sa = StateOf(a);
+  const LeafState sb = StateOf(b);
+  if (!(sa == sb)) out.push_back({{morton, static_cast<uint8_t>(depth)}, sa, sb});
+  const bool a_inner = a != nullptr && HasChildren(a);
+  const bool b_inner = b != nullptr && HasChildren(b);
+  if (!a_inner && !b_inner) return;
+  for (unsigned i = 0; i < 8; ++i) {
+    const Node* ca = a_inner ? ChildOf(a, i) : nullptr;
+    const Node* cb = b_inner ? ChildOf(b, i) : nullptr;
+    if (ca != nullptr || cb != nullptr) DiffRecurs(ca, cb, depth + 1, ChildMorton(morton, depth, i), out);
+  }
+}
+
+}  // namespace
+
+const char* ToString(VoxelState state) {
+  switch (state) {
+    case VoxelState::kOccupied:
+      return "occupied";
+    case VoxelState::kFree:
+      return "free";
+    case VoxelState::kUnknown:
+      break;
+  }
+  return "unknown";
+}
+
+bool IsOccupied(const SensorModel& model, float log_odds) { return log_odds >= LogOdds(model.occupancy_threshold); }
+
+OccupancyMap::OccupancyMap(const Options& options)
+    : options_(options), tree_(std::make_unique<Tree>(options.resolution_m)) {
+  if (!(options.resolution_m >= 0.001 && options.resolution_m <= 10.0)) {
+    ThrowInvalid("invalid_resolution", "resolution_m must be in [0.001, 10]");
+  }
+  Validate(options.sensor_model);
+  ConfigureTree(*tree_, options.sensor_model);
+}
+
+OccupancyMap::~OccupancyMap() = default;
+OccupancyMap::OccupancyMap(OccupancyMap&&) noexcept = default;
+OccupancyMap& OccupancyMap::operator=(OccupancyMap&&) noexcept = default;
+
+OccupancyMap OccupancyMap::Clone() const {
+  OccupancyMap copy(options_);
+  copy.tree_ = std::make_unique<Tree>(*tree_);
+  return copy;
+}
+
+void OccupancyMap::Apply(const ChangeSet& changes) {
+  if (changes.empty()) return;
+  Tree& tree = *tree_;
+  bool created = false;
+  if (tree.root_node() == nullptr) {
+    tree.set_root(new Node());
+    tree.AddToSize(1);
+    created = true;
+  }
+  const LeafChange* b = changes.changes.data();
+  if (ApplyRecurs(tree, tree.root_node(), created, 0, 0, b, b + changes.changes.size())) tree.FreeRoot();
+}
+
+ChangeSet OccupancyMap::Snapshot() const {
+  ChangeSet out;
+  if (const Node* root = tree_->root_node()) {
+    out.changes.reserve(tree_->size());
+    SnapshotRecurs(root, 0, 0, out.changes);
+  }
+  return out;
+}
+
+ChangeSet OccupancyMap::DiffTo(const OccupancyMap& other) const {
+  ChangeSet out;
+  const Node* a = tree_->root_node();
+  const Node* b = other.tree_->root_node();
+  if (a != nullptr || b != nullptr) DiffRecurs(a, b, 0, 0, out.changes);
+  return out;
+}
+
+ChangeSet OccupancyMap::ChangesToReplaceWith(std::istream& in, bool binary_bt) const {
+  OccupancyMap incoming(options_);
+  if (binary_bt) {
+    if (!incoming.tree_->readBinary(in)) ThrowInvalid("invalid_octomap", "not a readable OctoMap .bt file");
+  } else {
+    std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
+    auto* tree = dynamic_cast<octomap::OcTree*>(read.get());
+    if (tree == nullptr) ThrowInvalid("invalid_octomap", "not a readable OctoMap .ot file of type OcTree");
+    incoming.tree_ = std::make_unique<Tree>(*tree);  // deep copy into a tree of ours
+    ConfigureTree(*incoming.tree_, options_.sensor_model);
+  }
+  if (std::abs(incoming.tree_->getResolution() - options_.resolution_m) > 1e-9) {
+    std::ostringstream msg;
+    msg << "file resolution " << incoming.tree_->getResolution() << " m differs from the map's "
+        << options_.resolution_m << " m";
+    ThrowInvalid("resolution_mismatch", msg.str());
+  }
+  return DiffTo(incoming);
+}
+
+size_t OccupancyMap::NumLeaves() const { return tree_->root_node() ? tree_->getNumLeafNodes() : 0; }
+size_t OccupancyMap::NumNodes() const { return tree_->size(); }
+size_t OccupancyMap::MemoryUsageBytes() const { return tree_->memoryUsage(); }
+
+std::optional<Box3d> OccupancyMap::KnownBounds() const {
+  if (tree_->root_node() == nullptr) return std::nullopt;
+  Box3d box;
+  tree_->getMetricMin(box.min.x(), box.min.y(), box.min.z());
+  tree_->getMetricMax(box.max.x(), box.max.y(), box.max.z());
+  return box;
+}
+
+void OccupancyMap::WriteBinary(std::ostream& out) const {
+  // writeBinary converts to max-likelihood and prunes, which changes the tree: do it on a copy.
+  Tree copy(*tree_);
+  copy.writeBinary(out);
+}
+
+void OccupancyMap::WriteFull(std::ostream& out) const { tree_->write(out); }
+
+const octomap::OcTree& OccupancyMap::tree() const { return *tree_; }
+
+}  // namespace mapfuse::core

@@ -1,0 +1,43 @@
+#include "mapfuse/core/shared_map.h"
+
+#include <chrono>
+#include <thread>
+
+namespace mapfuse::core {
+
+SharedMap::SharedMap(OccupancyMap map, uint64_t version)
+    : maps_{map.Clone(), std::move(map)}, versions_{version, version}, readers_{0, 0} {}
+
+std::unique_ptr<SharedMap::Write> SharedMap::BeginWrite() { return std::unique_ptr<Write>(new Write(*this)); }
+
+SharedMap::Write::Write(SharedMap& owner) : owner_(owner), lock_(owner.writer_mutex_), index_(1 - owner.active_.load()) {
+  // Readers that entered the inactive copy before the last publish may still be there.
+  auto pause = std::chrono::microseconds(20);
+  while (owner_.readers_[index_].load() != 0) {
+    std::this_thread::sleep_for(pause);
+    pause = std::min(pause * 2, std::chrono::microseconds(2000));
+  }
+  if (!owner_.pending_.empty()) {
+    owner_.maps_[index_].Apply(owner_.pending_);
+    owner_.pending_ = {};
+  }
+  owner_.versions_[index_] = owner_.versions_[1 - index_];
+}
+
+void SharedMap::Write::Track(const ChangeSet& changes) {
+  changes_ = changes_.empty() ? changes : Compose(changes_, changes);
+}
+
+void SharedMap::Write::Publish(uint64_t version) {
+  owner_.versions_[index_] = version;
+  owner_.active_.store(index_);
+  owner_.pending_ = std::move(changes_);
+  changes_ = {};
+  published_ = true;
+}
+
+SharedMap::Write::~Write() {
+  if (!published_ && !changes_.empty()) owner_.maps_[index_].Apply(Inverse(changes_));
+}
+
+}  // namespace mapfuse::core

@@ -1,0 +1,102 @@
+// The persistent store: maps, their versions (zstd-compressed change sets) and periodic snapshots in
+// one SQLite database (WAL). One transaction per public call that writes; a version is durable when
+// CommitVersion returns. Schema and migrations: storage/src/migrations.cpp, docs/architecture.md.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "mapfuse/core/change_set.h"
+#include "mapfuse/core/sensor_model.h"
+
+namespace mapfuse::storage {
+
+/// How SQLite syncs: kFull survives power loss, kNormal survives a process crash (kill -9) only.
+enum class SyncMode { kNormal, kFull };
+
+struct StoreOptions {
+  std::string path = "mapfuse.db";  ///< ":memory:" for tests that need no file
+  SyncMode sync = SyncMode::kFull;
+  int busy_timeout_ms = 5000;
+  int zstd_level = 3;
+};
+
+struct MapRecord {
+  int64_t id = 0;
+  std::string name;
+  double resolution_m = 0.05;
+  core::SensorModel sensor_model;
+  uint64_t version = 0;  ///< latest committed version (0 = empty map as created)
+  int64_t created_ms = 0;
+  int64_t updated_ms = 0;
+};
+
+struct VersionRecord {
+  uint64_t version = 0;
+  int64_t time_ms = 0;
+  uint64_t changed_leaves = 0;
+  std::string source;  ///< JSON text: {"kind":"scan","robot":...}
+  bool has_snapshot = false;
+  uint64_t diff_bytes = 0;  ///< compressed size of the stored change set
+};
+
+/// A snapshot (the full map as a change set from empty) and the version it is of.
+struct Snapshot {
+  uint64_t version = 0;
+  core::ChangeSet leaves;
+};
+
+/// Thread safe: every public method may be called from any thread; writes are serialised inside.
+/// Throws core::Error: kNotFound ("map_not_found", "version_not_found"), kConflict
+/// ("version_conflict") and kStorage ("storage_error", detail carries SQLite's extended code).
+class Store {
+ public:
+  /// Opens or creates the database, runs migrations; refuses a schema newer than this code.
+  explicit Store(const StoreOptions& options);
+  ~Store();
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+
+  /// Creates a map at version 0 (empty).
+  MapRecord CreateMap(const std::string& name, double resolution_m, const core::SensorModel& model);
+  [[nodiscard]] std::vector<MapRecord> ListMaps();
+  [[nodiscard]] std::optional<MapRecord> FindMap(int64_t id);
+  /// Throws kNotFound if absent.
+  MapRecord GetMap(int64_t id);
+  MapRecord RenameMap(int64_t id, const std::string& name);
+  /// Deletes the map with all its versions and snapshots.
+  void DeleteMap(int64_t id);
+
+  /// Appends `version` (must be the map's latest + 1, else kConflict) in one transaction: the
+  /// compressed change set, the version row, the map's head, and `snapshot` if given (the full map at
+  /// this version). Durable when it returns.
+  void CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, const std::string& source_json,
+                     const core::ChangeSet& changes, const core::ChangeSet* snapshot);
+
+  /// Version metadata, ascending, in [from, to] (inclusive); kNotFound for an unknown map.
+  [[nodiscard]] std::vector<VersionRecord> ListVersions(int64_t map_id, uint64_t from = 0,
+                                                        uint64_t to = UINT64_MAX);
+  /// Changes of each version in (from, to], in order. kNotFound if a version is missing.
+  [[nodiscard]] std::vector<core::ChangeSet> LoadChanges(int64_t map_id, uint64_t from, uint64_t to);
+  /// The newest snapshot at or below `version` (version 0 = empty map if none stored).
+  [[nodiscard]] Snapshot LoadSnapshotAtOrBefore(int64_t map_id, uint64_t version);
+  /// Number of leaves changed since the last snapshot (for the snapshot cadence).
+  [[nodiscard]] uint64_t ChangedLeavesSinceSnapshot(int64_t map_id);
+
+  /// zstd helpers shared with the API (the diff endpoint serves the same compressed form).
+  [[nodiscard]] static std::string Compress(const std::string& raw, int level = 3);
+  /// Throws core::Error(kInvalidArgument, "invalid_diff") on corrupt input or output over max_bytes.
+  [[nodiscard]] static std::string Decompress(const std::string& compressed, uint64_t max_bytes = 4ull << 30);
+
+  /// Schema version of the open database.
+  [[nodiscard]] int SchemaVersion();
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace mapfuse::storage

@@ -1,0 +1,7 @@
+mapfuse_test(core_test
+  change_set_test.cpp
+  fusion_test.cpp
+  occupancy_map_test.cpp
+  shared_map_test.cpp
+)
+target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap)

@@ -1,0 +1,113 @@
+#include "mapfuse/core/change_set.h"
+
+#include <gtest/gtest.h>
+
+#include <random>
+
+#include "mapfuse/core/error.h"
+
+namespace mapfuse::core {
+namespace {
+
+LeafChange Leaf(uint64_t morton, uint8_t depth, std::optional<float> before, std::optional<float> after) {
+  LeafChange c;
+  c.address = {morton, depth};
+  if (before) c.before = {true, *before};
+  if (after) c.after = {true, *after};
+  return c;
+}
+
+ChangeSet RandomChangeSet(std::mt19937_64& rng, size_t n) {
+  ChangeSet cs;
+  std::uniform_int_distribution<uint64_t> key(0, (uint64_t{1} << 48) - 1);
+  std::uniform_real_distribution<float> value(-2.0f, 3.5f);
+  for (size_t i = 0; i < n; ++i) {
+    const int kind = static_cast<int>(rng() % 3);
+    cs.changes.push_back(Leaf(key(rng), 16, kind != 0 ? std::optional<float>(value(rng)) : std::nullopt,
+                              kind != 1 ? std::optional<float>(value(rng)) : std::nullopt));
+  }
+  Normalize(cs);
+  return cs;
+}
+
+TEST(MortonTest, RoundTripsAndOrdersChildren) {
+  uint16_t x, y, z;
+  MortonDecode(MortonEncode(0xFFFF, 0x1234, 0x8001), x, y, z);
+  EXPECT_EQ(x, 0xFFFF);
+  EXPECT_EQ(y, 0x1234);
+  EXPECT_EQ(z, 0x8001);
+  // OctoMap's child index: x adds 1, y adds 2, z adds 4 at each level.
+  EXPECT_EQ(MortonEncode(1, 0, 0), 1u);
+  EXPECT_EQ(MortonEncode(0, 1, 0), 2u);
+  EXPECT_EQ(MortonEncode(0, 0, 1), 4u);
+  EXPECT_EQ(MortonEncode(2, 0, 0), 8u);
+}
+
+TEST(ChangeSetTest, EncodeDecodeRoundTrip) {
+  std::mt19937_64 rng(1);
+  const ChangeSet cs = RandomChangeSet(rng, 5000);
+  EXPECT_EQ(Decode(Encode(cs)), cs);
+  EXPECT_EQ(Decode(Encode(ChangeSet{})), ChangeSet{});
+}
+
+TEST(ChangeSetTest, ComposeChainsAndDropsNoOps) {
+  ChangeSet a{{Leaf(8, 16, std::nullopt, 0.4f), Leaf(16, 16, 1.0f, 2.0f)}};
+  ChangeSet b{{Leaf(8, 16, 0.4f, std::nullopt), Leaf(16, 16, 2.0f, 3.0f), Leaf(24, 16, std::nullopt, -1.0f)}};
+  const ChangeSet ab = Compose(a, b);
+  ASSERT_EQ(ab.size(), 2u);
+  EXPECT_EQ(ab.changes[0], Leaf(16, 16, 1.0f, 3.0f));
+  EXPECT_EQ(ab.changes[1], Leaf(24, 16, std::nullopt, -1.0f));
+  EXPECT_EQ(ComposeAll({a, b}), ab);
+  EXPECT_TRUE(Compose(ab, Inverse(ab)).empty());
+}
+
+TEST(ChangeSetTest, NormalizeSortsPreOrder) {
+  ChangeSet cs{{Leaf(8, 16, std::nullopt, 1.0f), Leaf(0, 15, 1.0f, std::nullopt), Leaf(0, 16, std::nullopt, 1.0f)}};
+  Normalize(cs);
+  EXPECT_EQ(cs.changes[0].address, (NodeAddress{0, 15}));
+  EXPECT_EQ(cs.changes[1].address, (NodeAddress{0, 16}));
+  EXPECT_EQ(cs.changes[2].address, (NodeAddress{8, 16}));
+}
+
+// ---- malformed input ----
+
+void ExpectInvalid(const std::string& bytes) {
+  try {
+    (void)Decode(bytes);
+    FAIL() << "decoded malformed input";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.reason(), "invalid_diff");
+  }
+}
+
+TEST(ChangeSetTest, DecodeRejectsMalformedInput) {
+  std::mt19937_64 rng(2);
+  const std::string good = Encode(RandomChangeSet(rng, 100));
+  ExpectInvalid("");
+  ExpectInvalid("XXXX00000000");
+  ExpectInvalid(good.substr(0, good.size() - 1));       // truncated
+  ExpectInvalid(good + "x");                            // trailing
+  std::string huge_count = good;
+  huge_count[11] = '\x7f';                              // count far beyond the data
+  ExpectInvalid(huge_count);
+  // A depth-15 address with low bits set is not a node address.
+  ChangeSet bad{{Leaf(1, 15, std::nullopt, 1.0f)}};
+  ExpectInvalid(Encode(bad));
+}
+
+TEST(ChangeSetTest, DecodeNeverCrashesOnCorruptedBytes) {
+  std::mt19937_64 rng(3);
+  const std::string good = Encode(RandomChangeSet(rng, 50));
+  for (int i = 0; i < 2000; ++i) {
+    std::string bad = good;
+    bad[12 + rng() % (bad.size() - 12)] = static_cast<char>(rng());
+    try {
+      (void)Decode(bad);
+    } catch (const Error& e) {
+      EXPECT_EQ(e.reason(), "invalid_diff");
+    }
+  }
+}
+
+}  // namespace
+}  // namespace mapfuse::core

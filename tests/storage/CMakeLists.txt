@@ -1,0 +1,2 @@
+mapfuse_test(storage_test store_test.cpp)
+target_link_libraries(storage_test PRIVATE mapfuse_storage)

@@ -1,0 +1,1 @@
+# The mapfuse CLI client arrives with the streaming issue.

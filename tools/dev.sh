@@ -1,0 +1,123 @@
+#!/usr/bin/env bash
+# Developer entry point: install what is missing, build, run or test.
+#   bash tools/dev.sh deps                 install missing packages only
+#   bash tools/dev.sh build                install + configure + build (Release, build/)
+#   bash tools/dev.sh run [mapfused args]  build, then start mapfused on 127.0.0.1:8080 (db: ./mapfuse.db)
+#   bash tools/dev.sh test                 install test packages too, build, run ctest
+# Environment: MAPFUSE_DATA_DIR (datasets for the tests, default ../shared/data beside the repo),
+# CCACHE_DIR (default $HOME/.cache/ccache).
+set -euo pipefail
+
+# Debian 12 packages. Later issues append here (e.g. TEST_PACKAGES+=(chromium nodejs npm)).
+RUN_PACKAGES=(
+  liboctomap-dev libpcl-dev libboost-dev libboost-program-options-dev nlohmann-json3-dev
+  libeigen3-dev libopencv-dev libopencv-contrib-dev libzstd-dev libsqlite3-dev libgtest-dev
+  libceres-dev ninja-build ccache cmake g++ pkg-config octomap-tools
+)
+TEST_PACKAGES=(
+  wrk  # bench/ load tests
+)
+
+BUILD_DIR=build
+JOBS=2                 # the dev and CI machines have 2 cores
+TEST_TIMEOUT_S=1800    # default per-test timeout; tests that set TIMEOUT keep theirs
+
+repo_root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$repo_root"
+
+log() { printf 'dev.sh: %s\n' "$*" >&2; }
+die() { log "error: $*"; exit 1; }
+
+# Installs the given packages that are not installed yet; no apt call when all are present.
+install_missing() {
+  local missing=() pkg
+  for pkg in "$@"; do
+    if [[ "$(dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null || true)" != "install ok installed" ]]; then
+      missing+=("$pkg")
+    fi
+  done
+  if ((${#missing[@]} == 0)); then
+    return 0
+  fi
+
+  local sudo=()
+  if ((EUID != 0)); then
+    command -v sudo >/dev/null 2>&1 ||
+      die "not root and sudo is not available; install as root: apt-get install -y ${missing[*]}"
+    sudo=(sudo)
+  fi
+  log "installing: ${missing[*]}"
+  "${sudo[@]}" apt-get update
+  "${sudo[@]}" env DEBIAN_FRONTEND=noninteractive \
+    apt-get install -y --no-install-recommends "${missing[@]}"
+}
+
+# Shares one cache between clones: paths under the repo root are hashed relative to it.
+setup_ccache() {
+  export CCACHE_DIR="${CCACHE_DIR:-$HOME/.cache/ccache}"
+  export CCACHE_BASEDIR="$repo_root"
+  export CCACHE_NOHASHDIR=true
+  mkdir -p "$CCACHE_DIR"
+  # Set the size once; a max_size the user chose later is kept.
+  if ! grep -qs '^[[:space:]]*max_size' "$CCACHE_DIR/ccache.conf"; then
+    ccache -M 5G >/dev/null
+  fi
+  # Per-build hit counts without zeroing the shared counters.
+  export CCACHE_STATSLOG="$repo_root/$BUILD_DIR/ccache-stats.log"
+}
+
+build() {
+  setup_ccache
+  if [[ ! -f "$BUILD_DIR/CMakeCache.txt" || ! -f "$BUILD_DIR/build.ninja" ]]; then
+    cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release
+  fi
+  # Later runs: ninja re-runs cmake itself when a CMakeLists.txt changed.
+  : >"$CCACHE_STATSLOG"
+  local status=0
+  cmake --build "$BUILD_DIR" -j"$JOBS" || status=$?
+
+  local hits="0 (nothing compiled)" size
+  # ccache 4.7 segfaults on --show-log-stats with an empty log, so only ask when something compiled.
+  if [[ -s "$CCACHE_STATSLOG" ]]; then
+    hits="$(ccache --show-log-stats 2>/dev/null | sed -n '/^ *Hits:/{s/^ *Hits: *//p;q}' || true)"
+  fi
+  size="$(ccache -s 2>/dev/null | sed -n '/Cache size/{s/^.*: *//; s/ *(.*)//p;q}' || true)"
+  log "ccache: hits ${hits:-?} this build; cache ${size:-?} GB"
+  if ((status != 0)); then
+    log "error: build failed (exit $status)"
+    exit "$status"
+  fi
+}
+
+usage() {
+  sed -n '2,8p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2
+  exit 2
+}
+
+cmd="${1:-}"
+if (($#)); then shift; fi
+case "$cmd" in
+  deps)
+    install_missing "${RUN_PACKAGES[@]}"
+    ;;
+  build)
+    install_missing "${RUN_PACKAGES[@]}"
+    build
+    ;;
+  run)
+    install_missing "${RUN_PACKAGES[@]}"
+    build
+    exec "$BUILD_DIR/server/mapfused" --host 127.0.0.1 --port 8080 --db mapfuse.db "$@"
+    ;;
+  test)
+    install_missing "${RUN_PACKAGES[@]}" "${TEST_PACKAGES[@]}"
+    build
+    log "data dir: ${MAPFUSE_DATA_DIR:-../shared/data (default)}"
+    # --no-tests=error: a build that registers no tests must not pass CI.
+    exec ctest --test-dir "$BUILD_DIR" --output-on-failure -j"$JOBS" \
+      --timeout "$TEST_TIMEOUT_S" --no-tests=error
+    ;;
+  *)
+    usage
+    ;;
+esac

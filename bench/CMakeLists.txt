@@ -1,1 +1,8 @@
 # Benchmarks print figures; they never assert timings. Commands and results: docs/performance.md.
+find_package(PCL 1.10 REQUIRED COMPONENTS common io)
+get_filename_component(MAPFUSE_BENCH_DATA_DIR "${CMAKE_SOURCE_DIR}/../shared/data" ABSOLUTE)
+
+add_executable(fusion_bench fusion_bench.cpp)
+target_include_directories(fusion_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(fusion_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
+target_link_libraries(fusion_bench PRIVATE mapfuse_core mapfuse_octomap ${PCL_LIBRARIES})

@@ -7,6 +7,8 @@
 // also records the changed leaves (the version's change set) on the way.
 #include <algorithm>
 #include <cmath>
+#include <limits>
+#include <thread>
 
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/occupancy_map.h"
@@ -49,6 +51,11 @@ class KeyBitmap {
       overflow_.push_back(MortonEncode(k[0], k[1], k[2]));
     }
   }
+  /// ORs `other` (same box) into this bitmap.
+  void Merge(const KeyBitmap& other) {
+    for (size_t w = 0; w < words_.size(); ++w) words_[w] |= other.words_[w];
+    overflow_.insert(overflow_.end(), other.overflow_.begin(), other.overflow_.end());
+  }
   // Appends the Morton code of every key (unsorted, unique within the bitmap).
   void Collect(std::vector<uint64_t>& out) const {
     for (size_t w = 0; w < words_.size(); ++w) {
@@ -74,6 +81,58 @@ class KeyBitmap {
   std::vector<uint64_t> words_;
   std::vector<uint64_t> overflow_;
 };
+
+// OcTreeBaseImpl::computeRayKeys with the same floating-point operations in the same order (so the
+// same keys), visiting each key instead of storing it in a KeyRay. Returns false when an end is out
+// of the tree's bounds (stock skips such a ray).
+template <class Visit>
+bool TraceRay(const octomap::OcTree& tree, const octomap::point3d& origin, const octomap::point3d& end, Visit&& visit) {
+  octomap::OcTreeKey key_origin, key_end;
+  if (!tree.coordToKeyChecked(origin, key_origin) || !tree.coordToKeyChecked(end, key_end)) return false;
+  if (key_origin == key_end) return true;
+  visit(key_origin);
+  octomap::point3d direction = (end - origin);
+  const float length = static_cast<float>(direction.norm());
+  direction /= length;
+  const double resolution = tree.getResolution();
+  int step[3];
+  double t_max[3];
+  double t_delta[3];
+  octomap::OcTreeKey current = key_origin;
+  for (unsigned i = 0; i < 3; ++i) {
+    if (direction(i) > 0.0) {
+      step[i] = 1;
+    } else if (direction(i) < 0.0) {
+      step[i] = -1;
+    } else {
+      step[i] = 0;
+    }
+    if (step[i] != 0) {
+      double voxel_border = tree.keyToCoord(current[i]);
+      voxel_border += static_cast<float>(step[i] * resolution * 0.5);
+      t_max[i] = (voxel_border - origin(i)) / direction(i);
+      t_delta[i] = resolution / std::fabs(direction(i));
+    } else {
+      t_max[i] = std::numeric_limits<double>::max();
+      t_delta[i] = std::numeric_limits<double>::max();
+    }
+  }
+  for (;;) {
+    unsigned dim;
+    if (t_max[0] < t_max[1]) {
+      dim = t_max[0] < t_max[2] ? 0 : 2;
+    } else {
+      dim = t_max[1] < t_max[2] ? 1 : 2;
+    }
+    current[dim] = static_cast<octomap::key_type>(current[dim] + step[dim]);
+    t_max[dim] += t_delta[dim];
+    if (current == key_end) break;
+    const double dist_from_origin = std::min(std::min(t_max[0], t_max[1]), t_max[2]);
+    if (dist_from_origin > length) break;
+    visit(current);
+  }
+  return true;
+}
 
 // LSD radix sort of 49-bit codes (Morton << 1 | hit), 7 passes of 7 bits.
 void RadixSort(std::vector<uint64_t>& v) {
@@ -116,6 +175,26 @@ class BatchUpdater {
       }
       node->setLogOdds(value);
       return true;
+    }
+
+    // Every voxel below a leaf (or a new node) gets the same update: OctoMap would create them all,
+    // update them to the same value and prune them back into this node. Do just that, directly.
+    if (!HasChildren(node) && static_cast<uint64_t>(e - b) == uint64_t{1} << (3 * (kTreeDepth - depth))) {
+      const uint64_t flag = *b & 1;
+      bool uniform = true;
+      for (const uint64_t* p = b; p != e && uniform; ++p) uniform = (*p & 1) == flag;
+      if (uniform) {
+        const float update = flag ? hit_ : miss_;
+        if (!just_created && IsNoOp(node->getLogOdds(), update)) return Unchanged(entry);
+        float value = node->getLogOdds() + update;
+        if (value < min_) {
+          value = min_;
+        } else if (value > max_) {
+          value = max_;
+        }
+        node->setLogOdds(value);
+        return true;
+      }
     }
 
     bool expanded = false;
@@ -230,7 +309,7 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
     }
     endpoints.push_back(MortonEncode(k[0], k[1], k[2]));
   }
-  std::sort(endpoints.begin(), endpoints.end());
+  RadixSort(endpoints);
   endpoints.erase(std::unique(endpoints.begin(), endpoints.end()), endpoints.end());
 
   // 2. Ray cast (computeUpdate). The bitmap box: origin and every ray end, one voxel of margin.
@@ -265,30 +344,50 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
     if (hi[i] < 0xFFFF) ++hi[i];
   }
 
-  std::vector<uint64_t> codes;
-  KeyBitmap bitmap;
-  const bool dense = bitmap.Init(lo, hi);
-  octomap::KeyRay key_ray;
-  std::vector<uint64_t> occupied;
-  occupied.reserve(rays.size());
-  for (const Ray& ray : rays) {
-    if (tree.computeRayKeys(origin, ray.end, key_ray)) {
+  // Rays are independent: cast them on two threads into private bitmaps, then OR the bitmaps.
+  struct Part {
+    KeyBitmap bitmap;
+    std::vector<uint64_t> codes;     // sparse fallback when the box is too large for a bitmap
+    std::vector<uint64_t> occupied;  // (Morton << 1) | 1
+  };
+  const size_t threads = rays.size() >= 4096 ? 2 : 1;
+  std::vector<Part> parts(threads);
+  bool dense = true;
+  for (Part& part : parts) dense = part.bitmap.Init(lo, hi) && dense;
+  auto cast = [&](Part& part, size_t begin, size_t end) {
+    part.occupied.reserve(end - begin);
+    for (size_t i = begin; i < end; ++i) {
+      const Ray& ray = rays[i];
       if (dense) {
-        for (const auto& k : key_ray) bitmap.Add(k);
+        TraceRay(tree, origin, ray.end, [&](const octomap::OcTreeKey& k) { part.bitmap.Add(k); });
       } else {
-        for (const auto& k : key_ray) codes.push_back(MortonEncode(k[0], k[1], k[2]) << 1);
+        TraceRay(tree, origin, ray.end,
+                 [&](const octomap::OcTreeKey& k) { part.codes.push_back(MortonEncode(k[0], k[1], k[2]) << 1); });
+      }
+      if (ray.occupied) {
+        octomap::OcTreeKey k;
+        if (tree.coordToKeyChecked(ray.end, k)) part.occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
       }
     }
-    if (ray.occupied) {
-      octomap::OcTreeKey k;
-      if (tree.coordToKeyChecked(ray.end, k)) occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
-    }
+  };
+  if (threads == 1) {
+    cast(parts[0], 0, rays.size());
+  } else {
+    const size_t half = rays.size() / 2;
+    std::thread helper([&] { cast(parts[1], half, rays.size()); });
+    cast(parts[0], 0, half);
+    helper.join();
+    if (dense) parts[0].bitmap.Merge(parts[1].bitmap);
+  }
+  std::vector<uint64_t> codes;
+  for (Part& part : parts) {
+    codes.insert(codes.end(), part.codes.begin(), part.codes.end());
   }
   if (dense) {
-    bitmap.Collect(codes);
+    parts[0].bitmap.Collect(codes);
     for (auto& c : codes) c <<= 1;
   }
-  codes.insert(codes.end(), occupied.begin(), occupied.end());
+  for (Part& part : parts) codes.insert(codes.end(), part.occupied.begin(), part.occupied.end());
   RadixSort(codes);
   // Unique by Morton; occupied (flag 1) sorts after free and wins ("prefer occupied cells").
   size_t n = 0;

@@ -1,0 +1,766 @@
+// REST routes. Each handler validates its whole input before it changes anything, so a rejected
+// request leaves the map and its versions as they were.
+#include "mapfuse/api/api.h"
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <future>
+#include <sstream>
+#include <thread>
+
+#include "cloud_io.h"
+#include "grid_io.h"
+#include "json_io.h"
+#include "map_service.h"
+#include "mapfuse/core/error.h"
+#include "mapfuse/storage/store.h"
+
+namespace mapfuse::api {
+namespace {
+
+using core::Error;
+using core::ErrorCode;
+using core::ThrowInvalid;
+
+constexpr char kApiVersion[] = "v1";
+
+int StatusOf(ErrorCode code) {
+  switch (code) {
+    case ErrorCode::kInvalidArgument:
+      return 400;
+    case ErrorCode::kUnauthorized:
+      return 401;
+    case ErrorCode::kForbidden:
+      return 403;
+    case ErrorCode::kNotFound:
+      return 404;
+    case ErrorCode::kMethodNotAllowed:
+      return 405;
+    case ErrorCode::kConflict:
+      return 409;
+    case ErrorCode::kPayloadTooLarge:
+      return 413;
+    case ErrorCode::kUnsupportedMediaType:
+      return 415;
+    case ErrorCode::kStorage:
+    case ErrorCode::kInternal:
+      break;
+  }
+  return 500;
+}
+
+Response ErrorResponse(int status, const std::string& code, const std::string& message) {
+  return JsonResponse(status, {{"error", {{"code", code}, {"message", message}}}});
+}
+
+[[noreturn]] void TooLarge(const std::string& reason, const std::string& message) {
+  throw Error(ErrorCode::kPayloadTooLarge, reason, message);
+}
+
+[[noreturn]] void UnsupportedType(const std::string& type, const std::string& allowed) {
+  throw Error(ErrorCode::kUnsupportedMediaType, "unsupported_media_type",
+              "unsupported Content-Type '" + type + "'; expected " + allowed);
+}
+
+std::string QueryParam(const Request& r, const std::string& key, const std::string& fallback = {}) {
+  auto it = r.query.find(key);
+  return it == r.query.end() ? fallback : it->second;
+}
+
+bool IsOctetStream(const std::string& type) { return type == "application/octet-stream"; }
+
+// Little-endian float32 triples (x86 and ARM hosts are little-endian; checked at compile time).
+static_assert(std::endian::native == std::endian::little, "binary forms assume a little-endian host");
+
+// Copies body bytes into aligned floats (the body string has no alignment guarantee for float).
+std::vector<float> AlignedFloats(const std::string& body, size_t& count, const char* what) {
+  if (body.size() % 12 != 0) {
+    ThrowInvalid("invalid_binary", std::string(what) + " body must be a whole number of float32 x,y,z triples (" +
+                                       std::to_string(body.size()) + " bytes)");
+  }
+  count = body.size() / 12;
+  std::vector<float> xyz(count * 3);
+  if (!body.empty()) std::memcpy(xyz.data(), body.data(), body.size());
+  for (size_t i = 0; i < xyz.size(); ++i) {
+    if (!std::isfinite(xyz[i])) ThrowInvalid("invalid_points", "point " + std::to_string(i / 3) + " is NaN or infinite");
+  }
+  return xyz;
+}
+
+core::Points3f PointsFromJson(const json& value, const std::string& where, uint64_t limit) {
+  if (!value.is_array()) ThrowInvalid("invalid_field", where + " must be an array of [x, y, z]");
+  if (value.size() > limit) TooLarge("too_many_points", where + " has more than " + std::to_string(limit) + " points");
+  core::Points3f points;
+  points.reserve(value.size());
+  for (size_t i = 0; i < value.size(); ++i) {
+    const json& p = value[i];
+    if (!p.is_array() || p.size() != 3) ThrowInvalid("invalid_field", where + "[" + std::to_string(i) + "] must be [x, y, z]");
+    float xyz[3];
+    for (int k = 0; k < 3; ++k) {
+      if (!p[k].is_number()) ThrowInvalid("invalid_field", where + "[" + std::to_string(i) + "] must hold numbers");
+      xyz[k] = static_cast<float>(p[k].get<double>());
+      if (!std::isfinite(xyz[k])) ThrowInvalid("invalid_points", where + "[" + std::to_string(i) + "] is not finite");
+    }
+    points.emplace_back(xyz[0], xyz[1], xyz[2]);
+  }
+  return points;
+}
+
+double MaxRangeFrom(const json* value, const std::string& text) {
+  double r = -1.0;
+  if (value != nullptr) r = FiniteNumber(*value, "max_range_m");
+  if (!text.empty()) r = ParseFiniteDouble(text, "max_range_m");
+  if ((value != nullptr || !text.empty()) && !(r > 0.0)) ThrowInvalid("invalid_field", "max_range_m must be > 0");
+  return r;
+}
+
+std::string ValidName(const json* value) {
+  if (value == nullptr || !value->is_string()) ThrowInvalid("invalid_name", "name must be a string");
+  const std::string name = value->get<std::string>();
+  if (name.empty() || name.size() > 200) ThrowInvalid("invalid_name", "name must have 1 to 200 bytes");
+  for (unsigned char c : name) {
+    if (c < 0x20 || c == 0x7f) ThrowInvalid("invalid_name", "name must not contain control characters");
+  }
+  return name;
+}
+
+struct Route {
+  std::string method;
+  std::vector<std::string> segments;
+  RouteInfo info;
+  std::function<Response(const Request&, int64_t)> handler;
+};
+
+std::vector<std::string> Split(const std::string& path) {
+  std::vector<std::string> out;
+  size_t start = 1;
+  while (start <= path.size()) {
+    size_t slash = path.find('/', start);
+    if (slash == std::string::npos) slash = path.size();
+    out.push_back(path.substr(start, slash - start));
+    start = slash + 1;
+  }
+  return out;
+}
+
+const char* ContentTypeOfFile(const std::filesystem::path& p) {
+  const std::string ext = p.extension().string();
+  if (ext == ".html") return "text/html; charset=utf-8";
+  if (ext == ".js" || ext == ".mjs") return "text/javascript; charset=utf-8";
+  if (ext == ".css") return "text/css; charset=utf-8";
+  if (ext == ".json") return "application/json";
+  if (ext == ".png") return "image/png";
+  if (ext == ".svg") return "image/svg+xml";
+  if (ext == ".wasm") return "application/wasm";
+  return "application/octet-stream";
+}
+
+}  // namespace
+
+struct Api::Impl {
+  Impl(storage::Store& store, ApiOptions opts)
+      : options(std::move(opts)),
+        service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}) {
+    AddRoutes();
+  }
+
+  ApiOptions options;
+  MapService service;
+  std::vector<Route> routes;
+
+  void Add(const std::string& method, const std::string& pattern, const std::string& scope,
+           std::function<Response(const Request&, int64_t)> handler) {
+    routes.push_back({method, Split(pattern), {method, pattern, scope}, std::move(handler)});
+  }
+
+  Response Handle(const Request& request) {
+    try {
+      return Dispatch(request);
+    } catch (const Error& e) {
+      if (e.code() == ErrorCode::kStorage || e.code() == ErrorCode::kInternal) {
+        std::fprintf(stderr, "mapfused: %s %s failed: %s (%s)\n", request.method.c_str(), request.path.c_str(),
+                     e.what(), e.detail().c_str());
+        return ErrorResponse(500, e.code() == ErrorCode::kStorage ? "storage_error" : "internal",
+                             e.code() == ErrorCode::kStorage ? "the store failed; nothing was changed"
+                                                             : "internal error");
+      }
+      return ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+    } catch (const std::bad_alloc&) {
+      return ErrorResponse(413, "too_large", "the request needs more memory than the server can give it");
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "mapfused: %s %s failed: %s\n", request.method.c_str(), request.path.c_str(), e.what());
+      return ErrorResponse(500, "internal", "internal error");
+    }
+  }
+
+  Response Dispatch(const Request& request) {
+    if (request.body.size() > options.limits.max_body_bytes) {
+      TooLarge("payload_too_large", "body over the limit of " + std::to_string(options.limits.max_body_bytes) + " bytes");
+    }
+    const std::vector<std::string> segments = Split(request.path);
+    std::string allowed;
+    for (const Route& route : routes) {
+      if (route.segments.size() != segments.size()) continue;
+      int64_t id = 0;
+      bool match = true;
+      for (size_t i = 0; i < segments.size() && match; ++i) {
+        if (route.segments[i] == "{id}") {
+          char* end = nullptr;
+          errno = 0;
+          const long long v = std::strtoll(segments[i].c_str(), &end, 10);
+          if (segments[i].empty() || *end != '\0' || errno != 0 || v <= 0) {
+            // A path of the right shape with a bad id names no map.
+            throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[i] + "' not found");
+          }
+          id = v;
+        } else {
+          match = route.segments[i] == segments[i];
+        }
+      }
+      if (!match) continue;
+      if (route.method != request.method && !(route.method == "GET" && request.method == "HEAD")) {
+        allowed += (allowed.empty() ? "" : ", ") + route.method;
+        continue;
+      }
+      if (options.auth) {
+        if (auto rejected = options.auth(request, route.info)) return *rejected;
+      }
+      return route.handler(request, id);
+    }
+    if (!allowed.empty()) {
+      Response r = ErrorResponse(405, "method_not_allowed", request.method + " not allowed here; use " + allowed);
+      r.headers.emplace_back("Allow", allowed);
+      return r;
+    }
+    if (!options.web_root.empty() && (request.method == "GET" || request.method == "HEAD") &&
+        request.path.rfind("/v1/", 0) != 0) {
+      return StaticFile(request);
+    }
+    throw Error(ErrorCode::kNotFound, "route_not_found", "no route for " + request.method + " " + request.path);
+  }
+
+  Response StaticFile(const Request& request) {
+    if (options.auth) {
+      if (auto rejected = options.auth(request, {"GET", "/{static}", "viewer:read"})) return *rejected;
+    }
+    std::string relative = request.path == "/" ? "index.html" : request.path.substr(1);
+    if (relative.find("..") != std::string::npos || relative.find('\0') != std::string::npos) {
+      throw Error(ErrorCode::kNotFound, "route_not_found", "no such file");
+    }
+    const std::filesystem::path path = std::filesystem::path(options.web_root) / relative;
+    std::ifstream in(path, std::ios::binary);
+    if (!in || std::filesystem::is_directory(path)) throw Error(ErrorCode::kNotFound, "route_not_found", "no such file");
+    Response r;
+    r.content_type = ContentTypeOfFile(path);
+    r.body.assign(std::istreambuf_iterator<char>(in), {});
+    r.headers.emplace_back("Cache-Control", "no-cache");
+    return r;
+  }
+
+  json MapJson(const storage::MapRecord& record) {
+    json j = ToJson(record);
+    try {
+      const auto stats = service.StatsOf(record.id);
+      j["stats"] = {{"leaves", stats.leaves}, {"nodes", stats.nodes}, {"memory_bytes", stats.memory_bytes}};
+      j["version"] = std::max<uint64_t>(record.version, j["version"].get<uint64_t>());
+    } catch (const Error&) {
+      // deleted concurrently: report the record as read
+    }
+    return j;
+  }
+
+  void AddRoutes() {
+    Add("GET", "/healthz", "public", [](const Request&, int64_t) { return JsonResponse(200, {{"status", "ok"}}); });
+    Add("GET", "/v1/info", "maps:read", [this](const Request&, int64_t) { return Info(); });
+    Add("POST", "/v1/maps", "maps:write", [this](const Request& r, int64_t) { return CreateMap(r); });
+    Add("GET", "/v1/maps", "maps:read", [this](const Request&, int64_t) {
+      json list = json::array();
+      for (const auto& record : service.List()) list.push_back(MapJson(record));
+      return JsonResponse(200, {{"maps", list}});
+    });
+    Add("GET", "/v1/maps/{id}", "maps:read",
+        [this](const Request&, int64_t id) { return JsonResponse(200, MapJson(service.Get(id))); });
+    Add("PATCH", "/v1/maps/{id}", "maps:write", [this](const Request& r, int64_t id) {
+      const json body = ParseJsonObject(r);
+      RejectUnknownKeys(body, {"name"}, "map update");
+      const std::string name = ValidName(Member(body, "name"));
+      return JsonResponse(200, MapJson(service.Rename(id, name)));
+    });
+    Add("DELETE", "/v1/maps/{id}", "maps:write", [this](const Request&, int64_t id) {
+      service.Delete(id);
+      Response r;
+      r.status = 204;
+      r.content_type.clear();
+      return r;
+    });
+    Add("POST", "/v1/maps/{id}/scans", "maps:write", [this](const Request& r, int64_t id) { return InsertScan(r, id); });
+    Add("POST", "/v1/maps/{id}/query/points", "maps:read",
+        [this](const Request& r, int64_t id) { return QueryPoints(r, id); });
+    Add("POST", "/v1/maps/{id}/query/rays", "maps:read", [this](const Request& r, int64_t id) { return QueryRays(r, id); });
+    Add("POST", "/v1/maps/{id}/query/segments", "maps:read",
+        [this](const Request& r, int64_t id) { return QuerySegments(r, id); });
+    Add("GET", "/v1/maps/{id}/voxels", "maps:read", [this](const Request& r, int64_t id) { return Voxels(r, id); });
+    Add("GET", "/v1/maps/{id}/grid", "maps:read", [this](const Request& r, int64_t id) { return Grid(r, id); });
+    Add("GET", "/v1/maps/{id}/octomap.bt", "maps:read",
+        [this](const Request& r, int64_t id) { return ExportOctomap(r, id, true); });
+    Add("GET", "/v1/maps/{id}/octomap.ot", "maps:read",
+        [this](const Request& r, int64_t id) { return ExportOctomap(r, id, false); });
+    Add("GET", "/v1/maps/{id}/cloud.pcd", "maps:read", [this](const Request& r, int64_t id) { return ExportCloud(r, id); });
+    Add("POST", "/v1/maps/{id}/octomap", "maps:write",
+        [this](const Request& r, int64_t id) { return ImportOctomap(r, id); });
+    Add("GET", "/v1/maps/{id}/versions", "maps:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
+    Add("GET", "/v1/maps/{id}/diff", "maps:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
+  }
+
+  Response Info() {
+    const Limits& l = options.limits;
+    return JsonResponse(200, {{"server", "mapfused"},
+                              {"server_version", options.server_version},
+                              {"api_version", kApiVersion},
+                              {"diff_format", "MFD1"},
+                              {"limits",
+                               {{"max_body_bytes", l.max_body_bytes},
+                                {"max_points_per_request", l.max_points_per_request},
+                                {"max_rays_per_request", l.max_rays_per_request},
+                                {"max_voxels_per_response", l.max_voxels_per_response},
+                                {"max_grid_cells", l.max_grid_cells}}},
+                              {"resolution_m", {{"min", 0.001}, {"max", 10.0}}}});
+  }
+
+  Response CreateMap(const Request& r) {
+    const json body = ParseJsonObject(r);
+    RejectUnknownKeys(body, {"name", "resolution_m", "sensor_model"}, "map");
+    const std::string name = ValidName(Member(body, "name"));
+    const json* res = Member(body, "resolution_m");
+    if (res == nullptr) ThrowInvalid("invalid_resolution", "resolution_m is required");
+    const double resolution = FiniteNumber(*res, "resolution_m");
+    if (!(resolution >= 0.001 && resolution <= 10.0)) {
+      ThrowInvalid("invalid_resolution", "resolution_m must be in [0.001, 10]");
+    }
+    core::SensorModel model;
+    if (const json* m = Member(body, "sensor_model")) model = SensorModelFromJson(*m);
+    const storage::MapRecord record = service.Create(name, resolution, model);
+    Response response = JsonResponse(201, MapJson(record));
+    response.headers.emplace_back("Location", "/v1/maps/" + std::to_string(record.id));
+    return response;
+  }
+
+  static json SourceOf(const Request& r, const json* given, json base) {
+    if (given != nullptr) {
+      if (!given->is_object()) ThrowInvalid("invalid_field", "source must be an object");
+      for (const auto& item : given->items()) base[item.key()] = item.value();
+    }
+    base["remote"] = r.remote;
+    return base;
+  }
+
+  Response InsertScan(const Request& r, int64_t id) {
+    const std::string type = r.ContentType();
+    core::Points3f points;
+    Eigen::Vector3f origin = Eigen::Vector3f::Zero();
+    double max_range = -1.0;
+    size_t skipped = 0;
+    json source;
+    if (type.empty() || type == "application/json") {
+      const json body = ParseJsonObject(r);
+      RejectUnknownKeys(body, {"origin", "points", "max_range_m", "source"}, "scan");
+      const json* o = Member(body, "origin");
+      if (o == nullptr) ThrowInvalid("invalid_field", "origin is required");
+      origin = Vec3(*o, "origin").cast<float>();
+      const json* p = Member(body, "points");
+      if (p == nullptr) ThrowInvalid("invalid_field", "points is required");
+      points = PointsFromJson(*p, "points", options.limits.max_points_per_request);
+      max_range = MaxRangeFrom(Member(body, "max_range_m"), {});
+      source = SourceOf(r, Member(body, "source"), {{"kind", "scan"}, {"format", "json"}});
+    } else {
+      const std::string origin_text = QueryParam(r, "origin", "0,0,0");
+      const auto o = ParseNumberList(origin_text, 3, "origin");
+      origin = Eigen::Vector3f(static_cast<float>(o[0]), static_cast<float>(o[1]), static_cast<float>(o[2]));
+      max_range = MaxRangeFrom(nullptr, QueryParam(r, "max_range_m"));
+      std::string format;
+      if (IsOctetStream(type)) {
+        if (!r.query.count("origin")) ThrowInvalid("invalid_parameter", "origin=x,y,z is required for binary scans");
+        size_t n = 0;
+        const std::vector<float> xyz = AlignedFloats(r.body, n, "scan");
+        if (n > options.limits.max_points_per_request) TooLarge("too_many_points", "too many points");
+        points.reserve(n);
+        for (size_t i = 0; i < n; ++i) points.emplace_back(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2]);
+        format = "f32";
+      } else if (type == "application/x-pcd" || type == "application/pcd" || type == "application/x-ply" ||
+                 type == "application/ply") {
+        const bool pcd = type.find("pcd") != std::string::npos;
+        LoadedCloud cloud = ReadCloud(r.body, pcd ? CloudFormat::kPcd : CloudFormat::kPly);
+        if (cloud.points.size() > options.limits.max_points_per_request) TooLarge("too_many_points", "too many points");
+        points = std::move(cloud.points);
+        skipped = cloud.skipped_nan;
+        format = pcd ? "pcd" : "ply";
+      } else {
+        UnsupportedType(type, "application/json, application/octet-stream, application/x-pcd or application/x-ply");
+      }
+      source = {{"kind", "scan"}, {"format", format}, {"remote", r.remote}};
+      if (auto robot = r.query.find("robot"); robot != r.query.end()) source["robot"] = robot->second;
+    }
+    source["points"] = points.size();
+    source["origin"] = {origin.x(), origin.y(), origin.z()};
+    const auto result = service.Modify(id, source.dump(), [&](core::OccupancyMap& map) {
+      return map.InsertPointCloud(points, origin, max_range);
+    });
+    return JsonResponse(200, {{"version", result.version},
+                              {"changed_leaves", result.changed_leaves},
+                              {"points", points.size()},
+                              {"skipped_points", skipped}});
+  }
+
+  Response QueryPoints(const Request& r, int64_t id) {
+    const std::string type = r.ContentType();
+    if (IsOctetStream(type)) {
+      size_t n = 0;
+      const std::vector<float> xyz = AlignedFloats(r.body, n, "point query");
+      if (n > options.limits.max_points_per_request) TooLarge("too_many_points", "too many points");
+      std::vector<core::PointResult> results(n);
+      const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
+        ParallelQuery(map, xyz.data(), n, results.data());
+        return v;
+      });
+      Response response;
+      response.content_type = "application/octet-stream";
+      response.body.resize(24 + n * 5);
+      char* out = response.body.data();
+      std::memcpy(out, "MFQ1", 4);
+      std::memset(out + 4, 0, 4);
+      std::memcpy(out + 8, &version, 8);
+      const uint64_t count = n;
+      std::memcpy(out + 16, &count, 8);
+      for (size_t i = 0; i < n; ++i) out[24 + i] = static_cast<char>(results[i].state);
+      char* probabilities = out + 24 + n;
+      for (size_t i = 0; i < n; ++i) std::memcpy(probabilities + 4 * i, &results[i].probability, 4);
+      response.headers.emplace_back("X-Mapfuse-Version", std::to_string(version));
+      return response;
+    }
+    if (!type.empty() && type != "application/json") UnsupportedType(type, "application/json or application/octet-stream");
+    const json body = ParseJsonObject(r);
+    RejectUnknownKeys(body, {"points", "version"}, "point query");
+    const json* p = Member(body, "points");
+    if (p == nullptr) ThrowInvalid("invalid_field", "points is required");
+    const core::Points3f points = PointsFromJson(*p, "points", options.limits.max_points_per_request);
+    std::vector<core::PointResult> results(points.size());
+    const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
+      map.QueryPoints(points.empty() ? nullptr : points[0].data(), points.size(), results.data());
+      return v;
+    });
+    json out = json::array();
+    for (const auto& res : results) {
+      out.push_back({{"state", core::ToString(res.state)}, {"probability", res.probability}});
+    }
+    return JsonResponse(200, {{"version", version}, {"results", out}});
+  }
+
+  static void ParallelQuery(const core::OccupancyMap& map, const float* xyz, size_t n, core::PointResult* out) {
+    const size_t threads = std::min<size_t>(std::max(1u, std::thread::hardware_concurrency()), 8);
+    if (n < 200'000 || threads == 1) {
+      map.QueryPoints(xyz, n, out);
+      return;
+    }
+    std::vector<std::future<void>> parts;
+    const size_t chunk = (n + threads - 1) / threads;
+    for (size_t start = chunk; start < n; start += chunk) {
+      const size_t count = std::min(chunk, n - start);
+      parts.push_back(std::async(std::launch::async, [&, start, count] { map.QueryPoints(xyz + 3 * start, count, out + start); }));
+    }
+    map.QueryPoints(xyz, std::min(chunk, n), out);
+    for (auto& part : parts) part.get();
+  }
+
+  Response QueryRays(const Request& r, int64_t id) {
+    const json body = ParseJsonObject(r);
+    RejectUnknownKeys(body, {"rays", "ignore_unknown", "version"}, "ray query");
+    const json* rays = Member(body, "rays");
+    if (rays == nullptr || !rays->is_array()) ThrowInvalid("invalid_field", "rays must be an array");
+    if (rays->size() > options.limits.max_rays_per_request) TooLarge("too_many_rays", "too many rays");
+    bool ignore_unknown = true;
+    if (const json* iu = Member(body, "ignore_unknown")) {
+      if (!iu->is_boolean()) ThrowInvalid("invalid_field", "ignore_unknown must be a boolean");
+      ignore_unknown = iu->get<bool>();
+    }
+    std::vector<core::RayQuery> queries;
+    for (size_t i = 0; i < rays->size(); ++i) {
+      const json& ray = (*rays)[i];
+      const std::string where = "rays[" + std::to_string(i) + "]";
+      if (!ray.is_object()) ThrowInvalid("invalid_field", where + " must be an object");
+      RejectUnknownKeys(ray, {"origin", "direction", "max_range_m"}, where);
+      core::RayQuery q;
+      const json* o = Member(ray, "origin");
+      const json* d = Member(ray, "direction");
+      if (o == nullptr || d == nullptr) ThrowInvalid("invalid_field", where + " needs origin and direction");
+      q.origin_map = Vec3(*o, where + ".origin");
+      q.direction_map = Vec3(*d, where + ".direction");
+      if (q.direction_map.norm() < 1e-12) ThrowInvalid("invalid_field", where + ".direction must not be zero");
+      if (const json* m = Member(ray, "max_range_m")) q.max_range_m = FiniteNumber(*m, where + ".max_range_m");
+      if (!(q.max_range_m > 0.0 && q.max_range_m <= 1e5)) {
+        ThrowInvalid("invalid_field", where + ".max_range_m must be in (0, 100000]");
+      }
+      queries.push_back(q);
+    }
+    json out = json::array();
+    const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
+      const double bound = map.options().resolution_m * 32767.0;
+      for (const auto& q : queries) {
+        if (q.origin_map.cwiseAbs().maxCoeff() >= bound) ThrowInvalid("out_of_bounds", "ray origin outside the map volume");
+        const core::RayResult res = map.CastRay(q, ignore_unknown);
+        const char* stopped = res.hit ? "occupied"
+                              : res.stopped_by == core::VoxelState::kUnknown ? "unknown"
+                                                                             : "max_range";
+        out.push_back({{"hit", res.hit},
+                       {"point", {res.point_map.x(), res.point_map.y(), res.point_map.z()}},
+                       {"distance_m", res.distance_m},
+                       {"stopped", stopped}});
+      }
+      return v;
+    });
+    return JsonResponse(200, {{"version", version}, {"results", out}});
+  }
+
+  Response QuerySegments(const Request& r, int64_t id) {
+    const json body = ParseJsonObject(r);
+    RejectUnknownKeys(body, {"segments", "version"}, "segment query");
+    const json* segments = Member(body, "segments");
+    if (segments == nullptr || !segments->is_array()) ThrowInvalid("invalid_field", "segments must be an array");
+    if (segments->size() > options.limits.max_rays_per_request) TooLarge("too_many_segments", "too many segments");
+    std::vector<std::pair<Eigen::Vector3d, Eigen::Vector3d>> list;
+    for (size_t i = 0; i < segments->size(); ++i) {
+      const json& s = (*segments)[i];
+      const std::string where = "segments[" + std::to_string(i) + "]";
+      if (!s.is_object()) ThrowInvalid("invalid_field", where + " must be an object");
+      RejectUnknownKeys(s, {"from", "to"}, where);
+      const json* from = Member(s, "from");
+      const json* to = Member(s, "to");
+      if (from == nullptr || to == nullptr) ThrowInvalid("invalid_field", where + " needs from and to");
+      list.emplace_back(Vec3(*from, where + ".from"), Vec3(*to, where + ".to"));
+    }
+    json out = json::array();
+    const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
+      const double resolution = map.options().resolution_m;
+      for (const auto& [from, to] : list) {
+        // A segment walk visits length / resolution voxels: bound it like a batch of points.
+        if ((to - from).norm() / resolution > static_cast<double>(options.limits.max_points_per_request)) {
+          TooLarge("segment_too_long", "a segment crosses more voxels than the point limit");
+        }
+        const core::SegmentResult s = map.QuerySegment(from, to);
+        out.push_back({{"occupied", s.occupied},
+                       {"free", s.free},
+                       {"unknown", s.unknown},
+                       {"occupied_runs", s.occupied_runs},
+                       {"occupied_length_m", s.occupied_length_m},
+                       {"length_m", s.length_m}});
+      }
+      return v;
+    });
+    return JsonResponse(200, {{"version", version}, {"results", out}});
+  }
+
+  Response Voxels(const Request& r, int64_t id) {
+    core::Box3d box;
+    const std::string bbox = QueryParam(r, "bbox");
+    const bool has_box = !bbox.empty();
+    if (has_box) {
+      const auto b = ParseNumberList(bbox, 6, "bbox");
+      box.min = Eigen::Vector3d(b[0], b[1], b[2]);
+      box.max = Eigen::Vector3d(b[3], b[4], b[5]);
+      if ((box.max.array() < box.min.array()).any()) ThrowInvalid("invalid_parameter", "bbox min must be <= max");
+    }
+    std::optional<core::VoxelState> state = core::VoxelState::kOccupied;
+    const std::string state_text = QueryParam(r, "state", "occupied");
+    if (state_text == "free") {
+      state = core::VoxelState::kFree;
+    } else if (state_text == "all") {
+      state.reset();
+    } else if (state_text != "occupied") {
+      ThrowInvalid("invalid_parameter", "state must be occupied, free or all");
+    }
+    uint64_t limit = options.limits.max_voxels_per_response;
+    if (r.query.count("limit")) limit = std::min(limit, ParseUnsigned(QueryParam(r, "limit"), "limit"));
+    std::vector<core::LeafInfo> leaves;
+    bool complete = true;
+    double resolution = 0;
+    const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
+      resolution = map.options().resolution_m;
+      core::Box3d b = box;
+      if (!has_box) {
+        const double bound = resolution * 32768.0;
+        b.min = Eigen::Vector3d::Constant(-bound);
+        b.max = Eigen::Vector3d::Constant(bound);
+      }
+      complete = map.LeavesInBox(b, state, limit, leaves);
+      return v;
+    });
+    const auto model = service.Get(id).sensor_model;
+    json list = json::array();
+    for (const auto& leaf : leaves) {
+      const bool occupied = core::IsOccupied(model, leaf.log_odds);
+      list.push_back({{"center", {leaf.center_map.x(), leaf.center_map.y(), leaf.center_map.z()}},
+                      {"size_m", leaf.size_m},
+                      {"probability", core::Probability(leaf.log_odds)},
+                      {"state", occupied ? "occupied" : "free"}});
+    }
+    return JsonResponse(200, {{"version", version},
+                              {"resolution_m", resolution},
+                              {"count", leaves.size()},
+                              {"truncated", !complete},
+                              {"voxels", list}});
+  }
+
+  Response Grid(const Request& r, int64_t id) {
+    const double z_min = r.query.count("z_min") ? ParseFiniteDouble(QueryParam(r, "z_min"), "z_min") : -1e9;
+    const double z_max = r.query.count("z_max") ? ParseFiniteDouble(QueryParam(r, "z_max"), "z_max") : 1e9;
+    if (z_max < z_min) ThrowInvalid("invalid_parameter", "z_max must be >= z_min");
+    const std::string format = QueryParam(r, "format", "json");
+    if (format != "json" && format != "pgm" && format != "png" && format != "yaml") {
+      ThrowInvalid("invalid_parameter", "format must be json, pgm, png or yaml");
+    }
+    core::Grid2d grid;
+    const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
+      if (const auto bounds = map.KnownBounds()) {
+        const double cells = (bounds->max.x() - bounds->min.x()) * (bounds->max.y() - bounds->min.y()) /
+                             (map.options().resolution_m * map.options().resolution_m);
+        if (cells > static_cast<double>(options.limits.max_grid_cells)) TooLarge("grid_too_large", "grid too large");
+      }
+      grid = map.ProjectToGrid(z_min, z_max);
+      return v;
+    });
+    Response response;
+    const std::string base = "map-" + std::to_string(id) + "-v" + std::to_string(version);
+    if (format == "pgm") {
+      response.content_type = "image/x-portable-graymap";
+      response.body = GridToPgm(grid);
+    } else if (format == "png") {
+      response.content_type = "image/png";
+      response.body = GridToPng(grid);
+    } else if (format == "yaml") {
+      response.content_type = "application/yaml";
+      response.body = GridToYaml(grid, base + ".pgm");
+    } else {
+      json cells = json::array();
+      for (int8_t c : grid.cells) cells.push_back(static_cast<int>(c));
+      return JsonResponse(200, {{"version", version},
+                                {"width", grid.width},
+                                {"height", grid.height},
+                                {"resolution_m", grid.resolution_m},
+                                {"origin", {grid.origin_m.x(), grid.origin_m.y()}},
+                                {"data", cells}});
+    }
+    response.headers.emplace_back("X-Mapfuse-Version", std::to_string(version));
+    return response;
+  }
+
+  Response ExportOctomap(const Request& r, int64_t id, bool binary) {
+    std::ostringstream out;
+    const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
+      if (binary) {
+        map.WriteBinary(out);
+      } else {
+        map.WriteFull(out);
+      }
+      return v;
+    });
+    Response response;
+    response.content_type = "application/octet-stream";
+    response.body = out.str();
+    response.headers.emplace_back("X-Mapfuse-Version", std::to_string(version));
+    response.headers.emplace_back("Content-Disposition", "attachment; filename=\"map-" + std::to_string(id) + "-v" +
+                                                             std::to_string(version) + (binary ? ".bt\"" : ".ot\""));
+    return response;
+  }
+
+  Response ExportCloud(const Request& r, int64_t id) {
+    core::Points3f points;
+    const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
+      std::vector<core::LeafInfo> leaves;
+      const double bound = map.options().resolution_m * 32768.0;
+      core::Box3d all{Eigen::Vector3d::Constant(-bound), Eigen::Vector3d::Constant(bound)};
+      map.LeavesInBox(all, core::VoxelState::kOccupied, SIZE_MAX, leaves);
+      const double res = map.options().resolution_m;
+      for (const auto& leaf : leaves) {
+        // Pruned leaves stand for many voxels: export every voxel centre.
+        const int n = static_cast<int>(std::lround(leaf.size_m / res));
+        const Eigen::Vector3d corner = leaf.center_map.array() - leaf.size_m / 2 + res / 2;
+        if (static_cast<double>(points.size()) + std::pow(n, 3) > static_cast<double>(options.limits.max_points_per_request)) {
+          TooLarge("too_many_points", "the cloud has more points than the point limit");
+        }
+        for (int z = 0; z < n; ++z)
+          for (int y = 0; y < n; ++y)
+            for (int x = 0; x < n; ++x) points.push_back((corner + Eigen::Vector3d(x, y, z) * res).cast<float>());
+      }
+      return v;
+    });
+    Response response;
+    response.content_type = "application/x-pcd";
+    response.body = WritePcd(points);
+    response.headers.emplace_back("X-Mapfuse-Version", std::to_string(version));
+    return response;
+  }
+
+  Response ImportOctomap(const Request& r, int64_t id) {
+    const std::string type = r.ContentType();
+    if (!type.empty() && !IsOctetStream(type)) UnsupportedType(type, "application/octet-stream (.bt or .ot file)");
+    static constexpr char kBtHeader[] = "# Octomap OcTree binary file";
+    static constexpr char kOtHeader[] = "# Octomap OcTree file";
+    bool binary;
+    if (r.body.rfind(kBtHeader, 0) == 0) {
+      binary = true;
+    } else if (r.body.rfind(kOtHeader, 0) == 0) {
+      binary = false;
+    } else {
+      ThrowInvalid("invalid_octomap", "body is neither an OctoMap .bt nor an .ot file");
+    }
+    const json source = {{"kind", "import"}, {"format", binary ? "bt" : "ot"}, {"bytes", r.body.size()}, {"remote", r.remote}};
+    const auto result = service.Modify(id, source.dump(), [&](core::OccupancyMap& map) {
+      std::istringstream in(r.body);
+      return map.ChangesToReplaceWith(in, binary);
+    });
+    return JsonResponse(200, {{"version", result.version}, {"changed_leaves", result.changed_leaves}});
+  }
+
+  Response Versions(const Request& r, int64_t id) {
+    const uint64_t from = r.query.count("from") ? ParseUnsigned(QueryParam(r, "from"), "from") : 0;
+    const uint64_t to = r.query.count("to") ? ParseUnsigned(QueryParam(r, "to"), "to") : UINT64_MAX;
+    (void)service.Get(id);  // 404 for an unknown map
+    json list = json::array();
+    for (const auto& v : service.store().ListVersions(id, from, to)) {
+      json source = json::parse(v.source, nullptr, false);
+      if (source.is_discarded()) source = v.source;
+      list.push_back({{"version", v.version},
+                      {"time", IsoTime(v.time_ms)},
+                      {"time_ms", v.time_ms},
+                      {"changed_leaves", v.changed_leaves},
+                      {"source", source},
+                      {"snapshot", v.has_snapshot},
+                      {"diff_bytes", v.diff_bytes}});
+    }
+    return JsonResponse(200, {{"map_id", id}, {"versions", list}});
+  }
+
+  Response Diff(const Request& r, int64_t id) {
+    if (!r.query.count("to")) ThrowInvalid("invalid_parameter", "to is required");
+    const uint64_t to = ParseUnsigned(QueryParam(r, "to"), "to");
+    const uint64_t from = r.query.count("from") ? ParseUnsigned(QueryParam(r, "from"), "from") : 0;
+    const core::ChangeSet changes = service.Diff(id, from, to);
+    Response response;
+    response.content_type = "application/zstd";
+    response.body = storage::Store::Compress(core::Encode(changes));
+    response.headers.emplace_back("X-Mapfuse-From", std::to_string(from));
+    response.headers.emplace_back("X-Mapfuse-To", std::to_string(to));
+    response.headers.emplace_back("X-Mapfuse-Changes", std::to_string(changes.size()));
+    return response;
+  }
+};
+
+Api::Api(storage::Store& store, ApiOptions options) : impl_(std::make_unique<Impl>(store, std::move(options))) {}
+Api::~Api() = default;
+
+Response Api::Handle(const Request& request) { return impl_->Handle(request); }
+
+const ApiOptions& Api::options() const { return impl_->options; }
+
+}  // namespace mapfuse::api

@@ -1,0 +1,173 @@
+#include "map_service.h"
+
+#include <chrono>
+
+namespace mapfuse::api {
+namespace {
+
+int64_t NowMs() {
+  return std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::system_clock::now().time_since_epoch())
+      .count();
+}
+
+core::OccupancyMap::Options OptionsOf(double resolution_m, const core::SensorModel& model) {
+  core::OccupancyMap::Options o;
+  o.resolution_m = resolution_m;
+  o.sensor_model = model;
+  return o;
+}
+
+[[noreturn]] void MapNotFound(int64_t id) {
+  throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(id) + " not found");
+}
+
+}  // namespace
+
+MapService::MapService(storage::Store& store, MapServiceOptions options) : store_(store), options_(options) {
+  for (const auto& record : store_.ListMaps()) {
+    auto live = std::make_shared<LiveMap>();
+    live->id = record.id;
+    live->resolution_m = record.resolution_m;
+    live->sensor_model = record.sensor_model;
+    live->shared = std::make_unique<core::SharedMap>(
+        Build(record.id, record.resolution_m, record.sensor_model, record.version), record.version);
+    live->changed_since_snapshot = store_.ChangedLeavesSinceSnapshot(record.id);
+    maps_.emplace(record.id, std::move(live));
+  }
+}
+
+core::OccupancyMap MapService::Build(int64_t id, double resolution_m, const core::SensorModel& model,
+                                     uint64_t version) {
+  core::OccupancyMap map(OptionsOf(resolution_m, model));
+  const storage::Snapshot snapshot = store_.LoadSnapshotAtOrBefore(id, version);
+  map.Apply(snapshot.leaves);
+  if (snapshot.version < version) {
+    for (const auto& changes : store_.LoadChanges(id, snapshot.version, version)) map.Apply(changes);
+  }
+  return map;
+}
+
+storage::MapRecord MapService::Create(const std::string& name, double resolution_m, const core::SensorModel& model) {
+  core::OccupancyMap map(OptionsOf(resolution_m, model));  // validates before anything is stored
+  storage::MapRecord record = store_.CreateMap(name, resolution_m, model);
+  auto live = std::make_shared<LiveMap>();
+  live->id = record.id;
+  live->resolution_m = resolution_m;
+  live->sensor_model = model;
+  live->shared = std::make_unique<core::SharedMap>(std::move(map), record.version);
+  std::unique_lock lock(maps_mutex_);
+  maps_.emplace(record.id, std::move(live));
+  return record;
+}
+
+std::vector<storage::MapRecord> MapService::List() { return store_.ListMaps(); }
+
+storage::MapRecord MapService::Get(int64_t id) {
+  auto record = store_.FindMap(id);
+  if (!record) MapNotFound(id);
+  return *record;
+}
+
+storage::MapRecord MapService::Rename(int64_t id, const std::string& name) {
+  Find(id);
+  return store_.RenameMap(id, name);
+}
+
+void MapService::Delete(int64_t id) {
+  auto live = Find(id);
+  std::lock_guard commit(live->commit_mutex);  // no write of this map in flight
+  store_.DeleteMap(id);
+  {
+    std::unique_lock lock(maps_mutex_);
+    maps_.erase(id);
+  }
+  std::lock_guard cache(cache_mutex_);
+  cache_.remove_if([id](const auto& entry) { return entry.first.first == id; });
+}
+
+std::shared_ptr<MapService::LiveMap> MapService::Find(int64_t id) {
+  std::shared_lock lock(maps_mutex_);
+  auto it = maps_.find(id);
+  if (it == maps_.end()) MapNotFound(id);
+  return it->second;
+}
+
+MapService::CommitResult MapService::Modify(int64_t id, const std::string& source_json,
+                                            const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate) {
+  auto live = Find(id);
+  std::lock_guard commit(live->commit_mutex);
+  {
+    std::shared_lock lock(maps_mutex_);
+    if (!maps_.count(id)) MapNotFound(id);  // deleted while we waited
+  }
+  auto write = live->shared->BeginWrite();
+  core::ChangeSet changes = mutate(write->map());
+  write->Track(changes);
+  CommitResult result;
+  result.version = write->base_version();
+  if (changes.empty()) return result;
+  result.version += 1;
+  result.changed_leaves = changes.size();
+  result.created_version = true;
+  const bool snapshot_due = live->changed_since_snapshot + changes.size() >= options_.snapshot_every_changed_leaves;
+  core::ChangeSet snapshot;
+  if (snapshot_due) snapshot = write->map().Snapshot();
+  // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
+  store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr);
+  write->Publish(result.version);
+  live->changed_since_snapshot = snapshot_due ? 0 : live->changed_since_snapshot + changes.size();
+  return result;
+}
+
+std::shared_ptr<const core::OccupancyMap> MapService::Materialize(LiveMap& live, uint64_t version) {
+  const uint64_t latest = live.shared->version();
+  if (version > latest) {
+    throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
+                      "version " + std::to_string(version) + " of map " + std::to_string(live.id) +
+                          " not found (latest is " + std::to_string(latest) + ")");
+  }
+  const auto key = std::make_pair(live.id, version);
+  {
+    std::lock_guard lock(cache_mutex_);
+    for (auto it = cache_.begin(); it != cache_.end(); ++it) {
+      if (it->first == key) {
+        cache_.splice(cache_.begin(), cache_, it);
+        return cache_.front().second;
+      }
+    }
+  }
+  auto map = std::make_shared<const core::OccupancyMap>(Build(live.id, live.resolution_m, live.sensor_model, version));
+  std::lock_guard lock(cache_mutex_);
+  cache_.emplace_front(key, map);
+  while (cache_.size() > options_.materialized_cache_entries) cache_.pop_back();
+  return map;
+}
+
+core::ChangeSet MapService::Diff(int64_t id, uint64_t from, uint64_t to) {
+  auto live = Find(id);
+  const uint64_t latest = live->shared->version();
+  for (uint64_t v : {from, to}) {
+    if (v > latest) {
+      throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
+                        "version " + std::to_string(v) + " not found (latest is " + std::to_string(latest) + ")");
+    }
+  }
+  if (from == to) return {};
+  const uint64_t lo = std::min(from, to), hi = std::max(from, to);
+  core::ChangeSet forward;
+  if (lo == 0) {
+    // From the empty map: the snapshot of `hi` costs one materialisation, not the whole history.
+    forward = Read(id, hi, [](const core::OccupancyMap& map, uint64_t) { return map.Snapshot(); });
+  } else {
+    forward = core::ComposeAll(store_.LoadChanges(id, lo, hi));
+  }
+  return from < to ? forward : core::Inverse(forward);
+}
+
+MapService::Stats MapService::StatsOf(int64_t id) {
+  return Find(id)->shared->Read([](const core::OccupancyMap& map, uint64_t) {
+    return Stats{map.NumLeaves(), map.NumNodes(), map.MemoryUsageBytes()};
+  });
+}
+
+}  // namespace mapfuse::api

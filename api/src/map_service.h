@@ -1,0 +1,111 @@
+// Private: the live maps of the server. Owns one SharedMap per stored map, serialises writes per map,
+// commits every change to the store before it is published (a version is acknowledged only once
+// durable), and materialises past versions from snapshots and diffs.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <list>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <shared_mutex>
+#include <string>
+#include <vector>
+
+#include "mapfuse/core/change_set.h"
+#include "mapfuse/core/error.h"
+#include "mapfuse/core/occupancy_map.h"
+#include "mapfuse/core/shared_map.h"
+#include "mapfuse/storage/store.h"
+
+namespace mapfuse::api {
+
+struct MapServiceOptions {
+  uint64_t snapshot_every_changed_leaves = 2'000'000;
+  size_t materialized_cache_entries = 4;  ///< past versions kept in memory
+};
+
+/// Thread safe: every method may be called from any thread.
+class MapService {
+ public:
+  /// Restores every stored map at its latest version (snapshot + diffs).
+  MapService(storage::Store& store, MapServiceOptions options);
+
+  storage::MapRecord Create(const std::string& name, double resolution_m, const core::SensorModel& model);
+  [[nodiscard]] std::vector<storage::MapRecord> List();
+  /// Throws kNotFound "map_not_found".
+  [[nodiscard]] storage::MapRecord Get(int64_t id);
+  storage::MapRecord Rename(int64_t id, const std::string& name);
+  void Delete(int64_t id);
+
+  struct CommitResult {
+    uint64_t version = 0;
+    uint64_t changed_leaves = 0;
+    bool created_version = false;
+  };
+  /// Runs `mutate` on the map's writable copy; if it changed anything, commits a new version with
+  /// `source_json` and publishes it. `mutate` must validate before it modifies (throw first).
+  CommitResult Modify(int64_t id, const std::string& source_json,
+                      const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate);
+
+  /// Runs f(map, version) at `version` (latest if nullopt). Latest never waits for writers; a past
+  /// version is materialised (and cached). Throws kNotFound "version_not_found".
+  template <class F>
+  decltype(auto) Read(int64_t id, std::optional<uint64_t> version, F&& f) {
+    auto live = Find(id);
+    if (!version || *version == live->shared->version()) {
+      return live->shared->Read([&](const core::OccupancyMap& map, uint64_t v) -> decltype(auto) {
+        if (version && v != *version) {
+          // A write published between the two reads of the version: serve the requested one.
+          return Materialized(*live, *version, f);
+        }
+        return f(map, v);
+      });
+    }
+    return Materialized(*live, *version, f);
+  }
+
+  /// The change set from version `from` to version `to` (either order).
+  [[nodiscard]] core::ChangeSet Diff(int64_t id, uint64_t from, uint64_t to);
+
+  /// Map statistics at the latest version.
+  struct Stats {
+    uint64_t leaves = 0;
+    uint64_t nodes = 0;
+    uint64_t memory_bytes = 0;
+  };
+  [[nodiscard]] Stats StatsOf(int64_t id);
+
+  [[nodiscard]] storage::Store& store() { return store_; }
+
+ private:
+  struct LiveMap {
+    int64_t id = 0;
+    double resolution_m = 0;
+    core::SensorModel sensor_model;
+    std::unique_ptr<core::SharedMap> shared;
+    std::mutex commit_mutex;             ///< serialises Modify on this map
+    uint64_t changed_since_snapshot = 0;  ///< guarded by commit_mutex
+  };
+
+  std::shared_ptr<LiveMap> Find(int64_t id);
+  std::shared_ptr<const core::OccupancyMap> Materialize(LiveMap& live, uint64_t version);
+  core::OccupancyMap Build(int64_t id, double resolution_m, const core::SensorModel& model, uint64_t version);
+
+  template <class F>
+  decltype(auto) Materialized(LiveMap& live, uint64_t version, F& f) {
+    auto map = Materialize(live, version);
+    return f(static_cast<const core::OccupancyMap&>(*map), version);
+  }
+
+  storage::Store& store_;
+  MapServiceOptions options_;
+  std::shared_mutex maps_mutex_;
+  std::map<int64_t, std::shared_ptr<LiveMap>> maps_;
+  std::mutex cache_mutex_;
+  std::list<std::pair<std::pair<int64_t, uint64_t>, std::shared_ptr<const core::OccupancyMap>>> cache_;
+};
+
+}  // namespace mapfuse::api

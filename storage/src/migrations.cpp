@@ -1,0 +1,91 @@
+// Schema history. kMigrations[i] takes the schema from version i to i + 1. A shipped step is never
+// edited: change the schema by appending a step, so every existing database follows the same path.
+#include "migrations.h"
+
+#include <iterator>
+#include <string>
+#include <string_view>
+
+#include "mapfuse/core/error.h"
+
+namespace mapfuse::storage {
+namespace {
+
+constexpr std::string_view kMigrations[] = {
+    // 1: maps, their versions and snapshots.
+    //  - maps.id is AUTOINCREMENT so a deleted map's id is never handed to a new map: clients and
+    //    subscriptions that still hold the old id get "not found", not someone else's map.
+    //  - versions.diff and snapshots.data are zstd(core::Encode(change set)). Version 0 (the map as
+    //    created, empty) has a row with an empty change set so the history reads uniformly.
+    //  - A snapshot references its version row, so deleting a map cascades maps -> versions ->
+    //    snapshots, and a snapshot can never exist without its version.
+    //  - Rowid tables (not WITHOUT ROWID): the blobs are often larger than a page.
+    R"sql(
+CREATE TABLE maps (
+  id                  INTEGER PRIMARY KEY AUTOINCREMENT,
+  name                TEXT    NOT NULL,
+  resolution_m        REAL    NOT NULL,
+  prob_hit            REAL    NOT NULL,
+  prob_miss           REAL    NOT NULL,
+  clamp_min           REAL    NOT NULL,
+  clamp_max           REAL    NOT NULL,
+  occupancy_threshold REAL    NOT NULL,
+  head_version        INTEGER NOT NULL DEFAULT 0 CHECK (head_version >= 0),
+  created_ms          INTEGER NOT NULL,
+  updated_ms          INTEGER NOT NULL
+);
+CREATE TABLE versions (
+  map_id         INTEGER NOT NULL REFERENCES maps (id) ON DELETE CASCADE,
+  version        INTEGER NOT NULL CHECK (version >= 0),
+  time_ms        INTEGER NOT NULL,
+  changed_leaves INTEGER NOT NULL CHECK (changed_leaves >= 0),
+  source         TEXT    NOT NULL,
+  diff           BLOB    NOT NULL,
+  PRIMARY KEY (map_id, version)
+);
+CREATE TABLE snapshots (
+  map_id     INTEGER NOT NULL,
+  version    INTEGER NOT NULL,
+  leaf_count INTEGER NOT NULL CHECK (leaf_count >= 0),
+  data       BLOB    NOT NULL,
+  PRIMARY KEY (map_id, version),
+  FOREIGN KEY (map_id, version) REFERENCES versions (map_id, version) ON DELETE CASCADE
+);
+)sql",
+};
+
+}  // namespace
+
+int LatestSchemaVersion() { return static_cast<int>(std::size(kMigrations)); }
+
+int ReadSchemaVersion(sqlite::Connection& db) {
+  auto statement = db.Prepare("PRAGMA user_version");
+  const bool row = statement.Step();
+  return row ? static_cast<int>(statement.ColumnInt64(0)) : 0;
+}
+
+void CheckSchemaNotTooNew(int version) {
+  if (version <= LatestSchemaVersion()) return;
+  throw core::Error(
+      core::ErrorCode::kStorage, "schema_too_new", "the database was written by a newer mapfuse; refusing to open it",
+      "schema version " + std::to_string(version) + ", this code knows up to " + std::to_string(LatestSchemaVersion()));
+}
+
+void Migrate(sqlite::Connection& db) {
+  for (;;) {
+    sqlite::Transaction transaction(db, sqlite::TransactionMode::kImmediate);
+    const int version = ReadSchemaVersion(db);
+    CheckSchemaNotTooNew(version);
+    if (version < 0) {
+      throw core::Error(core::ErrorCode::kStorage, "storage_error", "the database has an invalid schema version",
+                        "PRAGMA user_version = " + std::to_string(version));
+    }
+    if (version == LatestSchemaVersion()) return;  // nothing to do; the read transaction rolls back
+    db.Exec(std::string(kMigrations[version]));
+    // user_version lives in the database header, so it commits or rolls back with the step.
+    db.Exec("PRAGMA user_version = " + std::to_string(version + 1));
+    transaction.Commit();
+  }
+}
+
+}  // namespace mapfuse::storage

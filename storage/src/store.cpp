@@ -1,0 +1,425 @@
+// Store over one SQLite connection guarded by one mutex: every public call takes the mutex and
+// runs in one transaction (IMMEDIATE when it writes, DEFERRED when it only reads, so a call's reads
+// see one consistent state even if another process writes the file). Encoding, compression and
+// decompression of change sets run outside the mutex: they are the expensive part and need no
+// database state.
+#include "mapfuse/storage/store.h"
+
+#include <sqlite3.h>
+#include <zstd.h>
+
+#include <algorithm>
+#include <cassert>
+#include <chrono>
+#include <limits>
+#include <mutex>
+#include <utility>
+
+#include "mapfuse/core/error.h"
+#include "migrations.h"
+#include "sqlite.h"
+
+namespace mapfuse::storage {
+namespace {
+
+using sqlite::Connection;
+using sqlite::Statement;
+using sqlite::Transaction;
+using sqlite::TransactionMode;
+
+constexpr std::string_view kCreateSource = R"({"kind":"create"})";
+
+/// Columns read by ReadMap(), in its order.
+constexpr std::string_view kMapColumns =
+    "id, name, resolution_m, prob_hit, prob_miss, clamp_min, clamp_max, occupancy_threshold, head_version, "
+    "created_ms, updated_ms";
+
+int64_t NowMs() {
+  using namespace std::chrono;
+  return duration_cast<milliseconds>(system_clock::now().time_since_epoch()).count();
+}
+
+/// SQLite integers are signed; versions above INT64_MAX cannot exist, so clamping is exact for queries.
+int64_t ToSql(uint64_t value) {
+  return static_cast<int64_t>(std::min<uint64_t>(value, std::numeric_limits<int64_t>::max()));
+}
+
+MapRecord ReadMap(const Statement& statement) {
+  MapRecord map;
+  map.id = statement.ColumnInt64(0);
+  map.name = statement.ColumnText(1);
+  map.resolution_m = statement.ColumnDouble(2);
+  map.sensor_model.prob_hit = statement.ColumnDouble(3);
+  map.sensor_model.prob_miss = statement.ColumnDouble(4);
+  map.sensor_model.clamp_min = statement.ColumnDouble(5);
+  map.sensor_model.clamp_max = statement.ColumnDouble(6);
+  map.sensor_model.occupancy_threshold = statement.ColumnDouble(7);
+  map.version = static_cast<uint64_t>(statement.ColumnInt64(8));
+  map.created_ms = statement.ColumnInt64(9);
+  map.updated_ms = statement.ColumnInt64(10);
+  return map;
+}
+
+[[noreturn]] void ThrowMapNotFound(int64_t id) {
+  throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(id) + " not found");
+}
+
+void CheckName(const std::string& name) {
+  if (name.empty()) core::ThrowInvalid("invalid_name", "map name must not be empty");
+}
+
+[[noreturn]] void ThrowInvalidDiff(std::string detail) {
+  throw core::Error(core::ErrorCode::kInvalidArgument, "invalid_diff", "corrupt or oversized compressed change set",
+                    std::move(detail));
+}
+
+/// Decodes a stored blob. Bad bytes here mean the database is damaged, not that a client sent bad
+/// input, so the failure is kStorage (HTTP 500) rather than Decompress's kInvalidArgument.
+core::ChangeSet DecodeStored(const std::string& compressed, int64_t map_id, uint64_t version, const char* what) {
+  try {
+    return core::Decode(Store::Decompress(compressed));
+  } catch (const core::Error& error) {
+    throw core::Error(core::ErrorCode::kStorage, "storage_error", "a stored change set is corrupt",
+                      std::string(what) + " of map " + std::to_string(map_id) + " version " + std::to_string(version) +
+                          ": " + error.what() + " " + error.detail());
+  }
+}
+
+/// Checks the ChangeSet invariant the history relies on: sorted by address, one change per address.
+[[maybe_unused]] bool IsNormalized(const core::ChangeSet& changes) {
+  for (size_t i = 1; i < changes.changes.size(); ++i) {
+    if (changes.changes[i - 1].address.Packed() >= changes.changes[i].address.Packed()) return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+struct Store::Impl {
+  explicit Impl(const StoreOptions& options) : options(options), db(options.path) {
+    sqlite3_busy_timeout(db.handle(), std::max(0, options.busy_timeout_ms));
+    // Before anything writes to the file (journal_mode does), so a newer database is left untouched.
+    CheckSchemaNotTooNew(ReadSchemaVersion(db));
+    db.Exec("PRAGMA foreign_keys = ON");
+    if (QueryText("PRAGMA foreign_keys") != "1") {
+      throw core::Error(core::ErrorCode::kStorage, "storage_error", "SQLite lacks foreign key support",
+                        "PRAGMA foreign_keys did not stay on");
+    }
+    // WAL: readers do not block the writer, and a commit is one append (+ fsync) to the log.
+    // An in-memory database reports "memory" and cannot use WAL; that is fine for tests.
+    const std::string journal = QueryText("PRAGMA journal_mode = WAL");
+    if (journal != "wal" && journal != "memory") {
+      throw core::Error(core::ErrorCode::kStorage, "storage_error", "could not enable WAL journaling",
+                        "PRAGMA journal_mode returned '" + journal + "' for " + options.path);
+    }
+    // In WAL mode NORMAL syncs only at checkpoints: a commit survives a process crash, not power loss.
+    db.Exec(options.sync == SyncMode::kFull ? "PRAGMA synchronous = FULL" : "PRAGMA synchronous = NORMAL");
+    Migrate(db);
+  }
+
+  std::string QueryText(std::string_view sql) {
+    auto statement = db.Prepare(sql);
+    return statement.Step() ? statement.ColumnText(0) : std::string();
+  }
+
+  std::optional<MapRecord> FindMapLocked(int64_t id) {
+    auto statement = db.Prepare("SELECT " + std::string(kMapColumns) + " FROM maps WHERE id = ?");
+    statement.BindInt64(1, id);
+    if (!statement.Step()) return std::nullopt;
+    return ReadMap(statement);
+  }
+
+  /// The map's head version; throws map_not_found.
+  uint64_t HeadLocked(int64_t id) {
+    auto statement = db.Prepare("SELECT head_version FROM maps WHERE id = ?");
+    statement.BindInt64(1, id);
+    if (!statement.Step()) ThrowMapNotFound(id);
+    return static_cast<uint64_t>(statement.ColumnInt64(0));
+  }
+
+  void InsertVersion(int64_t map_id, uint64_t version, int64_t time_ms, uint64_t changed_leaves,
+                     std::string_view source, const std::string& diff) {
+    db.Prepare(
+          "INSERT INTO versions (map_id, version, time_ms, changed_leaves, source, diff) VALUES (?, ?, ?, ?, ?, ?)")
+        .BindInt64(1, map_id)
+        .BindInt64(2, ToSql(version))
+        .BindInt64(3, time_ms)
+        .BindInt64(4, ToSql(changed_leaves))
+        .BindText(5, source)
+        .BindBlob(6, diff)
+        .Run();
+  }
+
+  const StoreOptions options;
+  std::mutex mutex;  ///< guards db and every transaction on it
+  Connection db;
+};
+
+Store::Store(const StoreOptions& options) : impl_(std::make_unique<Impl>(options)) {}
+
+Store::~Store() = default;
+
+MapRecord Store::CreateMap(const std::string& name, double resolution_m, const core::SensorModel& model) {
+  CheckName(name);
+  const std::string empty_diff = Compress(core::Encode(core::ChangeSet{}), impl_->options.zstd_level);
+  const int64_t now_ms = NowMs();
+
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  impl_->db
+      .Prepare(
+          "INSERT INTO maps (name, resolution_m, prob_hit, prob_miss, clamp_min, clamp_max, occupancy_threshold, "
+          "head_version, created_ms, updated_ms) VALUES (?, ?, ?, ?, ?, ?, ?, 0, ?, ?)")
+      .BindText(1, name)
+      .BindDouble(2, resolution_m)
+      .BindDouble(3, model.prob_hit)
+      .BindDouble(4, model.prob_miss)
+      .BindDouble(5, model.clamp_min)
+      .BindDouble(6, model.clamp_max)
+      .BindDouble(7, model.occupancy_threshold)
+      .BindInt64(8, now_ms)
+      .BindInt64(9, now_ms)
+      .Run();
+  MapRecord map;
+  map.id = impl_->db.LastInsertRowId();
+  map.name = name;
+  map.resolution_m = resolution_m;
+  map.sensor_model = model;
+  map.version = 0;
+  map.created_ms = now_ms;
+  map.updated_ms = now_ms;
+  impl_->InsertVersion(map.id, 0, now_ms, 0, kCreateSource, empty_diff);
+  transaction.Commit();
+  return map;
+}
+
+std::vector<MapRecord> Store::ListMaps() {
+  std::lock_guard lock(impl_->mutex);
+  auto statement = impl_->db.Prepare("SELECT " + std::string(kMapColumns) + " FROM maps ORDER BY id");
+  std::vector<MapRecord> maps;
+  while (statement.Step()) maps.push_back(ReadMap(statement));
+  return maps;
+}
+
+std::optional<MapRecord> Store::FindMap(int64_t id) {
+  std::lock_guard lock(impl_->mutex);
+  return impl_->FindMapLocked(id);
+}
+
+MapRecord Store::GetMap(int64_t id) {
+  auto map = FindMap(id);
+  if (!map) ThrowMapNotFound(id);
+  return *std::move(map);
+}
+
+MapRecord Store::RenameMap(int64_t id, const std::string& name) {
+  CheckName(name);
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  impl_->db.Prepare("UPDATE maps SET name = ?, updated_ms = ? WHERE id = ?")
+      .BindText(1, name)
+      .BindInt64(2, NowMs())
+      .BindInt64(3, id)
+      .Run();
+  if (impl_->db.Changes() == 0) ThrowMapNotFound(id);
+  auto map = impl_->FindMapLocked(id);
+  assert(map.has_value());
+  transaction.Commit();
+  return *std::move(map);
+}
+
+void Store::DeleteMap(int64_t id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  // Versions and snapshots go by ON DELETE CASCADE, within this statement.
+  impl_->db.Prepare("DELETE FROM maps WHERE id = ?").BindInt64(1, id).Run();
+  if (impl_->db.Changes() == 0) ThrowMapNotFound(id);
+  transaction.Commit();
+}
+
+void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, const std::string& source_json,
+                          const core::ChangeSet& changes, const core::ChangeSet* snapshot) {
+  // The history is only replayable if every stored set keeps ChangeSet's ordering invariant.
+  assert(IsNormalized(changes) && "CommitVersion: changes must be sorted by address and unique");
+  assert((snapshot == nullptr || IsNormalized(*snapshot)) && "CommitVersion: snapshot must be normalized");
+  const int level = impl_->options.zstd_level;
+  const std::string diff = Compress(core::Encode(changes), level);
+  const std::string snapshot_data = snapshot != nullptr ? Compress(core::Encode(*snapshot), level) : std::string();
+
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  const uint64_t head = impl_->HeadLocked(map_id);
+  if (version != head + 1) {
+    throw core::Error(core::ErrorCode::kConflict, "version_conflict",
+                      "map " + std::to_string(map_id) + " is at version " + std::to_string(head) +
+                          "; cannot commit version " + std::to_string(version));
+  }
+  impl_->InsertVersion(map_id, version, time_ms, changes.size(), source_json, diff);
+  if (snapshot != nullptr) {
+    impl_->db.Prepare("INSERT INTO snapshots (map_id, version, leaf_count, data) VALUES (?, ?, ?, ?)")
+        .BindInt64(1, map_id)
+        .BindInt64(2, ToSql(version))
+        .BindInt64(3, ToSql(snapshot->size()))
+        .BindBlob(4, snapshot_data)
+        .Run();
+  }
+  impl_->db.Prepare("UPDATE maps SET head_version = ?, updated_ms = ? WHERE id = ?")
+      .BindInt64(1, ToSql(version))
+      .BindInt64(2, NowMs())
+      .BindInt64(3, map_id)
+      .Run();
+  transaction.Commit();  // WAL append (+ fsync under SyncMode::kFull): durable from here on
+}
+
+std::vector<VersionRecord> Store::ListVersions(int64_t map_id, uint64_t from, uint64_t to) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  (void)impl_->HeadLocked(map_id);
+  // length() of a blob is read from the record header; the diff itself is not loaded.
+  auto statement = impl_->db.Prepare(
+      "SELECT v.version, v.time_ms, v.changed_leaves, v.source, length(v.diff), s.version IS NOT NULL "
+      "FROM versions v LEFT JOIN snapshots s ON s.map_id = v.map_id AND s.version = v.version "
+      "WHERE v.map_id = ? AND v.version BETWEEN ? AND ? ORDER BY v.version");
+  statement.BindInt64(1, map_id).BindInt64(2, ToSql(from)).BindInt64(3, ToSql(to));
+  std::vector<VersionRecord> versions;
+  while (statement.Step()) {
+    VersionRecord record;
+    record.version = static_cast<uint64_t>(statement.ColumnInt64(0));
+    record.time_ms = statement.ColumnInt64(1);
+    record.changed_leaves = static_cast<uint64_t>(statement.ColumnInt64(2));
+    record.source = statement.ColumnText(3);
+    record.diff_bytes = static_cast<uint64_t>(statement.ColumnInt64(4));
+    record.has_snapshot = statement.ColumnInt64(5) != 0;
+    versions.push_back(std::move(record));
+  }
+  return versions;
+}
+
+std::vector<core::ChangeSet> Store::LoadChanges(int64_t map_id, uint64_t from, uint64_t to) {
+  std::vector<std::string> compressed;
+  {
+    std::lock_guard lock(impl_->mutex);
+    Transaction transaction(impl_->db, TransactionMode::kDeferred);
+    const uint64_t head = impl_->HeadLocked(map_id);
+    if (from > to || to > head) {
+      throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
+                        "versions (" + std::to_string(from) + ", " + std::to_string(to) + "] of map " +
+                            std::to_string(map_id) + " do not exist; its latest version is " + std::to_string(head));
+    }
+    auto statement = impl_->db.Prepare(
+        "SELECT version, diff FROM versions WHERE map_id = ? AND version > ? AND version <= ? ORDER BY version");
+    statement.BindInt64(1, map_id).BindInt64(2, ToSql(from)).BindInt64(3, ToSql(to));
+    compressed.reserve(static_cast<size_t>(to - from));
+    while (statement.Step()) {
+      const auto version = static_cast<uint64_t>(statement.ColumnInt64(0));
+      const uint64_t expected = from + 1 + compressed.size();
+      if (version != expected) break;
+      compressed.push_back(statement.ColumnBlob(1));
+    }
+    if (compressed.size() != to - from) {
+      const uint64_t missing = from + 1 + compressed.size();
+      throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
+                        "version " + std::to_string(missing) + " of map " + std::to_string(map_id) + " not found",
+                        "missing below the head " + std::to_string(head) + ": the database is inconsistent");
+    }
+  }
+  std::vector<core::ChangeSet> changes;
+  changes.reserve(compressed.size());
+  for (size_t i = 0; i < compressed.size(); ++i) {
+    changes.push_back(DecodeStored(compressed[i], map_id, from + 1 + i, "diff"));
+  }
+  return changes;
+}
+
+Snapshot Store::LoadSnapshotAtOrBefore(int64_t map_id, uint64_t version) {
+  Snapshot snapshot;
+  std::string compressed;
+  {
+    std::lock_guard lock(impl_->mutex);
+    Transaction transaction(impl_->db, TransactionMode::kDeferred);
+    (void)impl_->HeadLocked(map_id);
+    auto statement = impl_->db.Prepare(
+        "SELECT version, data FROM snapshots WHERE map_id = ? AND version <= ? ORDER BY version DESC LIMIT 1");
+    statement.BindInt64(1, map_id).BindInt64(2, ToSql(version));
+    if (!statement.Step()) return snapshot;  // version 0: the empty map
+    snapshot.version = static_cast<uint64_t>(statement.ColumnInt64(0));
+    compressed = statement.ColumnBlob(1);
+  }
+  snapshot.leaves = DecodeStored(compressed, map_id, snapshot.version, "snapshot");
+  return snapshot;
+}
+
+uint64_t Store::ChangedLeavesSinceSnapshot(int64_t map_id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  (void)impl_->HeadLocked(map_id);
+  auto statement = impl_->db.Prepare(
+      "SELECT COALESCE(SUM(changed_leaves), 0) FROM versions WHERE map_id = ?1 AND version > "
+      "COALESCE((SELECT MAX(version) FROM snapshots WHERE map_id = ?1), 0)");
+  statement.BindInt64(1, map_id);
+  const bool row = statement.Step();
+  assert(row);
+  (void)row;
+  return static_cast<uint64_t>(statement.ColumnInt64(0));
+}
+
+std::string Store::Compress(const std::string& raw, int level) {
+  std::unique_ptr<ZSTD_CCtx, decltype(&ZSTD_freeCCtx)> context(ZSTD_createCCtx(), &ZSTD_freeCCtx);
+  if (!context) throw core::Error(core::ErrorCode::kInternal, "internal_error", "out of memory compressing");
+  // The content checksum (4 bytes) makes Decompress detect a damaged blob instead of decoding garbage.
+  ZSTD_CCtx_setParameter(context.get(), ZSTD_c_compressionLevel, level);
+  ZSTD_CCtx_setParameter(context.get(), ZSTD_c_checksumFlag, 1);
+  std::string out(ZSTD_compressBound(raw.size()), '\0');
+  const size_t size = ZSTD_compress2(context.get(), out.data(), out.size(), raw.data(), raw.size());
+  if (ZSTD_isError(size)) {
+    throw core::Error(core::ErrorCode::kInternal, "internal_error", "zstd compression failed", ZSTD_getErrorName(size));
+  }
+  out.resize(size);
+  return out;
+}
+
+std::string Store::Decompress(const std::string& compressed, uint64_t max_bytes) {
+  if (compressed.empty()) ThrowInvalidDiff("empty input");
+  const unsigned long long declared = ZSTD_getFrameContentSize(compressed.data(), compressed.size());
+  if (declared == ZSTD_CONTENTSIZE_ERROR) ThrowInvalidDiff("not a zstd frame");
+  if (declared != ZSTD_CONTENTSIZE_UNKNOWN && declared > max_bytes) {
+    ThrowInvalidDiff("declared size " + std::to_string(declared) + " exceeds " + std::to_string(max_bytes));
+  }
+  std::unique_ptr<ZSTD_DCtx, decltype(&ZSTD_freeDCtx)> context(ZSTD_createDCtx(), &ZSTD_freeDCtx);
+  if (!context) throw core::Error(core::ErrorCode::kInternal, "internal_error", "out of memory decompressing");
+
+  // Streaming, so frames without a declared size (other encoders, concatenated frames) work too.
+  // The buffer may reach max_bytes + 1: one byte past the limit proves the output is too large.
+  // A declared size only seeds the buffer, capped, since a damaged header may lie.
+  constexpr size_t kInitialCap = size_t{16} << 20;
+  const size_t limit = static_cast<size_t>(std::min<uint64_t>(max_bytes, std::numeric_limits<size_t>::max() - 1)) + 1;
+  const size_t seed = declared != ZSTD_CONTENTSIZE_UNKNOWN
+                          ? static_cast<size_t>(declared)
+                          : std::max<size_t>(compressed.size() * 4, ZSTD_DStreamOutSize());
+  std::string out(std::min({seed, kInitialCap, limit}), '\0');
+  ZSTD_inBuffer in{compressed.data(), compressed.size(), 0};
+  size_t produced = 0;
+  for (;;) {
+    if (produced == out.size()) {
+      if (out.size() >= limit) ThrowInvalidDiff("output exceeds " + std::to_string(max_bytes) + " bytes");
+      out.resize(std::min(limit, std::max(out.size() * 2, ZSTD_DStreamOutSize())));
+    }
+    ZSTD_outBuffer buffer{out.data(), out.size(), produced};
+    const size_t rc = ZSTD_decompressStream(context.get(), &buffer, &in);
+    if (ZSTD_isError(rc)) ThrowInvalidDiff(ZSTD_getErrorName(rc));
+    produced = buffer.pos;
+    if (produced > max_bytes) ThrowInvalidDiff("output exceeds " + std::to_string(max_bytes) + " bytes");
+    if (rc == 0 && in.pos == in.size) break;  // last frame complete and flushed
+    // The decoder had room to write but wants input that does not exist: the input is cut short.
+    if (in.pos == in.size && buffer.pos < buffer.size) ThrowInvalidDiff("truncated input");
+  }
+  out.resize(produced);
+  return out;
+}
+
+int Store::SchemaVersion() {
+  std::lock_guard lock(impl_->mutex);
+  return ReadSchemaVersion(impl_->db);
+}
+
+}  // namespace mapfuse::storage

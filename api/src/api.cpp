@@ -112,7 +112,9 @@ double MaxRangeFrom(const json* value, const std::string& text) {
   double r = -1.0;
   if (value != nullptr) r = FiniteNumber(*value, "max_range_m");
   if (!text.empty()) r = ParseFiniteDouble(text, "max_range_m");
-  if ((value != nullptr || !text.empty()) && !(r > 0.0)) ThrowInvalid("invalid_field", "max_range_m must be > 0");
+  if ((value != nullptr || !text.empty()) && !(r > 0.0)) {
+    ThrowInvalid(value != nullptr ? "invalid_field" : "invalid_parameter", "max_range_m must be > 0");
+  }
   return r;
 }
 
@@ -205,21 +207,21 @@ struct Api::Impl {
       if (route.segments.size() != segments.size()) continue;
       int64_t id = 0;
       bool match = true;
+      const std::string* bad_id = nullptr;
       for (size_t i = 0; i < segments.size() && match; ++i) {
         if (route.segments[i] == "{id}") {
           char* end = nullptr;
           errno = 0;
           const long long v = std::strtoll(segments[i].c_str(), &end, 10);
-          if (segments[i].empty() || *end != '\0' || errno != 0 || v <= 0) {
-            // A path of the right shape with a bad id names no map.
-            throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[i] + "' not found");
-          }
+          if (segments[i].empty() || *end != '\0' || errno != 0 || v <= 0) bad_id = &segments[i];
           id = v;
         } else {
           match = route.segments[i] == segments[i];
         }
       }
       if (!match) continue;
+      // A path of a route's shape with a bad id names no map.
+      if (bad_id != nullptr) throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + *bad_id + "' not found");
       if (route.method != request.method && !(route.method == "GET" && request.method == "HEAD")) {
         allowed += (allowed.empty() ? "" : ", ") + route.method;
         continue;
@@ -245,11 +247,18 @@ struct Api::Impl {
     if (options.auth) {
       if (auto rejected = options.auth(request, {"GET", "/{static}", "viewer:read"})) return *rejected;
     }
-    std::string relative = request.path == "/" ? "index.html" : request.path.substr(1);
-    if (relative.find("..") != std::string::npos || relative.find('\0') != std::string::npos) {
+    // Resolve inside the web root only: no absolute paths, no "..", no symlinks out of it.
+    std::string relative = request.path;
+    while (!relative.empty() && relative.front() == '/') relative.erase(0, 1);
+    if (relative.empty()) relative = "index.html";
+    std::error_code ec;
+    const std::filesystem::path root = std::filesystem::weakly_canonical(options.web_root, ec);
+    const std::filesystem::path path = std::filesystem::weakly_canonical(root / relative, ec);
+    const auto [root_end, ignored] = std::mismatch(root.begin(), root.end(), path.begin(), path.end());
+    if (ec || root_end != root.end() || relative.find('\0') != std::string::npos ||
+        std::filesystem::path(relative).is_absolute()) {
       throw Error(ErrorCode::kNotFound, "route_not_found", "no such file");
     }
-    const std::filesystem::path path = std::filesystem::path(options.web_root) / relative;
     std::ifstream in(path, std::ios::binary);
     if (!in || std::filesystem::is_directory(path)) throw Error(ErrorCode::kNotFound, "route_not_found", "no such file");
     Response r;
@@ -264,7 +273,7 @@ struct Api::Impl {
     try {
       const auto stats = service.StatsOf(record.id);
       j["stats"] = {{"leaves", stats.leaves}, {"nodes", stats.nodes}, {"memory_bytes", stats.memory_bytes}};
-      j["version"] = std::max<uint64_t>(record.version, j["version"].get<uint64_t>());
+      j["version"] = stats.version;  // the published version: what queries answer
     } catch (const Error&) {
       // deleted concurrently: report the record as read
     }
@@ -324,6 +333,7 @@ struct Api::Impl {
                                {{"max_body_bytes", l.max_body_bytes},
                                 {"max_points_per_request", l.max_points_per_request},
                                 {"max_rays_per_request", l.max_rays_per_request},
+                                {"max_ray_voxels_per_request", l.max_ray_voxels_per_request},
                                 {"max_voxels_per_response", l.max_voxels_per_response},
                                 {"max_grid_cells", l.max_grid_cells}}},
                               {"resolution_m", {{"min", 0.001}, {"max", 10.0}}}});
@@ -348,9 +358,11 @@ struct Api::Impl {
   }
 
   static json SourceOf(const Request& r, const json* given, json base) {
+    // The client's description (robot, session, note...) goes under "client"; what the server
+    // records about the request cannot be overwritten by it.
     if (given != nullptr) {
       if (!given->is_object()) ThrowInvalid("invalid_field", "source must be an object");
-      for (const auto& item : given->items()) base[item.key()] = item.value();
+      base["client"] = *given;
     }
     base["remote"] = r.remote;
     return base;
@@ -375,6 +387,11 @@ struct Api::Impl {
       max_range = MaxRangeFrom(Member(body, "max_range_m"), {});
       source = SourceOf(r, Member(body, "source"), {{"kind", "scan"}, {"format", "json"}});
     } else {
+      const bool known = IsOctetStream(type) || type == "application/x-pcd" || type == "application/pcd" ||
+                         type == "application/x-ply" || type == "application/ply";
+      if (!known) {
+        UnsupportedType(type, "application/json, application/octet-stream, application/x-pcd or application/x-ply");
+      }
       const std::string origin_text = QueryParam(r, "origin", "0,0,0");
       const auto o = ParseNumberList(origin_text, 3, "origin");
       origin = Eigen::Vector3f(static_cast<float>(o[0]), static_cast<float>(o[1]), static_cast<float>(o[2]));
@@ -504,6 +521,15 @@ struct Api::Impl {
       queries.push_back(q);
     }
     json out = json::array();
+    // A ray walks up to max_range / resolution voxels: bound the work of one request.
+    double walk = 0;
+    const double resolution = service.Get(id).resolution_m;
+    for (const auto& q : queries) walk += q.max_range_m / resolution;
+    if (walk > static_cast<double>(options.limits.max_ray_voxels_per_request)) {
+      TooLarge("query_too_expensive", "the rays would walk more than " +
+                                          std::to_string(options.limits.max_ray_voxels_per_request) +
+                                          " voxels; lower max_range_m or send fewer rays");
+    }
     const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
       const double bound = map.options().resolution_m * 32767.0;
       for (const auto& q : queries) {
@@ -542,7 +568,11 @@ struct Api::Impl {
     json out = json::array();
     const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
       const double resolution = map.options().resolution_m;
+      const double bound = resolution * 32767.0;
       for (const auto& [from, to] : list) {
+        if (from.cwiseAbs().maxCoeff() >= bound || to.cwiseAbs().maxCoeff() >= bound) {
+          ThrowInvalid("out_of_bounds", "segment end outside the map's representable volume");
+        }
         // A segment walk visits length / resolution voxels: bound it like a batch of points.
         if ((to - from).norm() / resolution > static_cast<double>(options.limits.max_points_per_request)) {
           TooLarge("segment_too_long", "a segment crosses more voxels than the point limit");
@@ -717,7 +747,9 @@ struct Api::Impl {
     const json source = {{"kind", "import"}, {"format", binary ? "bt" : "ot"}, {"bytes", r.body.size()}, {"remote", r.remote}};
     const auto result = service.Modify(id, source.dump(), [&](core::OccupancyMap& map) {
       std::istringstream in(r.body);
-      return map.ChangesToReplaceWith(in, binary);
+      core::ChangeSet changes = map.ChangesToReplaceWith(in, binary);
+      map.Apply(changes);
+      return changes;
     });
     return JsonResponse(200, {{"version", result.version}, {"changed_leaves", result.changed_leaves}});
   }

@@ -5,7 +5,10 @@
 #include <pcl/point_types.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cmath>
+#include <cstring>
+#include <sstream>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -44,10 +47,145 @@ class TempFile {
   std::string path_;
 };
 
+[[noreturn]] void Unreadable(const std::string& why) { core::ThrowInvalid("invalid_cloud", why); }
+
+constexpr uint64_t kMaxFilePoints = 100'000'000;
+
+std::vector<std::string> Words(const std::string& line) {
+  std::vector<std::string> out;
+  std::istringstream in(line);
+  for (std::string w; in >> w;) out.push_back(w);
+  return out;
+}
+
+uint64_t Count(const std::string& text, const char* what) {
+  char* end = nullptr;
+  errno = 0;
+  const unsigned long long v = std::strtoull(text.c_str(), &end, 10);
+  if (text.empty() || *end != '\0' || errno != 0 || v > kMaxFilePoints) Unreadable(std::string("bad ") + what);
+  return v;
+}
+
+// PCL 1.13 trusts a PCD header and crashes on a body shorter than it announces: check the header
+// against the bytes before PCL sees them.
+void CheckPcd(const std::string& bytes) {
+  size_t pos = 0;
+  std::vector<std::string> fields, sizes, types, counts;
+  uint64_t width = 0, height = 1, points = 0;
+  bool has_points = false;
+  std::string data;
+  while (pos < bytes.size() && data.empty()) {
+    size_t eol = bytes.find('\n', pos);
+    if (eol == std::string::npos) Unreadable("PCD header has no DATA line");
+    const std::string line = bytes.substr(pos, eol - pos);
+    pos = eol + 1;
+    const auto w = Words(line);
+    if (w.empty() || w[0][0] == '#') continue;
+    const std::vector<std::string> rest(w.begin() + 1, w.end());
+    if (w[0] == "FIELDS") fields = rest;
+    else if (w[0] == "SIZE") sizes = rest;
+    else if (w[0] == "TYPE") types = rest;
+    else if (w[0] == "COUNT") counts = rest;
+    else if (w[0] == "WIDTH" && rest.size() == 1) width = Count(rest[0], "WIDTH");
+    else if (w[0] == "HEIGHT" && rest.size() == 1) height = Count(rest[0], "HEIGHT");
+    else if (w[0] == "POINTS" && rest.size() == 1) { points = Count(rest[0], "POINTS"); has_points = true; }
+    else if (w[0] == "DATA" && rest.size() == 1) data = rest[0];
+    else if (w[0] != "VERSION" && w[0] != "VIEWPOINT") Unreadable("unknown PCD header line '" + w[0] + "'");
+  }
+  if (fields.empty() || sizes.size() != fields.size() || types.size() != fields.size() ||
+      (!counts.empty() && counts.size() != fields.size())) {
+    Unreadable("PCD header FIELDS, SIZE, TYPE and COUNT do not match");
+  }
+  if (!has_points) points = width * height;
+  if (points != width * height) Unreadable("PCD POINTS is not WIDTH x HEIGHT");
+  uint64_t point_size = 0;
+  bool x = false, y = false, z = false;
+  for (size_t i = 0; i < fields.size(); ++i) {
+    const uint64_t size = Count(sizes[i], "SIZE");
+    const uint64_t count = counts.empty() ? 1 : Count(counts[i], "COUNT");
+    if ((size != 1 && size != 2 && size != 4 && size != 8) || (types[i] != "F" && types[i] != "I" && types[i] != "U") ||
+        count == 0 || count > 4096) {
+      Unreadable("bad PCD field " + fields[i]);
+    }
+    point_size += size * count;
+    x = x || fields[i] == "x";
+    y = y || fields[i] == "y";
+    z = z || fields[i] == "z";
+  }
+  if (!x || !y || !z) Unreadable("PCD file has no x, y, z fields");
+  const uint64_t remaining = bytes.size() - pos;
+  if (data == "binary") {
+    if (remaining < points * point_size) Unreadable("PCD binary data is shorter than its header says");
+  } else if (data == "binary_compressed") {
+    if (remaining < 8) Unreadable("PCD compressed data is truncated");
+    uint32_t compressed = 0, uncompressed = 0;
+    std::memcpy(&compressed, bytes.data() + pos, 4);
+    std::memcpy(&uncompressed, bytes.data() + pos + 4, 4);
+    if (remaining - 8 < compressed || uncompressed != points * point_size) {
+      Unreadable("PCD compressed data does not match its header");
+    }
+  } else if (data != "ascii") {
+    Unreadable("PCD DATA must be ascii, binary or binary_compressed");
+  }
+}
+
+uint64_t PlyTypeSize(const std::string& t) {
+  if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
+  if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
+  if (t == "int" || t == "uint" || t == "float" || t == "int32" || t == "uint32" || t == "float32") return 4;
+  if (t == "double" || t == "float64") return 8;
+  Unreadable("unknown PLY property type '" + t + "'");
+}
+
+// The same for PLY: the header's elements must fit in the bytes that follow it.
+void CheckPly(const std::string& bytes) {
+  if (bytes.rfind("ply", 0) != 0) Unreadable("not a PLY file");
+  size_t pos = 0;
+  bool binary = false, ended = false, has_vertex = false, in_vertex = false;
+  int vertex_xyz = 0;
+  uint64_t minimum = 0, element_count = 0;
+  while (!ended) {
+    const size_t eol = bytes.find('\n', pos);
+    if (eol == std::string::npos) Unreadable("PLY header has no end_header");
+    const auto w = Words(bytes.substr(pos, eol - pos));
+    pos = eol + 1;
+    if (w.empty()) continue;
+    if (w[0] == "format") {
+      if (w.size() < 2 || (w[1] != "ascii" && w[1] != "binary_little_endian" && w[1] != "binary_big_endian")) {
+        Unreadable("bad PLY format line");
+      }
+      binary = w[1] != "ascii";
+    } else if (w[0] == "element") {
+      if (w.size() != 3) Unreadable("bad PLY element line");
+      element_count = Count(w[2], "PLY element count");
+      in_vertex = w[1] == "vertex";
+      has_vertex = has_vertex || in_vertex;
+    } else if (w[0] == "property") {
+      if (w.size() >= 5 && w[1] == "list") {
+        minimum += element_count * PlyTypeSize(w[2]);  // at least the list lengths
+      } else if (w.size() == 3) {
+        minimum += element_count * PlyTypeSize(w[1]);
+        if (in_vertex && (w[2] == "x" || w[2] == "y" || w[2] == "z")) ++vertex_xyz;
+      } else {
+        Unreadable("bad PLY property line");
+      }
+    } else if (w[0] == "end_header") {
+      ended = true;
+    }
+  }
+  if (!has_vertex || vertex_xyz != 3) Unreadable("PLY file has no vertex element with x, y, z");
+  if (binary && bytes.size() - pos < minimum) Unreadable("PLY binary data is shorter than its header says");
+}
+
 }  // namespace
 
 LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
   if (bytes.empty()) core::ThrowInvalid("invalid_cloud", "empty point cloud file");
+  if (format == CloudFormat::kPcd) {
+    CheckPcd(bytes);
+  } else {
+    CheckPly(bytes);
+  }
   TempFile file(bytes, format == CloudFormat::kPcd ? ".pcd" : ".ply");
   pcl::PointCloud<pcl::PointXYZ> cloud;
   int rc = -1;

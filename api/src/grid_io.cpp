@@ -29,7 +29,15 @@ std::string GridToPgm(const core::Grid2d& g) {
   return out;
 }
 
-std::string GridToPng(const core::Grid2d& g) {
+std::string GridToPng(const core::Grid2d& grid) {
+  // PNG has no empty image: an empty map is one unknown pixel.
+  core::Grid2d one_unknown;
+  if (grid.width == 0 || grid.height == 0) {
+    one_unknown = grid;
+    one_unknown.width = one_unknown.height = 1;
+    one_unknown.cells = {-1};
+  }
+  const core::Grid2d& g = grid.width == 0 || grid.height == 0 ? one_unknown : grid;
   cv::Mat image(static_cast<int>(g.height), static_cast<int>(g.width), CV_8UC1);
   for (uint32_t row = 0; row < g.height; ++row) {
     const uint32_t src_row = g.height - 1 - row;
@@ -37,7 +45,7 @@ std::string GridToPng(const core::Grid2d& g) {
     for (uint32_t col = 0; col < g.width; ++col) dst[col] = Pixel(g.cells[static_cast<size_t>(src_row) * g.width + col]);
   }
   std::vector<unsigned char> buffer;
-  if (g.width > 0 && g.height > 0) cv::imencode(".png", image, buffer);
+  cv::imencode(".png", image, buffer);
   return std::string(buffer.begin(), buffer.end());
 }
 

@@ -120,7 +120,8 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
 }
 
 std::shared_ptr<const core::OccupancyMap> MapService::Materialize(LiveMap& live, uint64_t version) {
-  const uint64_t latest = live.shared->version();
+  // A version committed but not yet published is readable from the store already.
+  const uint64_t latest = std::max(live.shared->version(), version > live.shared->version() ? Get(live.id).version : 0);
   if (version > latest) {
     throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
                       "version " + std::to_string(version) + " of map " + std::to_string(live.id) +
@@ -165,8 +166,8 @@ core::ChangeSet MapService::Diff(int64_t id, uint64_t from, uint64_t to) {
 }
 
 MapService::Stats MapService::StatsOf(int64_t id) {
-  return Find(id)->shared->Read([](const core::OccupancyMap& map, uint64_t) {
-    return Stats{map.NumLeaves(), map.NumNodes(), map.MemoryUsageBytes()};
+  return Find(id)->shared->Read([](const core::OccupancyMap& map, uint64_t version) {
+    return Stats{map.NumLeaves(), map.NumNodes(), map.MemoryUsageBytes(), version};
   });
 }
 

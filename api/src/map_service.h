@@ -75,6 +75,7 @@ class MapService {
     uint64_t leaves = 0;
     uint64_t nodes = 0;
     uint64_t memory_bytes = 0;
+    uint64_t version = 0;  ///< published version
   };
   [[nodiscard]] Stats StatsOf(int64_t id);
 

@@ -159,10 +159,13 @@ class BatchUpdater {
 
   // codes: sorted, Morton-unique (Morton << 1 | hit). Returns true if anything changed below `node`;
   // `entry` receives the index of the node's own entry in out_ (or -1).
-  bool Update(Node* node, bool just_created, int depth, uint64_t morton, const uint64_t* b, const uint64_t* e,
-              long& entry) {
+  // `from_expansion`: the node was made by expanding its parent during this update, so it was not
+  // there before (its before state is "not a leaf") although it behaves as an existing leaf.
+  bool Update(Node* node, bool just_created, bool from_expansion, int depth, uint64_t morton, const uint64_t* b,
+              const uint64_t* e, long& entry) {
     entry = static_cast<long>(out_.size());
-    out_.push_back({{morton, static_cast<uint8_t>(depth)}, just_created ? LeafState{} : StateOf(node), {}});
+    out_.push_back({{morton, static_cast<uint8_t>(depth)},
+                    just_created || from_expansion ? LeafState{} : StateOf(node), {}});
 
     if (depth == kTreeDepth) {
       const float update = (*b & 1) ? hit_ : miss_;
@@ -223,7 +226,8 @@ class BatchUpdater {
           child = tree_.NewChild(node, i);
           created = true;
         }
-        const bool child_changed = Update(child, created, depth + 1, child_morton, p, group_end, child_entry[i]);
+        const bool child_changed =
+            Update(child, created, expanded, depth + 1, child_morton, p, group_end, child_entry[i]);
         changed |= child_changed;
         p = group_end;
         if (!child_changed) {
@@ -409,7 +413,7 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
   }
   BatchUpdater updater(tree, result.changes);
   long root_entry = -1;
-  if (updater.Update(tree.root_node(), created, 0, 0, codes.data(), codes.data() + codes.size(), root_entry)) {
+  if (updater.Update(tree.root_node(), created, false, 0, 0, codes.data(), codes.data() + codes.size(), root_entry)) {
     result.changes[root_entry].after = StateOf(tree.root_node());
   }
   updater.Finish();

@@ -59,6 +59,7 @@ void ExpectFusionMatchesStock(const std::vector<std::pair<Points3f, Eigen::Vecto
                               double resolution = kResolution) {
   OccupancyMap map(MapOptions(resolution));
   octomap::OcTree stock = StockTree(MapOptions(resolution));
+  ChangeSet composed;
   for (size_t i = 0; i < scans.size(); ++i) {
     const auto& [points, origin] = scans[i];
     OccupancyMap before = map.Clone();
@@ -73,7 +74,11 @@ void ExpectFusionMatchesStock(const std::vector<std::pair<Points3f, Eigen::Vecto
     OccupancyMap reference = map.Clone();
     reference.Apply(Inverse(changes));
     ASSERT_EQ(testing::TreeDifference(before.tree(), reference.tree()), "") << "undoing scan " << i;
+    // Successive change sets chain (each one's before is the previous one's after), so their
+    // composition is exactly the difference between the first and the last map.
+    ASSERT_NO_THROW(composed = Compose(composed, changes)) << "scan " << i;
   }
+  EXPECT_EQ(composed, OccupancyMap(MapOptions(resolution)).DiffTo(map));
 }
 
 TEST(FusionTest, MatchesStockDiscretizedInsertionOverManyScans) {

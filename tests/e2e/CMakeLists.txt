@@ -1,4 +1,10 @@
+find_package(PCL 1.10 REQUIRED COMPONENTS common io)
 mapfuse_test(e2e_test
   maps_test.cpp
+  scans_test.cpp
+  queries_test.cpp
+  versions_test.cpp
 )
-target_link_libraries(e2e_test PRIVATE mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json)
+target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_link_libraries(e2e_test PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json
+  ${PCL_LIBRARIES})

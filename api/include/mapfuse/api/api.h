@@ -21,6 +21,7 @@ struct Limits {
   uint64_t max_body_bytes = 256ull << 20;        ///< 413 above
   uint64_t max_points_per_request = 20'000'000;  ///< scans and point queries
   uint64_t max_rays_per_request = 1'000'000;
+  uint64_t max_ray_voxels_per_request = 200'000'000;  ///< sum over rays of max_range / resolution
   uint64_t max_voxels_per_response = 2'000'000;
   uint64_t max_grid_cells = 64'000'000;
 };

@@ -9,7 +9,7 @@ struct SensorModel {
   double prob_miss = 0.4;            ///< P(occupied | ray passes through), in (0, 0.5)
   double clamp_min = 0.1192;         ///< lower clamping bound, in (0, occupancy_threshold)
   double clamp_max = 0.971;          ///< upper clamping bound, in (occupancy_threshold, 1)
-  double occupancy_threshold = 0.5;  ///< a voxel is occupied when P > threshold, in (0, 1)
+  double occupancy_threshold = 0.5;  ///< a voxel is occupied when P >= threshold (OctoMap), in (0, 1)
 
   bool operator==(const SensorModel&) const = default;
 };

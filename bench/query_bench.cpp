@@ -1,0 +1,101 @@
+// Batch point queries: in-process OcTree::search against POST /query/points (binary form) on a real
+// mapfused, on the real geb079.bt; and diff sizes per changed leaf against the full .bt.
+//   build/bench/query_bench [points=1000000] [repeats=5]
+#include <octomap/OcTree.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <random>
+
+#include "mapfuse/core/change_set.h"
+#include "mapfuse/core/occupancy_map.h"
+#include "mapfuse/storage/store.h"
+#include "testing/data_dir.h"
+#include "testing/http_client.h"
+#include "testing/server_process.h"
+
+namespace {
+
+double Seconds(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const size_t n = argc > 1 ? std::stoul(argv[1]) : 1000000;
+  const int repeats = argc > 2 ? std::atoi(argv[2]) : 5;
+  const auto data = mapfuse::testing::DataDir();
+  if (!data || !std::filesystem::exists(*data / "octomap-samples/geb079.bt")) {
+    std::printf("geb079.bt not found (set MAPFUSE_DATA_DIR)\n");
+    return 0;
+  }
+  const auto path = *data / "octomap-samples/geb079.bt";
+  octomap::OcTree tree(0.08);
+  tree.readBinary(path.string());
+  double x0, y0, z0, x1, y1, z1;
+  tree.getMetricMin(x0, y0, z0);
+  tree.getMetricMax(x1, y1, z1);
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<float> ux(x0, x1), uy(y0, y1), uz(z0, z1);
+  std::vector<float> xyz(3 * n);
+  for (size_t i = 0; i < n; ++i) {
+    xyz[3 * i] = ux(rng);
+    xyz[3 * i + 1] = uy(rng);
+    xyz[3 * i + 2] = uz(rng);
+  }
+
+  double best_local = 1e9;
+  size_t occupied = 0;
+  for (int r = 0; r < repeats; ++r) {
+    const auto t0 = std::chrono::steady_clock::now();
+    occupied = 0;
+    for (size_t i = 0; i < n; ++i) {
+      const auto* node = tree.search(xyz[3 * i], xyz[3 * i + 1], xyz[3 * i + 2]);
+      occupied += node != nullptr && tree.isNodeOccupied(node);
+    }
+    best_local = std::min(best_local, Seconds(t0));
+  }
+  std::printf("in-process OcTree::search, 1 thread: %zu points in %.1f ms = %.2f M points/s (%zu occupied)\n", n,
+              best_local * 1e3, n / best_local / 1e6, occupied);
+
+  mapfuse::testing::ServerProcess server;
+  mapfuse::testing::HttpClient client(server.port(), 300);
+  (void)client.Post("/v1/maps", R"({"name":"geb079","resolution_m":0.08})");
+  std::ifstream in(path, std::ios::binary);
+  const std::string bt((std::istreambuf_iterator<char>(in)), {});
+  client.Post("/v1/maps/1/octomap", bt, "application/octet-stream");
+  std::string body(reinterpret_cast<const char*>(xyz.data()), xyz.size() * 4);
+  double best_http = 1e9;
+  size_t bytes = 0;
+  for (int r = 0; r < repeats; ++r) {
+    const auto t0 = std::chrono::steady_clock::now();
+    auto answer = client.Post("/v1/maps/1/query/points", body, "application/octet-stream");
+    best_http = std::min(best_http, Seconds(t0));
+    bytes = answer.body.size();
+    if (answer.status != 200) std::printf("HTTP %d %s\n", answer.status, answer.body.c_str());
+  }
+  std::printf("HTTP POST /query/points binary:     %zu points in %.1f ms = %.2f M points/s (request %zu B, answer %zu B)\n",
+              n, best_http * 1e3, n / best_http / 1e6, body.size(), bytes);
+
+  // Diff sizes: the import as one version, and one scan-sized change.
+  auto diff = client.Get("/v1/maps/1/diff?from=0&to=1");
+  const auto changes = mapfuse::core::Decode(mapfuse::storage::Store::Decompress(diff.body));
+  std::printf("diff 0->1 (whole geb079): %zu changed leaves, %zu B compressed = %.2f B/leaf; .bt file %zu B\n",
+              changes.size(), diff.body.size(), static_cast<double>(diff.body.size()) / changes.size(), bt.size());
+  std::vector<float> scan;
+  for (int i = 0; i < 20000; ++i) {
+    const double a = i * 2 * M_PI / 20000;
+    scan.insert(scan.end(), {static_cast<float>(5 * std::cos(a)), static_cast<float>(5 * std::sin(a)), 0.5f});
+  }
+  client.Post("/v1/maps/1/scans?origin=0,0,0.5", std::string(reinterpret_cast<const char*>(scan.data()), scan.size() * 4),
+              "application/octet-stream");
+  auto small = client.Get("/v1/maps/1/diff?from=1&to=2");
+  const auto small_changes = mapfuse::core::Decode(mapfuse::storage::Store::Decompress(small.body));
+  std::printf("diff 1->2 (one 20000-ray planar scan): %zu changed leaves, %zu B compressed = %.2f B/leaf\n",
+              small_changes.size(), small.body.size(), static_cast<double>(small.body.size()) / small_changes.size());
+  return 0;
+}

@@ -1,0 +1,2163 @@
+openapi: 3.0.3
+info:
+  title: mapfuse REST API
+  version: "v1"
+  description: |
+    REST API of `mapfused`, the mapfuse map server: versioned 3D occupancy maps (OctoMap octrees)
+    built from point-cloud scans, with point / ray / segment queries, 2D grid projections, OctoMap
+    and PCD export, OctoMap import, a version history and binary diffs between versions.
+
+    All routes live under `/v1/` except `/healthz` and the optional static viewer at `/`. The
+    server reports its own version, the API version and the active limits at `GET /v1/info`.
+
+    ## Conventions
+
+    * **Coordinates** are metres in the map frame, `[x, y, z]` arrays of finite numbers in JSON,
+      and comma-separated `x,y,z` in query parameters (plain decimal or exponent notation, e.g.
+      `0.5,-1e-3,2`; no spaces, no leading `+`; `nan`/`inf` are rejected).
+    * **Map ids** are positive integers. A path of the right shape whose id is not a positive
+      integer (`/v1/maps/abc`, `/v1/maps/0`) answers `404 map_not_found`.
+    * **Content types** are matched case-insensitively and without parameters
+      (`application/json; charset=utf-8` is `application/json`). JSON routes also accept a request
+      with no `Content-Type`. Any other type answers `415 unsupported_media_type` — note that
+      `curl -d` sends `application/x-www-form-urlencoded`, so pass
+      `-H 'Content-Type: application/json'`.
+    * **JSON request bodies are strict**: the body must be a JSON object (`invalid_json`
+      otherwise), unknown keys are rejected (`unknown_field`), and values are type- and
+      range-checked (`invalid_field` unless a more specific code is listed).
+    * **HEAD** is accepted on every GET route (same status and headers, no body).
+    * A known path with a method it does not support answers `405 method_not_allowed` with an
+      `Allow` header listing the methods it supports (e.g. `Allow: GET, PATCH, DELETE`). An unknown
+      path answers `404 route_not_found`.
+    * Query parameters a route does not use are ignored. On repeats, the last value wins.
+
+    ## Versions and consistency
+
+    * Every map starts at **version 0** (empty). Each request that changes the map (a scan, an
+      OctoMap import) creates exactly one new version `n + 1`; writes to one map are serialised.
+    * **A version is acknowledged only once it is durable**: the response is sent after the
+      version's change set is committed to the SQLite store (with the default `--sync full` it
+      survives power loss; with `--sync normal`, a process crash only).
+    * **A rejected request changes nothing.** Every handler validates its whole input before it
+      modifies the map; if the store fails, the in-memory copy is rolled back and nothing is
+      published (`500 storage_error`).
+    * **A write that changes nothing creates no version**: it answers `200` with the current
+      version and `changed_leaves: 0`.
+    * **Queries answer the version they used** — in the `version` field of JSON responses, or in
+      the `X-Mapfuse-Version` header of binary and file responses. Without `version` they read the
+      latest version (never waiting for writers); with `version=n` they read that past version
+      (rebuilt from the nearest snapshot plus diffs, and cached). A version above the latest
+      answers `404 version_not_found`.
+
+    ## Errors
+
+    Every error body has the same shape (schema `Error`):
+    `{"error":{"code":"map_not_found","message":"map 7 not found"}}`. `code` is a stable
+    machine-readable reason and part of the API contract; `message` is for humans and may change.
+
+    | HTTP | code | when |
+    |---|---|---|
+    | 400 | `bad_request` | answered by the HTTP server before routing: malformed HTTP framing (the connection is then closed), a request target that is not a path, bad percent-encoding in the path or query |
+    | 400 | `invalid_json` | body is not valid JSON (including invalid UTF-8), or not a JSON object |
+    | 400 | `unknown_field` | a JSON object has a key the route does not accept |
+    | 400 | `invalid_field` | a JSON member has the wrong type, is missing, or is out of range (e.g. `origin is required`, `rays[0].direction must not be zero`, `version must be a non-negative integer`); also `max_range_m` ≤ 0 given as a scan query parameter |
+    | 400 | `invalid_name` | map `name` missing, not a string, empty, over 200 bytes, or containing control characters |
+    | 400 | `invalid_resolution` | `resolution_m` missing or outside [0.001, 10] |
+    | 400 | `invalid_sensor_model` | a `sensor_model` value outside its range |
+    | 400 | `invalid_points` | a point is NaN or infinite (JSON, binary body, or an infinite coordinate in a PCD/PLY file) |
+    | 400 | `invalid_origin` | the scan origin is not finite as float32 (e.g. `1e300`) |
+    | 400 | `out_of_bounds` | a scan point or origin, a ray origin, or a segment end lies outside the volume the octree can represent (±32767 × resolution per axis, e.g. ±1638 m at 0.05 m) |
+    | 400 | `invalid_binary` | an `application/octet-stream` body is not a whole number of 12-byte float32 triples |
+    | 400 | `invalid_parameter` | a query parameter is malformed or out of range (`version`, `limit`, `from`, `to`, `bbox`, `state`, `z_min`, `z_max`, `format`, `origin`), a binary scan without `origin`, a diff without `to` |
+    | 400 | `invalid_cloud` | PCL cannot read the PCD / PLY file (or it is empty) |
+    | 400 | `invalid_octomap` | an imported file is neither an OctoMap `.bt` nor a readable `.ot` of type `OcTree` |
+    | 400 | `resolution_mismatch` | an imported OctoMap's resolution differs from the map's |
+    | 400 | `invalid_diff` | reserved: raised by the diff decoder; no current route decodes client-supplied diffs |
+    | 401, 403 | (set by the deployment) | only when an authentication hook is installed (`ApiOptions::auth`); `mapfused` installs none |
+    | 404 | `map_not_found` | no map with this id (or the id is not a positive integer) |
+    | 404 | `version_not_found` | the requested version is above the map's latest |
+    | 404 | `route_not_found` | no route for this path (and, with a web root, no such static file) |
+    | 405 | `method_not_allowed` | the path exists but not with this method; see the `Allow` header |
+    | 409 | `version_conflict` | the store's head moved under a commit (another writer on the same database); nothing was changed |
+    | 413 | `payload_too_large` | body over `max_body_bytes` (answered by the HTTP server before routing — from `Content-Length` before the body is read, or as soon as a chunked body passes the limit — and the connection is then closed; the API checks again) |
+    | 413 | `too_many_points` | a scan or point query over `max_points_per_request` points; a `cloud.pcd` export that would exceed it |
+    | 413 | `too_many_rays` | a ray query over `max_rays_per_request` rays |
+    | 413 | `too_many_segments` | a segment query over `max_rays_per_request` segments |
+    | 413 | `segment_too_long` | a segment crossing more voxels than `max_points_per_request` |
+    | 413 | `grid_too_large` | the map's xy extent has more cells than `max_grid_cells` |
+    | 413 | `too_large` | the request needed more memory than the server could allocate |
+    | 415 | `unsupported_media_type` | a `Content-Type` the route does not accept |
+    | 431 | `headers_too_large` | answered by the HTTP server: request header over `--max-header-bytes` (default 64 KiB) |
+    | 500 | `storage_error` | the store failed; nothing was changed (`"the store failed; nothing was changed"`) |
+    | 500 | `internal` | a bug; details go to the server log only |
+
+    ## Limits (defaults, reported by `GET /v1/info`)
+
+    | limit | default |
+    |---|---|
+    | `max_body_bytes` | 268435456 (256 MiB; `--max-body-bytes`) |
+    | `max_points_per_request` | 20000000 |
+    | `max_rays_per_request` | 1000000 (rays, and segments) |
+    | `max_voxels_per_response` | 2000000 |
+    | `max_grid_cells` | 64000000 |
+
+    ## Static viewer
+
+    When the server runs with a web root (`--web-root DIR`), every GET/HEAD request whose path
+    does not start with `/v1/` and matches no route is served from that directory (`/` serves
+    `index.html`); see the `/` and `/{file}` paths. Without a web root these answer
+    `404 route_not_found`.
+servers:
+  - url: http://127.0.0.1:8080
+    description: mapfused defaults (--host 127.0.0.1 --port 8080)
+tags:
+  - name: meta
+    description: Health and server information.
+  - name: maps
+    description: Creating, listing, renaming and deleting maps.
+  - name: scans
+    description: Inserting point clouds (new versions).
+  - name: queries
+    description: Read-only queries at the latest or a given version.
+  - name: exports
+    description: Voxel listings, 2D grids, OctoMap and PCD files.
+  - name: import
+    description: Replacing a map's content from an OctoMap file.
+  - name: history
+    description: Version history and diffs.
+  - name: viewer
+    description: The static web viewer (only with a web root).
+
+paths:
+  /healthz:
+    get:
+      tags: [meta]
+      operationId: healthz
+      summary: Liveness probe
+      description: Always `200 {"status":"ok"}` while the server runs.
+      responses:
+        "200":
+          description: The server is up.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Health"
+              example:
+                status: ok
+
+  /v1/info:
+    get:
+      tags: [meta]
+      operationId: getInfo
+      summary: Server version, API version, diff format and limits
+      responses:
+        "200":
+          description: Server information.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Info"
+              example:
+                server: mapfused
+                server_version: 0.1.0
+                api_version: v1
+                diff_format: MFD1
+                limits:
+                  max_body_bytes: 268435456
+                  max_points_per_request: 20000000
+                  max_rays_per_request: 1000000
+                  max_voxels_per_response: 2000000
+                  max_grid_cells: 64000000
+                resolution_m:
+                  min: 0.001
+                  max: 10.0
+
+  /v1/maps:
+    post:
+      tags: [maps]
+      operationId: createMap
+      summary: Create a map
+      description: |
+        Creates an empty map at version 0. `sensor_model` is optional; missing members take the
+        defaults shown in the `SensorModel` schema. The resolution and the sensor model cannot be
+        changed later.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/MapCreate"
+            examples:
+              minimal:
+                value:
+                  name: lab
+                  resolution_m: 0.05
+              withSensorModel:
+                value:
+                  name: warehouse
+                  resolution_m: 0.1
+                  sensor_model:
+                    prob_hit: 0.75
+                    prob_miss: 0.35
+      responses:
+        "201":
+          description: Created.
+          headers:
+            Location:
+              description: The new map's URL, `/v1/maps/{id}`.
+              schema:
+                type: string
+              example: /v1/maps/1
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Map"
+              examples:
+                newMap:
+                  $ref: "#/components/examples/NewMap"
+        "400":
+          description: |
+            `invalid_json`, `unknown_field`, `invalid_name`, `invalid_resolution` (missing or out
+            of [0.001, 10]), `invalid_field` (`resolution_m` not a number, `sensor_model` not an
+            object or a value not a number), `invalid_sensor_model`.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              examples:
+                invalidResolution:
+                  value:
+                    error:
+                      code: invalid_resolution
+                      message: resolution_m must be in [0.001, 10]
+                invalidSensorModel:
+                  value:
+                    error:
+                      code: invalid_sensor_model
+                      message: sensor_model.prob_hit must be in (0.5, 1) (got 0.400000)
+                unknownField:
+                  value:
+                    error:
+                      code: unknown_field
+                      message: unknown field 'x' in map
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+    get:
+      tags: [maps]
+      operationId: listMaps
+      summary: List all maps
+      description: Every map, ordered by id, with its latest version and statistics.
+      responses:
+        "200":
+          description: The maps.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/MapList"
+              example:
+                maps:
+                  - id: 1
+                    name: lab
+                    resolution_m: 0.05
+                    sensor_model:
+                      prob_hit: 0.7
+                      prob_miss: 0.4
+                      clamp_min: 0.1192
+                      clamp_max: 0.971
+                      occupancy_threshold: 0.5
+                    version: 4
+                    created: "2026-12-12T07:23:29.825Z"
+                    updated: "2026-12-12T07:24:39.871Z"
+                    stats:
+                      leaves: 241
+                      nodes: 438
+                      memory_bytes: 19936
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [maps]
+      operationId: getMap
+      summary: Get a map
+      responses:
+        "200":
+          description: The map.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Map"
+              examples:
+                newMap:
+                  $ref: "#/components/examples/NewMap"
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+    patch:
+      tags: [maps]
+      operationId: renameMap
+      summary: Rename a map
+      description: Only `name` can change; it updates `updated` but creates no version.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/MapUpdate"
+            example:
+              name: lab-2
+      responses:
+        "200":
+          description: The renamed map.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Map"
+              example:
+                id: 1
+                name: lab-2
+                resolution_m: 0.05
+                sensor_model:
+                  prob_hit: 0.7
+                  prob_miss: 0.4
+                  clamp_min: 0.1192
+                  clamp_max: 0.971
+                  occupancy_threshold: 0.5
+                version: 0
+                created: "2026-12-12T07:21:29.349Z"
+                updated: "2026-12-12T07:24:40.558Z"
+                stats:
+                  leaves: 0
+                  nodes: 0
+                  memory_bytes: 320
+        "400":
+          description: "`invalid_json`, `unknown_field`, `invalid_name`."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: invalid_name
+                  message: name must have 1 to 200 bytes
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+    delete:
+      tags: [maps]
+      operationId: deleteMap
+      summary: Delete a map and its whole history
+      description: Waits for an in-flight write of the map to finish, then deletes the map, every version and snapshot.
+      responses:
+        "204":
+          description: Deleted (no body).
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/scans:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      tags: [scans]
+      operationId: insertScan
+      summary: Insert a point-cloud scan (creates a version)
+      description: |
+        Integrates one scan taken from a sensor `origin`: each end point marks its voxel occupied
+        (`prob_hit`) and the voxels on the ray from the origin marked free (`prob_miss`), as
+        OctoMap's `insertPointCloud` with discrete updates (end points in the same voxel count
+        once). With `max_range_m`, end points farther than `max_range_m` from the origin are not
+        marked occupied; only the first `max_range_m` metres of their rays are marked free.
+
+        The body may be:
+
+        * `application/json` (or no `Content-Type`): the `ScanRequest` object. `origin`,
+          `max_range_m` and `robot` query parameters are ignored.
+        * `application/octet-stream`: the points as packed little-endian float32 triples
+          `x0 y0 z0 x1 y1 z1 …` (12 bytes per point, no header; body length must be a multiple
+          of 12, `invalid_binary` otherwise; an empty body is zero points). The `origin` query
+          parameter is **required**.
+        * `application/x-pcd` (or `application/pcd`): a PCD file (any variant PCL reads: ascii,
+          binary, binary_compressed) with `x y z` fields. `origin` defaults to `0,0,0`.
+        * `application/x-ply` (or `application/ply`): a PLY file with `x y z` vertex properties.
+          `origin` defaults to `0,0,0`.
+
+        In PCD / PLY files, points with a NaN coordinate ("no return" in organised clouds) are
+        skipped and counted in `skipped_points`; an infinite coordinate rejects the request
+        (`invalid_points`). In JSON and binary bodies every coordinate must be finite.
+
+        The version's `source` record (see `GET /v1/maps/{id}/versions`) gets
+        `{"kind":"scan","format":"json"|"f32"|"pcd"|"ply","points":n,"origin":[x,y,z],"remote":ip}`,
+        plus `robot` from the query parameter (non-JSON bodies) or the keys of the JSON `source`
+        object.
+
+        If the scan changes no leaf, no version is created: the response carries the current
+        version and `changed_leaves: 0`. Otherwise it answers after the new version is durable.
+      parameters:
+        - name: origin
+          in: query
+          required: false
+          description: |
+            Sensor origin `x,y,z` in metres, for non-JSON bodies. Required for
+            `application/octet-stream`; defaults to `0,0,0` for PCD / PLY. Malformed:
+            `invalid_parameter`; not finite as float32: `invalid_origin`; outside the volume:
+            `out_of_bounds`.
+          schema:
+            type: string
+            example: "0,0,0.3"
+        - name: max_range_m
+          in: query
+          required: false
+          description: Maximum sensor range in metres (> 0), for non-JSON bodies. Default no limit.
+          schema:
+            type: number
+            exclusiveMinimum: true
+            minimum: 0
+            example: 30
+        - name: robot
+          in: query
+          required: false
+          description: Free text recorded as `robot` in the version's `source`, for non-JSON bodies.
+          schema:
+            type: string
+            example: r1
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/ScanRequest"
+            example:
+              origin: [0, 0, 0.3]
+              points:
+                - [1.0, 0.0, 0.3]
+                - [1.0, 0.05, 0.3]
+              max_range_m: 30
+              source:
+                robot: r1
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+              description: Little-endian float32 x, y, z triples, 12 bytes per point, no header.
+          application/x-pcd:
+            schema:
+              type: string
+              format: binary
+              description: A PCD file with x, y, z fields.
+          application/pcd:
+            schema:
+              type: string
+              format: binary
+              description: Alias of application/x-pcd.
+          application/x-ply:
+            schema:
+              type: string
+              format: binary
+              description: A PLY file with x, y, z vertex properties.
+          application/ply:
+            schema:
+              type: string
+              format: binary
+              description: Alias of application/x-ply.
+      responses:
+        "200":
+          description: The scan was integrated (new version, durable) or changed nothing (current version).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/ScanResult"
+              examples:
+                newVersion:
+                  value:
+                    version: 1
+                    changed_leaves: 29
+                    points: 2
+                    skipped_points: 0
+                pcdWithNaN:
+                  value:
+                    version: 3
+                    changed_leaves: 56
+                    points: 2
+                    skipped_points: 1
+                noChange:
+                  summary: Nothing changed, no version created
+                  value:
+                    version: 1
+                    changed_leaves: 0
+                    points: 0
+                    skipped_points: 0
+        "400":
+          description: |
+            `invalid_json`, `unknown_field`, `invalid_field` (`origin`/`points` missing or
+            malformed, `max_range_m` ≤ 0, `source` not an object), `invalid_points`,
+            `invalid_origin`, `out_of_bounds`, `invalid_parameter` (`origin` query malformed or
+            missing for a binary scan), `invalid_binary`, `invalid_cloud`.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              examples:
+                outOfBounds:
+                  value:
+                    error:
+                      code: out_of_bounds
+                      message: a point is outside the map's representable volume
+                missingOrigin:
+                  value:
+                    error:
+                      code: invalid_parameter
+                      message: origin=x,y,z is required for binary scans
+                invalidBinary:
+                  value:
+                    error:
+                      code: invalid_binary
+                      message: scan body must be a whole number of float32 x,y,z triples (5 bytes)
+                invalidCloud:
+                  value:
+                    error:
+                      code: invalid_cloud
+                      message: PCL could not read the PLY file
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "409":
+          $ref: "#/components/responses/VersionConflict"
+        "413":
+          description: "`payload_too_large`, `too_many_points` (over `max_points_per_request`)."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: too_many_points
+                  message: too many points
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/query/points:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      tags: [queries]
+      operationId: queryPoints
+      summary: State and occupancy probability of the voxels containing points
+      description: |
+        For each point, the state (`unknown`, `free`, `occupied`) and occupancy probability of
+        the voxel containing it. Unknown space — including points outside the representable
+        volume — answers `unknown` with probability `0.5`.
+
+        **JSON** (`application/json` or no `Content-Type`): body `PointQueryRequest`; the
+        version may be given in the body (`version`, wins) or the query.
+
+        **Binary** (`application/octet-stream`): body of packed little-endian float32 `x y z`
+        triples (12 bytes per point, no header; not a multiple of 12: `invalid_binary`; NaN or
+        infinite: `invalid_points`); the version only by the `version` query parameter. The
+        response is `application/octet-stream`, little-endian, `24 + 5·count` bytes:
+
+        | offset | size | content |
+        |---|---|---|
+        | 0 | 4 | magic `MFQ1` (ASCII) |
+        | 4 | 4 | reserved, zero |
+        | 8 | 8 | `version` answered, uint64 |
+        | 16 | 8 | `count` of points, uint64 (= request points) |
+        | 24 | count × 1 | state per point, uint8: 0 unknown, 1 free, 2 occupied |
+        | 24 + count | count × 4 | occupancy probability per point, float32 (0.5 when unknown) |
+
+        The probability array starts at offset `24 + count`, which is not 4-byte aligned in
+        general. The `X-Mapfuse-Version` header repeats the version.
+      parameters:
+        - $ref: "#/components/parameters/Version"
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/PointQueryRequest"
+            example:
+              points:
+                - [1.0, 0.0, 0.0]
+                - [0.5, 0.0, 0.0]
+                - [5.0, 5.0, 5.0]
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+              description: Little-endian float32 x, y, z triples, 12 bytes per point, no header.
+      responses:
+        "200":
+          description: One result per point, in request order.
+          headers:
+            X-Mapfuse-Version:
+              $ref: "#/components/headers/XMapfuseVersion"
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/PointQueryResult"
+              example:
+                version: 1
+                results:
+                  - state: occupied
+                    probability: 0.699999988079071
+                  - state: free
+                    probability: 0.4000000059604645
+                  - state: unknown
+                    probability: 0.5
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+                description: |
+                  `MFQ1` response (little-endian): magic `MFQ1`, 4 reserved zero bytes, uint64
+                  version, uint64 count, count × uint8 state (0 unknown, 1 free, 2 occupied),
+                  count × float32 probability. Only sent for an `application/octet-stream`
+                  request; the `X-Mapfuse-Version` header is set.
+        "400":
+          description: |
+            `invalid_json`, `unknown_field`, `invalid_field` (`points` missing or malformed,
+            body `version` not a non-negative integer), `invalid_points`, `invalid_binary`,
+            `invalid_parameter` (`version` query).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: invalid_field
+                  message: points is required
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "413":
+          description: "`payload_too_large`, `too_many_points`."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: too_many_points
+                  message: points has more than 20000000 points
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/query/rays:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      tags: [queries]
+      operationId: queryRays
+      summary: Cast rays to the first occupied voxel
+      description: |
+        Casts each ray (OctoMap `castRay`) from `origin` along `direction` up to `max_range_m`.
+        Result per ray:
+
+        * `stopped: "occupied"`, `hit: true` — `point` is the centre of the first occupied voxel.
+        * `stopped: "unknown"`, `hit: false` — only with `ignore_unknown: false`: the ray reached
+          an unknown voxel first; `point` is its centre.
+        * `stopped: "max_range"`, `hit: false` — the ray reached `max_range_m` (or left the map's
+          volume) without a hit; `point` is the centre of the voxel where it stopped.
+
+        `distance_m` is the distance from `origin` to `point` (a voxel centre, so it can exceed
+        `max_range_m` by up to a voxel). With `ignore_unknown: true` (default) unknown voxels
+        are traversed as free. The version may be given in the body (wins) or the query.
+      parameters:
+        - $ref: "#/components/parameters/Version"
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/RayQueryRequest"
+            example:
+              rays:
+                - origin: [0, 0, 0]
+                  direction: [1, 0, 0]
+                  max_range_m: 3
+                - origin: [0, 0, 0]
+                  direction: [0, 1, 0]
+                  max_range_m: 2
+              ignore_unknown: false
+      responses:
+        "200":
+          description: One result per ray, in request order.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/RayQueryResult"
+              example:
+                version: 1
+                results:
+                  - hit: true
+                    point: [1.024999976158142, 0.02500000037252903, 0.02500000037252903]
+                    distance_m: 1.0256095510287748
+                    stopped: occupied
+                  - hit: false
+                    point: [0.02500000037252903, 0.07500000298023224, 0.02500000037252903]
+                    distance_m: 0.08291562267924994
+                    stopped: unknown
+        "400":
+          description: |
+            `invalid_json`, `unknown_field`, `invalid_field` (`rays` not an array, a ray not an
+            object or missing `origin`/`direction`, zero `direction`, `max_range_m` outside
+            (0, 100000], `ignore_unknown` not a boolean, body `version`), `out_of_bounds` (ray
+            origin outside the volume), `invalid_parameter` (`version` query).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              examples:
+                zeroDirection:
+                  value:
+                    error:
+                      code: invalid_field
+                      message: rays[0].direction must not be zero
+                outOfBounds:
+                  value:
+                    error:
+                      code: out_of_bounds
+                      message: ray origin outside the map volume
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "413":
+          description: "`payload_too_large`, `too_many_rays` (over `max_rays_per_request`)."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: too_many_rays
+                  message: too many rays
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/query/segments:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      tags: [queries]
+      operationId: querySegments
+      summary: Voxel states along line segments (e.g. walls crossed)
+      description: |
+        Walks the voxels from the voxel of `from` to the voxel of `to` (both included) and
+        counts them by state. `occupied_runs` counts maximal runs of consecutive occupied voxels
+        (walls crossed); `occupied_length_m` is the length of the segment inside occupied
+        voxels; `length_m` is `|to − from|`. The version may be given in the body (wins) or the
+        query. The number of segments shares the `max_rays_per_request` limit.
+      parameters:
+        - $ref: "#/components/parameters/Version"
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/SegmentQueryRequest"
+            example:
+              segments:
+                - from: [0, 0.025, 0.025]
+                  to: [2, 0.025, 0.025]
+      responses:
+        "200":
+          description: One result per segment, in request order.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/SegmentQueryResult"
+              example:
+                version: 1
+                results:
+                  - occupied: 1
+                    free: 20
+                    unknown: 19
+                    occupied_runs: 1
+                    occupied_length_m: 0.04999999999999982
+                    length_m: 2.0
+        "400":
+          description: |
+            `invalid_json`, `unknown_field`, `invalid_field` (`segments` not an array, a segment
+            not an object or missing `from`/`to`, body `version`), `out_of_bounds` (an end outside
+            the volume), `invalid_parameter` (`version` query).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: out_of_bounds
+                  message: segment end is outside the map's representable volume
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "413":
+          description: |
+            `payload_too_large`, `too_many_segments` (over `max_rays_per_request`),
+            `segment_too_long` (more voxels than `max_points_per_request`).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: too_many_segments
+                  message: too many segments
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/voxels:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [exports]
+      operationId: listVoxels
+      summary: List known octree leaves (voxels) in a box
+      description: |
+        Lists the octree leaves intersecting `bbox` with the requested state, in octree order.
+        Unknown space is never listed. A pruned leaf stands for a cube of `size_m` =
+        2^k × resolution. At most `limit` leaves are returned (capped at
+        `max_voxels_per_response`); `truncated: true` means more matching leaves existed and the
+        list was cut at `limit`. `probability` is the leaf's occupancy probability.
+      parameters:
+        - name: bbox
+          in: query
+          required: false
+          description: |
+            `min_x,min_y,min_z,max_x,max_y,max_z` in metres; each max ≥ its min
+            (`invalid_parameter` otherwise). Default: the whole map. Clamped to the volume.
+          schema:
+            type: string
+            example: "-2,-2,0,2,2,1.5"
+        - name: state
+          in: query
+          required: false
+          description: Which leaves to list.
+          schema:
+            type: string
+            enum: [occupied, free, all]
+            default: occupied
+        - name: limit
+          in: query
+          required: false
+          description: Maximum number of leaves; values above `max_voxels_per_response` are capped to it.
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+            default: 2000000
+        - $ref: "#/components/parameters/Version"
+      responses:
+        "200":
+          description: The leaves.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/VoxelList"
+              example:
+                version: 1
+                resolution_m: 0.05
+                count: 2
+                truncated: false
+                voxels:
+                  - center: [1.024999976158142, 0.02500000037252903, 0.02500000037252903]
+                    size_m: 0.05
+                    probability: 0.69999999724559
+                    state: occupied
+                  - center: [1.024999976158142, 0.07500000298023224, 0.02500000037252903]
+                    size_m: 0.05
+                    probability: 0.69999999724559
+                    state: occupied
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/grid:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [exports]
+      operationId: getGrid
+      summary: 2D occupancy grid (projection of a z slab)
+      description: |
+        Projects the leaves overlapping the slab [`z_min`, `z_max`] onto the xy plane: a cell is
+        occupied if any occupied leaf of its column is in the slab, free if any free leaf and
+        none occupied, unknown otherwise. The grid covers the map's known xy extent (the whole
+        tree, whatever the slab), one cell per voxel at the map's resolution; an empty map gives
+        a 0 × 0 grid. Refused with `413 grid_too_large` when that extent has more than
+        `max_grid_cells` cells.
+
+        Formats (ROS `map_server` conventions):
+
+        * `json` — `GridJson`: `data` is row-major, **row 0 = lowest y**, column 0 = lowest x,
+          values `-1` unknown, `0` free, `100` occupied (`nav_msgs/OccupancyGrid`); `origin` is
+          the world x, y of the lower-left corner of cell (0, 0).
+        * `pgm` — binary P5 PGM, maxval 255, **top row = highest y**: `0` occupied, `254` free,
+          `205` unknown (map_server trinary, `negate: 0`).
+        * `png` — 8-bit greyscale PNG with the PGM's pixel values and row order. An empty map
+          yields an empty (0-byte) body.
+        * `yaml` — map_server metadata for the PGM:
+          `image: map-{id}-v{version}.pgm`, `mode: trinary`, `resolution`,
+          `origin: [x, y, 0.0]`, `negate: 0`, `occupied_thresh: 0.65`, `free_thresh: 0.196`.
+          Fetch the PGM with the same `version` to pair them.
+
+        `json` answers the version in its `version` field; the other formats in the
+        `X-Mapfuse-Version` header.
+      parameters:
+        - name: z_min
+          in: query
+          required: false
+          description: "Lower bound of the slab in metres (default -1e9, i.e. everything)."
+          schema:
+            type: number
+            default: -1000000000
+        - name: z_max
+          in: query
+          required: false
+          description: Upper bound of the slab in metres, ≥ `z_min` (default 1e9).
+          schema:
+            type: number
+            default: 1000000000
+        - name: format
+          in: query
+          required: false
+          schema:
+            type: string
+            enum: [json, pgm, png, yaml]
+            default: json
+        - $ref: "#/components/parameters/Version"
+      responses:
+        "200":
+          description: The grid.
+          headers:
+            X-Mapfuse-Version:
+              $ref: "#/components/headers/XMapfuseVersion"
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/GridJson"
+              example:
+                version: 1
+                width: 21
+                height: 2
+                resolution_m: 0.05
+                origin: [0.0, 0.0]
+                data: [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 100,
+                       -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, 0, 0, 0, 0, 0, 0, 0, 100]
+            image/x-portable-graymap:
+              schema:
+                type: string
+                format: binary
+                description: "P5 PGM: header `P5\\n{width} {height}\\n255\\n`, then width × height bytes, top row = highest y; 0 occupied, 254 free, 205 unknown."
+            image/png:
+              schema:
+                type: string
+                format: binary
+                description: 8-bit greyscale PNG, same pixels as the PGM (empty body for an empty map).
+            application/yaml:
+              schema:
+                type: string
+              example: |
+                image: map-1-v1.pgm
+                mode: trinary
+                resolution: 0.05
+                origin: [0, 0, 0.0]
+                negate: 0
+                occupied_thresh: 0.65
+                free_thresh: 0.196
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "413":
+          description: "`grid_too_large`."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: grid_too_large
+                  message: grid too large
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/octomap.bt:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [exports]
+      operationId: exportOctomapBinary
+      summary: Export as an OctoMap binary tree (.bt)
+      description: |
+        OctoMap `writeBinary` of the map: maximum-likelihood and pruned, so each leaf is only
+        occupied or free (probabilities are lost). Readable by `octomap::OcTree::readBinary`,
+        `octovis` and `octomap_server`.
+      parameters:
+        - $ref: "#/components/parameters/Version"
+      responses:
+        "200":
+          description: The .bt file.
+          headers:
+            X-Mapfuse-Version:
+              $ref: "#/components/headers/XMapfuseVersion"
+            Content-Disposition:
+              description: '`attachment; filename="map-{id}-v{version}.bt"`'
+              schema:
+                type: string
+              example: attachment; filename="map-1-v1.bt"
+          content:
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+                description: "OctoMap .bt, starting with the line `# Octomap OcTree binary file`."
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/octomap.ot:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [exports]
+      operationId: exportOctomapFull
+      summary: Export as a full OctoMap tree (.ot)
+      description: OctoMap `write` of the map (type `OcTree`), with every node's log-odds value. Lossless.
+      parameters:
+        - $ref: "#/components/parameters/Version"
+      responses:
+        "200":
+          description: The .ot file.
+          headers:
+            X-Mapfuse-Version:
+              $ref: "#/components/headers/XMapfuseVersion"
+            Content-Disposition:
+              description: '`attachment; filename="map-{id}-v{version}.ot"`'
+              schema:
+                type: string
+              example: attachment; filename="map-1-v1.ot"
+          content:
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+                description: "OctoMap .ot, starting with the line `# Octomap OcTree file`."
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/cloud.pcd:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [exports]
+      operationId: exportCloud
+      summary: Export occupied voxel centres as a PCD point cloud
+      description: |
+        A binary PCD v0.7 file with one `x y z` float32 point per occupied voxel centre at the
+        map's resolution (pruned leaves are expanded into all their voxels). Header:
+        `# .PCD v0.7 - Point Cloud Data file format`, `VERSION 0.7`, `FIELDS x y z`,
+        `SIZE 4 4 4`, `TYPE F F F`, `COUNT 1 1 1`, `WIDTH n`, `HEIGHT 1`,
+        `VIEWPOINT 0 0 0 1 0 0 0`, `POINTS n`, `DATA binary`, then n × 12 bytes. Refused with
+        `413 too_many_points` when the cloud would exceed `max_points_per_request`.
+      parameters:
+        - $ref: "#/components/parameters/Version"
+      responses:
+        "200":
+          description: The PCD file.
+          headers:
+            X-Mapfuse-Version:
+              $ref: "#/components/headers/XMapfuseVersion"
+          content:
+            application/x-pcd:
+              schema:
+                type: string
+                format: binary
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "413":
+          description: "`too_many_points`."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: too_many_points
+                  message: the cloud has more points than the point limit
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/octomap:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      tags: [import]
+      operationId: importOctomap
+      summary: Replace the map's content with an OctoMap file (creates a version)
+      description: |
+        The body is an OctoMap `.bt` (first line `# Octomap OcTree binary file`) or `.ot` (first
+        line `# Octomap OcTree file`, tree type `OcTree`) file; the format is detected from the
+        first line. The map's content is **replaced** by the file's tree as one new version whose
+        `changed_leaves` counts the leaves that differ; the map keeps its own sensor model. The
+        file's resolution must equal the map's (`400 resolution_mismatch`). A `.bt` file holds
+        only occupied / free per leaf: its leaves import at the clamping bounds (`clamp_max` /
+        `clamp_min`). A file identical to the current content creates no version
+        (`changed_leaves: 0`, current version). The version's `source` is
+        `{"kind":"import","format":"bt"|"ot","bytes":n,"remote":ip}`.
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema:
+              type: string
+              format: binary
+              description: An OctoMap .bt or .ot file. A request without Content-Type is accepted too.
+      responses:
+        "200":
+          description: Imported (new version, durable) or identical (current version).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/ImportResult"
+              examples:
+                imported:
+                  value:
+                    version: 1
+                    changed_leaves: 166
+                identical:
+                  value:
+                    version: 2
+                    changed_leaves: 0
+        "400":
+          description: "`invalid_octomap`, `resolution_mismatch`."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              examples:
+                invalidOctomap:
+                  value:
+                    error:
+                      code: invalid_octomap
+                      message: body is neither an OctoMap .bt nor an .ot file
+                resolutionMismatch:
+                  value:
+                    error:
+                      code: resolution_mismatch
+                      message: file resolution 0.05 m differs from the map's 0.1 m
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "409":
+          $ref: "#/components/responses/VersionConflict"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/versions:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [history]
+      operationId: listVersions
+      summary: Version history
+      description: |
+        The versions `from` ≤ v ≤ `to` in ascending order (an empty list when `from` > `to`).
+        Version 0 is the creation (`source: {"kind":"create"}`). `source` is the JSON record
+        written by the request that made the version: `kind` `create`, `scan` (`format`
+        `json`/`f32`/`pcd`/`ply`, `points`, `origin`, `remote`, optional `robot` and, for JSON
+        scans, the client's `source` keys) or `import` (`format` `bt`/`ot`, `bytes`, `remote`).
+        `diff_bytes` is the size of the version's compressed change set in the store;
+        `snapshot` tells whether a full snapshot is stored at that version.
+      parameters:
+        - name: from
+          in: query
+          required: false
+          description: First version (inclusive).
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+            default: 0
+        - name: to
+          in: query
+          required: false
+          description: Last version (inclusive). Default the latest.
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+      responses:
+        "200":
+          description: The versions.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/VersionList"
+              example:
+                map_id: 1
+                versions:
+                  - version: 0
+                    time: "2026-12-12T07:23:29.825Z"
+                    time_ms: 1797060209825
+                    changed_leaves: 0
+                    source:
+                      kind: create
+                    snapshot: false
+                    diff_bytes: 25
+                  - version: 1
+                    time: "2026-12-12T07:23:29.897Z"
+                    time_ms: 1797060209897
+                    changed_leaves: 29
+                    source:
+                      kind: scan
+                      format: json
+                      points: 2
+                      origin: [0.0, 0.0, 0.0]
+                      remote: 127.0.0.1
+                      robot: r1
+                    snapshot: false
+                    diff_bytes: 76
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/diff:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [history]
+      operationId: getDiff
+      summary: Change set between two versions (MFD1, zstd)
+      description: |
+        The change set that turns version `from` into version `to`, in the `MFD1` format
+        ([docs/formats/diff.md](../formats/diff.md)), compressed as one zstd frame (with
+        checksum). Applying diff(a, b) to version a gives version b exactly; `from` > `to` gives
+        the inverse change set; `from` = `to` gives an empty one (count 0); `from` = 0 (the
+        default) gives the whole map at `to`. Response headers: `X-Mapfuse-From`,
+        `X-Mapfuse-To` (the versions served) and `X-Mapfuse-Changes` (number of entries).
+        There is no `X-Mapfuse-Version` header on this route.
+      parameters:
+        - name: from
+          in: query
+          required: false
+          description: Version to start from; 0 (default) is the empty map.
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+            default: 0
+        - name: to
+          in: query
+          required: true
+          description: Version to arrive at.
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+      responses:
+        "200":
+          description: The compressed change set.
+          headers:
+            X-Mapfuse-From:
+              description: The `from` version of the change set.
+              schema:
+                type: integer
+                format: int64
+              example: 0
+            X-Mapfuse-To:
+              description: The `to` version of the change set.
+              schema:
+                type: integer
+                format: int64
+              example: 1
+            X-Mapfuse-Changes:
+              description: Number of entries (changed node addresses) in the change set.
+              schema:
+                type: integer
+                format: int64
+              example: 29
+          content:
+            application/zstd:
+              schema:
+                type: string
+                format: binary
+                description: |
+                  One zstd frame whose content is an MFD1 change set (little-endian): magic
+                  `MFD1`, uint64 count, count delta-coded LEB128 packed addresses
+                  (`morton << 5 | depth`), count flag bytes (bit 0 before is a leaf, bit 1 after
+                  is a leaf), float32 before log-odds, float32 after log-odds. See
+                  docs/formats/diff.md.
+        "400":
+          description: "`invalid_parameter` (`to` missing, `from`/`to` not a non-negative integer)."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: invalid_parameter
+                  message: to is required
+        "404":
+          $ref: "#/components/responses/MapOrVersionNotFound"
+        "500":
+          $ref: "#/components/responses/ServerError"
+
+  /:
+    get:
+      tags: [viewer]
+      operationId: viewerIndex
+      summary: Static web viewer (index.html)
+      description: |
+        Only when the server has a web root (`--web-root DIR`): serves `DIR/index.html` with
+        `Cache-Control: no-cache`. Without a web root: `404 route_not_found`.
+      responses:
+        "200":
+          description: The viewer's index page.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+              example: no-cache
+          content:
+            text/html:
+              schema:
+                type: string
+        "404":
+          $ref: "#/components/responses/RouteNotFound"
+
+  /{file}:
+    get:
+      tags: [viewer]
+      operationId: viewerFile
+      summary: Static web viewer files
+      description: |
+        Only when the server has a web root: any GET/HEAD path that is not under `/v1/` and
+        matches no route is served from the web root (nested paths like `/js/app.js` too; a
+        path containing `..` or naming a directory or a missing file answers
+        `404 route_not_found`). Content-Type by extension: `.html` `text/html; charset=utf-8`,
+        `.js`/`.mjs` `text/javascript; charset=utf-8`, `.css` `text/css; charset=utf-8`,
+        `.json` `application/json`, `.png` `image/png`, `.svg` `image/svg+xml`, `.wasm`
+        `application/wasm`, anything else `application/octet-stream`. Always
+        `Cache-Control: no-cache`.
+      parameters:
+        - name: file
+          in: path
+          required: true
+          description: Path of the file relative to the web root.
+          schema:
+            type: string
+          example: app.js
+      responses:
+        "200":
+          description: The file.
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+              example: no-cache
+          content:
+            text/html:
+              schema:
+                type: string
+            text/javascript:
+              schema:
+                type: string
+            text/css:
+              schema:
+                type: string
+            application/wasm:
+              schema:
+                type: string
+                format: binary
+            application/octet-stream:
+              schema:
+                type: string
+                format: binary
+        "404":
+          $ref: "#/components/responses/RouteNotFound"
+
+components:
+  parameters:
+    MapId:
+      name: id
+      in: path
+      required: true
+      description: Map id, a positive integer. Anything else answers `404 map_not_found`.
+      schema:
+        type: integer
+        format: int64
+        minimum: 1
+      example: 1
+    Version:
+      name: version
+      in: query
+      required: false
+      description: |
+        Version to read (non-negative integer; default the latest). Above the latest:
+        `404 version_not_found`; malformed: `400 invalid_parameter`. For JSON query bodies a
+        `version` member in the body takes precedence.
+      schema:
+        type: integer
+        format: int64
+        minimum: 0
+      example: 3
+
+  headers:
+    XMapfuseVersion:
+      description: The map version the response was computed from (binary and file responses).
+      schema:
+        type: integer
+        format: int64
+      example: 1
+
+  examples:
+    NewMap:
+      summary: A newly created map
+      value:
+        id: 1
+        name: lab
+        resolution_m: 0.05
+        sensor_model:
+          prob_hit: 0.7
+          prob_miss: 0.4
+          clamp_min: 0.1192
+          clamp_max: 0.971
+          occupancy_threshold: 0.5
+        version: 0
+        created: "2026-12-12T07:21:29.349Z"
+        updated: "2026-12-12T07:21:29.349Z"
+        stats:
+          leaves: 0
+          nodes: 0
+          memory_bytes: 320
+
+  responses:
+    MapNotFound:
+      description: "`map_not_found`."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example:
+            error:
+              code: map_not_found
+              message: map 7 not found
+    MapOrVersionNotFound:
+      description: "`map_not_found`, `version_not_found`."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          examples:
+            mapNotFound:
+              value:
+                error:
+                  code: map_not_found
+                  message: map 7 not found
+            versionNotFound:
+              value:
+                error:
+                  code: version_not_found
+                  message: version 99 of map 1 not found (latest is 4)
+    RouteNotFound:
+      description: "`route_not_found` (no web root, or no such file)."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example:
+            error:
+              code: route_not_found
+              message: no such file
+    InvalidParameter:
+      description: "`invalid_parameter`: a malformed or out-of-range query parameter."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          examples:
+            version:
+              value:
+                error:
+                  code: invalid_parameter
+                  message: version must be a non-negative integer
+            bbox:
+              value:
+                error:
+                  code: invalid_parameter
+                  message: bbox min must be <= max
+            state:
+              value:
+                error:
+                  code: invalid_parameter
+                  message: state must be occupied, free or all
+            format:
+              value:
+                error:
+                  code: invalid_parameter
+                  message: format must be json, pgm, png or yaml
+    UnsupportedMediaType:
+      description: "`unsupported_media_type`."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example:
+            error:
+              code: unsupported_media_type
+              message: expected Content-Type application/json, got application/x-www-form-urlencoded
+    PayloadTooLarge:
+      description: "`payload_too_large` (body over `max_body_bytes`)."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example:
+            error:
+              code: payload_too_large
+              message: request body exceeds the limit of 268435456 bytes
+    VersionConflict:
+      description: "`version_conflict`: the store's head moved under the commit; nothing was changed."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example:
+            error:
+              code: version_conflict
+              message: map 1 is at version 5; cannot commit version 5
+    ServerError:
+      description: "`storage_error` (the store failed; nothing was changed) or `internal`."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          examples:
+            storage:
+              value:
+                error:
+                  code: storage_error
+                  message: the store failed; nothing was changed
+            internal:
+              value:
+                error:
+                  code: internal
+                  message: internal error
+
+  schemas:
+    Error:
+      type: object
+      description: Body of every error response.
+      required: [error]
+      additionalProperties: false
+      properties:
+        error:
+          type: object
+          required: [code, message]
+          additionalProperties: false
+          properties:
+            code:
+              type: string
+              description: |
+                Stable machine-readable reason, part of the API contract; the full list with
+                HTTP statuses is the table in the API description: bad_request, invalid_json,
+                unknown_field, invalid_field, invalid_name, invalid_resolution,
+                invalid_sensor_model, invalid_points, invalid_origin, out_of_bounds,
+                invalid_binary, invalid_parameter, invalid_cloud, invalid_octomap,
+                resolution_mismatch, invalid_diff, map_not_found, version_not_found,
+                route_not_found, method_not_allowed, version_conflict, payload_too_large,
+                too_many_points, too_many_rays, too_many_segments, segment_too_long,
+                grid_too_large, too_large, unsupported_media_type, headers_too_large,
+                storage_error, internal. Clients should treat unknown codes by HTTP status.
+              example: map_not_found
+            message:
+              type: string
+              description: Human-readable explanation; not stable.
+      example:
+        error:
+          code: map_not_found
+          message: map 7 not found
+
+    Vec3:
+      type: array
+      description: "[x, y, z] in metres, finite numbers."
+      minItems: 3
+      maxItems: 3
+      items:
+        type: number
+      example: [1.0, 0.0, 0.3]
+
+    Health:
+      type: object
+      required: [status]
+      properties:
+        status:
+          type: string
+          enum: [ok]
+
+    Info:
+      type: object
+      required: [server, server_version, api_version, diff_format, limits, resolution_m]
+      properties:
+        server:
+          type: string
+          example: mapfused
+        server_version:
+          type: string
+          example: 0.1.0
+        api_version:
+          type: string
+          example: v1
+        diff_format:
+          type: string
+          description: Format of `GET /v1/maps/{id}/diff` bodies.
+          example: MFD1
+        limits:
+          type: object
+          required: [max_body_bytes, max_points_per_request, max_rays_per_request, max_voxels_per_response, max_grid_cells]
+          properties:
+            max_body_bytes:
+              type: integer
+              format: int64
+            max_points_per_request:
+              type: integer
+              format: int64
+            max_rays_per_request:
+              type: integer
+              format: int64
+              description: Also the limit on segments per segment query.
+            max_voxels_per_response:
+              type: integer
+              format: int64
+            max_grid_cells:
+              type: integer
+              format: int64
+        resolution_m:
+          type: object
+          description: Accepted range of map resolutions.
+          required: [min, max]
+          properties:
+            min:
+              type: number
+              example: 0.001
+            max:
+              type: number
+              example: 10.0
+
+    SensorModel:
+      type: object
+      description: |
+        OctoMap sensor model (probabilities). Ranges are checked together
+        (`invalid_sensor_model`): 0.5 < prob_hit < 1, 0 < prob_miss < 0.5,
+        0 < occupancy_threshold < 1, 0 < clamp_min < occupancy_threshold,
+        occupancy_threshold < clamp_max < 1. A voxel is occupied when its probability is at
+        least `occupancy_threshold`.
+      additionalProperties: false
+      properties:
+        prob_hit:
+          type: number
+          description: P(occupied | end point in voxel).
+          minimum: 0.5
+          exclusiveMinimum: true
+          maximum: 1
+          exclusiveMaximum: true
+          default: 0.7
+        prob_miss:
+          type: number
+          description: P(occupied | ray passes through voxel).
+          minimum: 0
+          exclusiveMinimum: true
+          maximum: 0.5
+          exclusiveMaximum: true
+          default: 0.4
+        clamp_min:
+          type: number
+          description: Lower clamping bound, in (0, occupancy_threshold).
+          minimum: 0
+          exclusiveMinimum: true
+          maximum: 1
+          exclusiveMaximum: true
+          default: 0.1192
+        clamp_max:
+          type: number
+          description: Upper clamping bound, in (occupancy_threshold, 1).
+          minimum: 0
+          exclusiveMinimum: true
+          maximum: 1
+          exclusiveMaximum: true
+          default: 0.971
+        occupancy_threshold:
+          type: number
+          minimum: 0
+          exclusiveMinimum: true
+          maximum: 1
+          exclusiveMaximum: true
+          default: 0.5
+
+    MapStats:
+      type: object
+      description: Octree statistics at the latest version.
+      required: [leaves, nodes, memory_bytes]
+      properties:
+        leaves:
+          type: integer
+          format: int64
+        nodes:
+          type: integer
+          format: int64
+        memory_bytes:
+          type: integer
+          format: int64
+          description: Approximate memory used by the octree.
+
+    Map:
+      type: object
+      required: [id, name, resolution_m, sensor_model, version, created, updated]
+      properties:
+        id:
+          type: integer
+          format: int64
+          minimum: 1
+        name:
+          type: string
+        resolution_m:
+          type: number
+          description: Edge length of a voxel in metres.
+        sensor_model:
+          $ref: "#/components/schemas/SensorModel"
+        version:
+          type: integer
+          format: int64
+          minimum: 0
+          description: Latest committed version (0 = empty map as created).
+        created:
+          type: string
+          format: date-time
+          description: UTC, millisecond precision, e.g. `2026-12-12T07:21:29.349Z`.
+        updated:
+          type: string
+          format: date-time
+          description: Last rename or new version, UTC, millisecond precision.
+        stats:
+          $ref: "#/components/schemas/MapStats"
+      example:
+        id: 1
+        name: lab
+        resolution_m: 0.05
+        sensor_model:
+          prob_hit: 0.7
+          prob_miss: 0.4
+          clamp_min: 0.1192
+          clamp_max: 0.971
+          occupancy_threshold: 0.5
+        version: 0
+        created: "2026-12-12T07:21:29.349Z"
+        updated: "2026-12-12T07:21:29.349Z"
+        stats:
+          leaves: 0
+          nodes: 0
+          memory_bytes: 320
+
+    MapList:
+      type: object
+      required: [maps]
+      properties:
+        maps:
+          type: array
+          items:
+            $ref: "#/components/schemas/Map"
+
+    MapName:
+      type: string
+      description: 1 to 200 bytes (UTF-8), no control characters (bytes < 0x20 or 0x7f).
+      minLength: 1
+      maxLength: 200
+      example: lab
+
+    MapCreate:
+      type: object
+      required: [name, resolution_m]
+      additionalProperties: false
+      properties:
+        name:
+          $ref: "#/components/schemas/MapName"
+        resolution_m:
+          type: number
+          description: Voxel edge length in metres, in [0.001, 10].
+          minimum: 0.001
+          maximum: 10
+          example: 0.05
+        sensor_model:
+          $ref: "#/components/schemas/SensorModel"
+
+    MapUpdate:
+      type: object
+      required: [name]
+      additionalProperties: false
+      properties:
+        name:
+          $ref: "#/components/schemas/MapName"
+
+    ScanRequest:
+      type: object
+      required: [origin, points]
+      additionalProperties: false
+      properties:
+        origin:
+          $ref: "#/components/schemas/Vec3"
+        points:
+          type: array
+          description: End points in the map frame (at most `max_points_per_request`). May be empty.
+          items:
+            $ref: "#/components/schemas/Vec3"
+        max_range_m:
+          type: number
+          description: Maximum sensor range in metres (> 0). Default no limit.
+          minimum: 0
+          exclusiveMinimum: true
+        source:
+          type: object
+          description: |
+            Free-form metadata merged into the version's `source` record (e.g.
+            `{"robot":"r1"}`); `remote`, `points` and `origin` are always set by the server.
+          additionalProperties: true
+
+    ScanResult:
+      type: object
+      required: [version, changed_leaves, points, skipped_points]
+      properties:
+        version:
+          type: integer
+          format: int64
+          description: The new version, or the current one when `changed_leaves` is 0.
+        changed_leaves:
+          type: integer
+          format: int64
+          description: Octree leaves changed by the scan (0 = no version created).
+        points:
+          type: integer
+          format: int64
+          description: Points integrated.
+        skipped_points:
+          type: integer
+          format: int64
+          description: NaN points skipped (PCD / PLY only; 0 otherwise).
+
+    PointQueryRequest:
+      type: object
+      required: [points]
+      additionalProperties: false
+      properties:
+        points:
+          type: array
+          description: At most `max_points_per_request` points.
+          items:
+            $ref: "#/components/schemas/Vec3"
+        version:
+          type: integer
+          format: int64
+          minimum: 0
+          description: Version to read (wins over the `version` query parameter).
+
+    VoxelState:
+      type: string
+      enum: [unknown, free, occupied]
+
+    PointQueryResult:
+      type: object
+      required: [version, results]
+      properties:
+        version:
+          type: integer
+          format: int64
+          description: The version answered.
+        results:
+          type: array
+          items:
+            type: object
+            required: [state, probability]
+            properties:
+              state:
+                $ref: "#/components/schemas/VoxelState"
+              probability:
+                type: number
+                format: float
+                description: Occupancy probability of the voxel (0.5 when unknown).
+
+    RayQuery:
+      type: object
+      required: [origin, direction]
+      additionalProperties: false
+      properties:
+        origin:
+          $ref: "#/components/schemas/Vec3"
+        direction:
+          allOf:
+            - $ref: "#/components/schemas/Vec3"
+          description: Direction, need not be normalised, must not be zero.
+        max_range_m:
+          type: number
+          minimum: 0
+          exclusiveMinimum: true
+          maximum: 100000
+          default: 100
+
+    RayQueryRequest:
+      type: object
+      required: [rays]
+      additionalProperties: false
+      properties:
+        rays:
+          type: array
+          description: At most `max_rays_per_request` rays.
+          items:
+            $ref: "#/components/schemas/RayQuery"
+        ignore_unknown:
+          type: boolean
+          default: true
+          description: true traverses unknown voxels as free; false stops at the first unknown voxel.
+        version:
+          type: integer
+          format: int64
+          minimum: 0
+
+    RayQueryResult:
+      type: object
+      required: [version, results]
+      properties:
+        version:
+          type: integer
+          format: int64
+        results:
+          type: array
+          items:
+            type: object
+            required: [hit, point, distance_m, stopped]
+            properties:
+              hit:
+                type: boolean
+              point:
+                $ref: "#/components/schemas/Vec3"
+              distance_m:
+                type: number
+              stopped:
+                type: string
+                enum: [occupied, unknown, max_range]
+
+    Segment:
+      type: object
+      required: [from, to]
+      additionalProperties: false
+      properties:
+        from:
+          $ref: "#/components/schemas/Vec3"
+        to:
+          $ref: "#/components/schemas/Vec3"
+
+    SegmentQueryRequest:
+      type: object
+      required: [segments]
+      additionalProperties: false
+      properties:
+        segments:
+          type: array
+          description: At most `max_rays_per_request` segments.
+          items:
+            $ref: "#/components/schemas/Segment"
+        version:
+          type: integer
+          format: int64
+          minimum: 0
+
+    SegmentQueryResult:
+      type: object
+      required: [version, results]
+      properties:
+        version:
+          type: integer
+          format: int64
+        results:
+          type: array
+          items:
+            type: object
+            required: [occupied, free, unknown, occupied_runs, occupied_length_m, length_m]
+            properties:
+              occupied:
+                type: integer
+                description: Occupied voxels crossed.
+              free:
+                type: integer
+                description: Free voxels crossed.
+              unknown:
+                type: integer
+                description: Unknown voxels crossed.
+              occupied_runs:
+                type: integer
+                description: Maximal runs of consecutive occupied voxels (walls crossed).
+              occupied_length_m:
+                type: number
+                description: Length of the segment inside occupied voxels.
+              length_m:
+                type: number
+                description: Length of the segment.
+
+    Voxel:
+      type: object
+      required: [center, size_m, probability, state]
+      properties:
+        center:
+          $ref: "#/components/schemas/Vec3"
+        size_m:
+          type: number
+          description: Edge length of the leaf (the resolution, or a power-of-two multiple for pruned leaves).
+        probability:
+          type: number
+        state:
+          type: string
+          enum: [occupied, free]
+
+    VoxelList:
+      type: object
+      required: [version, resolution_m, count, truncated, voxels]
+      properties:
+        version:
+          type: integer
+          format: int64
+        resolution_m:
+          type: number
+        count:
+          type: integer
+          format: int64
+          description: Number of entries in `voxels`.
+        truncated:
+          type: boolean
+          description: true when more matching leaves existed than `limit`.
+        voxels:
+          type: array
+          items:
+            $ref: "#/components/schemas/Voxel"
+
+    GridJson:
+      type: object
+      required: [version, width, height, resolution_m, origin, data]
+      properties:
+        version:
+          type: integer
+          format: int64
+        width:
+          type: integer
+          description: Columns (x).
+        height:
+          type: integer
+          description: Rows (y).
+        resolution_m:
+          type: number
+        origin:
+          type: array
+          description: World [x, y] of the lower-left corner of cell (0, 0).
+          minItems: 2
+          maxItems: 2
+          items:
+            type: number
+        data:
+          type: array
+          description: width × height cells, row-major, row 0 = lowest y; -1 unknown, 0 free, 100 occupied.
+          items:
+            type: integer
+            enum: [-1, 0, 100]
+
+    ImportResult:
+      type: object
+      required: [version, changed_leaves]
+      properties:
+        version:
+          type: integer
+          format: int64
+          description: The new version, or the current one when `changed_leaves` is 0.
+        changed_leaves:
+          type: integer
+          format: int64
+
+    VersionInfo:
+      type: object
+      required: [version, time, time_ms, changed_leaves, source, snapshot, diff_bytes]
+      properties:
+        version:
+          type: integer
+          format: int64
+        time:
+          type: string
+          format: date-time
+          description: Commit time, UTC, millisecond precision.
+        time_ms:
+          type: integer
+          format: int64
+          description: Commit time in milliseconds since the Unix epoch.
+        changed_leaves:
+          type: integer
+          format: int64
+        source:
+          description: The JSON record of the request that made the version (a string if the stored text is not JSON).
+          oneOf:
+            - type: object
+              additionalProperties: true
+              properties:
+                kind:
+                  type: string
+                  description: create, scan or import.
+            - type: string
+        snapshot:
+          type: boolean
+          description: A full snapshot of the map is stored at this version.
+        diff_bytes:
+          type: integer
+          format: int64
+          description: Size of the version's compressed change set in the store.
+
+    VersionList:
+      type: object
+      required: [map_id, versions]
+      properties:
+        map_id:
+          type: integer
+          format: int64
+        versions:
+          type: array
+          items:
+            $ref: "#/components/schemas/VersionInfo"

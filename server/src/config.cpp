@@ -1,0 +1,245 @@
+#include "mapfuse/server/config.h"
+
+#include <arpa/inet.h>
+
+#include <boost/program_options.hpp>
+#include <cctype>
+#include <charconv>
+#include <cmath>
+#include <cstdint>
+#include <fstream>
+#include <limits>
+#include <sstream>
+#include <string_view>
+
+namespace mapfuse::server {
+namespace {
+
+namespace po = boost::program_options;
+
+constexpr unsigned kHelpWidth = 100;
+
+// Every key but config/help/version, with the defaults of the options structs as text.
+po::options_description SettingOptions() {
+  const ServerOptions server;
+  const storage::StoreOptions store;
+  const api::ApiOptions api;
+  po::options_description d("Settings (flags, or `key = value` lines in --config FILE)", kHelpWidth, kHelpWidth / 2);
+  auto text = [](std::string def, const char* name) {
+    return po::value<std::string>()->default_value(std::move(def))->value_name(name);
+  };
+  // clang-format off
+  d.add_options()
+    ("host", text(server.host, "ADDR"), "numeric IPv4/IPv6 address to listen on (0.0.0.0: all)")
+    ("port", text(std::to_string(server.port), "N"), "TCP port; 0 picks a free one")
+    ("port-file", text(server.port_file, "FILE"), "write the bound port here once listening")
+    ("io-threads", text(std::to_string(server.io_threads), "N"), "threads running the sockets")
+    ("worker-threads", text(std::to_string(server.worker_threads), "N"),
+       "threads running request handlers (default: hardware threads, at least 2)")
+    ("max-body-bytes", text(std::to_string(server.max_body_bytes), "SIZE"),
+       "largest request body (bytes, or with suffix KiB/MiB/GiB); larger gets 413")
+    ("max-header-bytes", text(std::to_string(server.max_header_bytes), "SIZE"),
+       "largest request header; larger gets 431")
+    ("keep-alive-timeout-s", text("30", "S"), "close a connection idle this long between requests")
+    ("read-header-timeout-s", text("10", "S"), "from a request's first byte to the end of its header")
+    ("read-body-timeout-s", text("300", "S"), "to receive one request body")
+    ("write-timeout-s", text("300", "S"), "to send one response")
+    ("shutdown-timeout-s", text("10", "S"), "on SIGTERM/SIGINT, wait this long for in-flight requests")
+    ("db", text(store.path, "FILE"), "SQLite database (created if absent)")
+    ("sync", text("full", "full|normal"),
+       "full: a version survives power loss; normal: survives a process crash only")
+    ("snapshot-every-changed-leaves", text(std::to_string(api.snapshot_every_changed_leaves), "N"),
+       "store a full snapshot of a map once this many leaves changed since the last one")
+    ("web-root", text(api.web_root, "DIR"), "directory of the static viewer served at /; empty: none")
+    ("log-level", text("info", "error|warn|info|debug"), "requests are logged at info");
+  // clang-format on
+  return d;
+}
+
+po::options_description GenericOptions() {
+  po::options_description d("Command", kHelpWidth, kHelpWidth / 2);
+  d.add_options()("help,h", "print this help and exit")("version", "print the version and exit")(
+      "config", po::value<std::string>()->value_name("FILE"), "read settings from this INI file");
+  return d;
+}
+
+[[noreturn]] void Fail(const std::string& key, const std::string& value, const std::string& expected) {
+  throw ConfigError(key, "invalid value '" + value + "' for option '" + key + "': expected " + expected);
+}
+
+uint64_t ParseUnsigned(const std::string& key, const std::string& value, uint64_t min, uint64_t max) {
+  uint64_t out = 0;
+  const char* end = value.data() + value.size();
+  auto [ptr, ec] = std::from_chars(value.data(), end, out);
+  const std::string expected = "an integer in [" + std::to_string(min) + ", " + std::to_string(max) + "]";
+  if (value.empty() || ec != std::errc() || ptr != end || out < min || out > max) Fail(key, value, expected);
+  return out;
+}
+
+// An integer count of bytes, optionally with a binary suffix (K, KiB, M, MiB, G, GiB; B allowed).
+uint64_t ParseBytes(const std::string& key, const std::string& value, uint64_t min, uint64_t max) {
+  const std::string expected = "a size in bytes in [" + std::to_string(min) + ", " + std::to_string(max) +
+                               "], optionally with suffix KiB, MiB or GiB";
+  uint64_t number = 0;
+  const char* end = value.data() + value.size();
+  auto [ptr, ec] = std::from_chars(value.data(), end, number);
+  if (ptr == value.data() || ec != std::errc()) Fail(key, value, expected);
+  std::string suffix(ptr, end);
+  for (char& c : suffix) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  int shift = 0;
+  if (suffix.empty() || suffix == "b") {
+    shift = 0;
+  } else if (suffix == "k" || suffix == "kib") {
+    shift = 10;
+  } else if (suffix == "m" || suffix == "mib") {
+    shift = 20;
+  } else if (suffix == "g" || suffix == "gib") {
+    shift = 30;
+  } else {
+    Fail(key, value, expected);
+  }
+  if (number > (std::numeric_limits<uint64_t>::max() >> shift)) Fail(key, value, expected);
+  const uint64_t bytes = number << shift;
+  if (bytes < min || bytes > max) Fail(key, value, expected);
+  return bytes;
+}
+
+double ParseSeconds(const std::string& key, const std::string& value) {
+  // from_chars for double is in GCC 11+, and accepts no leading '+' or spaces: strict enough.
+  double out = 0;
+  const char* end = value.data() + value.size();
+  auto [ptr, ec] = std::from_chars(value.data(), end, out);
+  if (value.empty() || ec != std::errc() || ptr != end || !std::isfinite(out) || out <= 0 || out > 1e6) {
+    Fail(key, value, "a number of seconds in (0, 1000000]");
+  }
+  return out;
+}
+
+void CheckAddress(const std::string& key, const std::string& value) {
+  unsigned char scratch[16];
+  if (inet_pton(AF_INET, value.c_str(), scratch) != 1 && inet_pton(AF_INET6, value.c_str(), scratch) != 1) {
+    Fail(key, value, "a numeric IPv4 or IPv6 address such as 127.0.0.1, 0.0.0.0 or ::1");
+  }
+}
+
+storage::SyncMode ParseSync(const std::string& key, const std::string& value) {
+  if (value == "full") return storage::SyncMode::kFull;
+  if (value == "normal") return storage::SyncMode::kNormal;
+  Fail(key, value, "full or normal");
+}
+
+LogLevel ParseLogLevel(const std::string& key, const std::string& value) {
+  if (value == "error") return LogLevel::kError;
+  if (value == "warn") return LogLevel::kWarn;
+  if (value == "info") return LogLevel::kInfo;
+  if (value == "debug") return LogLevel::kDebug;
+  Fail(key, value, "error, warn, info or debug");
+}
+
+void RequireNonEmpty(const std::string& key, const std::string& value) {
+  if (value.empty()) Fail(key, value, "a non-empty path");
+}
+
+DaemonOptions Build(const po::variables_map& vm) {
+  auto get = [&vm](const char* key) { return vm[key].as<std::string>(); };
+  constexpr uint64_t kMaxThreads = 1024;
+  DaemonOptions o;
+  ServerOptions& s = o.server;
+  s.host = get("host");
+  CheckAddress("host", s.host);
+  s.port = static_cast<uint16_t>(ParseUnsigned("port", get("port"), 0, 65535));
+  s.port_file = get("port-file");
+  s.io_threads = static_cast<int>(ParseUnsigned("io-threads", get("io-threads"), 1, kMaxThreads));
+  s.worker_threads = static_cast<int>(ParseUnsigned("worker-threads", get("worker-threads"), 1, kMaxThreads));
+  s.max_body_bytes = ParseBytes("max-body-bytes", get("max-body-bytes"), 1, 1ull << 40);
+  s.max_header_bytes =
+      static_cast<uint32_t>(ParseBytes("max-header-bytes", get("max-header-bytes"), 1024, 16u << 20));
+  s.keep_alive_timeout_s = ParseSeconds("keep-alive-timeout-s", get("keep-alive-timeout-s"));
+  s.read_header_timeout_s = ParseSeconds("read-header-timeout-s", get("read-header-timeout-s"));
+  s.read_body_timeout_s = ParseSeconds("read-body-timeout-s", get("read-body-timeout-s"));
+  s.write_timeout_s = ParseSeconds("write-timeout-s", get("write-timeout-s"));
+  s.shutdown_timeout_s = ParseSeconds("shutdown-timeout-s", get("shutdown-timeout-s"));
+  s.log_level = ParseLogLevel("log-level", get("log-level"));
+
+  o.store.path = get("db");
+  RequireNonEmpty("db", o.store.path);
+  o.store.sync = ParseSync("sync", get("sync"));
+
+  o.api.limits.max_body_bytes = s.max_body_bytes;
+  o.api.server_version = std::string(Version());
+  o.api.web_root = get("web-root");
+  o.api.snapshot_every_changed_leaves = ParseUnsigned(
+      "snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1, std::numeric_limits<int64_t>::max());
+  return o;
+}
+
+// program_options names a flag "--port" on the command line and "port" in a file; keep the bare key.
+std::string BareKey(const po::error_with_option_name& e) {
+  std::string name = e.get_option_name();
+  while (!name.empty() && name.front() == '-') name.erase(name.begin());
+  return name;
+}
+
+}  // namespace
+
+CommandLine ParseCommandLine(int argc, const char* const* argv) {
+  const po::options_description settings = SettingOptions();
+  po::options_description all;
+  all.add(GenericOptions()).add(settings);
+
+  po::variables_map vm;
+  try {
+    // No guessing: "--po" must not silently mean "--port".
+    const int style = po::command_line_style::default_style & ~po::command_line_style::allow_guessing;
+    // An empty positional description turns a stray argument into an error instead of ignoring it.
+    const po::positional_options_description no_positional;
+    po::store(po::command_line_parser(argc, argv).options(all).positional(no_positional).style(style).run(), vm);
+  } catch (const po::error_with_option_name& e) {
+    throw ConfigError(BareKey(e), std::string("command line: ") + e.what());
+  } catch (const po::error& e) {
+    throw ConfigError("", std::string("command line: ") + e.what());
+  }
+
+  CommandLine out;
+  if (vm.count("help")) {
+    out.command = Command::kHelp;
+    return out;
+  }
+  if (vm.count("version")) {
+    out.command = Command::kVersion;
+    return out;
+  }
+
+  if (vm.count("config")) {
+    const std::string path = vm["config"].as<std::string>();
+    std::ifstream file(path);
+    if (!file) throw ConfigError("config", "cannot read config file '" + path + "'");
+    try {
+      // Stored after the command line, so a flag wins over the file (program_options keeps the
+      // first value stored for a key).
+      po::store(po::parse_config_file(file, settings, /*allow_unregistered=*/false), vm);
+    } catch (const po::error_with_option_name& e) {
+      throw ConfigError(BareKey(e), "config file '" + path + "': " + e.what());
+    } catch (const po::error& e) {
+      throw ConfigError("", "config file '" + path + "': " + e.what());
+    }
+  }
+  po::notify(vm);
+  out.options = Build(vm);
+  return out;
+}
+
+std::string HelpText() {
+  po::options_description all(kHelpWidth, kHelpWidth / 2);
+  all.add(GenericOptions()).add(SettingOptions());
+  std::ostringstream out;
+  out << "mapfused " << Version() << ": the mapfuse map server (HTTP/1.1).\n\n"
+      << "Usage: mapfused [--config FILE] [--key value ...]\n"
+      << "A flag wins over the same key in the config file; unknown keys are errors (exit code 2).\n\n"
+      << all;
+  return out.str();
+}
+
+std::string_view Version() { return MAPFUSE_VERSION; }
+
+}  // namespace mapfuse::server

@@ -1,0 +1,510 @@
+// HTTP/1.1 session, after Boost.Beast's example/advanced/server: one strand per connection, one
+// request at a time (pipelined requests wait in the buffer, which also pauses reading), handlers on
+// the worker pool so a large insertion never blocks the io threads.
+//
+// Phases of a connection, each with its own deadline on the stream:
+//   idle (keep-alive, waiting for the next request's first byte)  keep_alive_timeout_s
+//   reading the header (from the first byte; on a new connection from accept)  read_header_timeout_s
+//   [writing "100 Continue"]  write_timeout_s
+//   reading the body  read_body_timeout_s
+//   handling (worker pool, no deadline: a handler is never interrupted)
+//   writing the response  write_timeout_s
+// After an error response the connection is closed the "lingering" way: stop sending, discard what
+// the client still sends for a moment, then close, so it reads the response instead of a reset.
+#include "http_session.h"
+
+#include <boost/asio/dispatch.hpp>
+#include <boost/asio/post.hpp>
+#include <boost/asio/write.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <cctype>
+#include <charconv>
+#include <chrono>
+#include <cstdio>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <utility>
+
+#include "mapfuse/api/api.h"
+#include "mapfuse/api/http.h"
+
+namespace mapfuse::server {
+namespace {
+
+namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace http = beast::http;
+using tcp = asio::ip::tcp;
+using Clock = std::chrono::steady_clock;
+
+constexpr size_t kReadChunkBytes = 64 << 10;
+constexpr auto kLingerTime = std::chrono::seconds(2);
+constexpr std::string_view kContinue = "HTTP/1.1 100 Continue\r\n\r\n";
+
+Clock::duration Seconds(double s) {
+  return std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(s));
+}
+
+void AppendJsonString(std::string& out, std::string_view text) {
+  out.push_back('"');
+  for (const char c : text) {
+    switch (c) {
+      case '"':
+        out += "\\\"";
+        break;
+      case '\\':
+        out += "\\\\";
+        break;
+      case '\n':
+        out += "\\n";
+        break;
+      case '\r':
+        out += "\\r";
+        break;
+      case '\t':
+        out += "\\t";
+        break;
+      default:
+        if (static_cast<unsigned char>(c) < 0x20) {
+          char escaped[8];
+          std::snprintf(escaped, sizeof escaped, "\\u%04x", static_cast<unsigned>(c));
+          out += escaped;
+        } else {
+          out.push_back(c);
+        }
+    }
+  }
+  out.push_back('"');
+}
+
+/// The API's error body, for errors the server answers itself.
+api::Response ErrorResponse(int status, std::string_view code, std::string_view message) {
+  api::Response response;
+  response.status = status;
+  response.content_type = "application/json";
+  response.body = R"({"error":{"code":)";
+  AppendJsonString(response.body, code);
+  response.body += R"(,"message":)";
+  AppendJsonString(response.body, message);
+  response.body += "}}";
+  return response;
+}
+
+bool HeaderValueIsSafe(std::string_view text) {
+  return text.find_first_of(std::string_view("\r\n\0", 3)) == std::string_view::npos;
+}
+
+// Headers the server writes itself from the message framing; an API handler cannot set them.
+bool IsFramingHeader(beast::string_view name) {
+  return beast::iequals(name, "content-length") || beast::iequals(name, "transfer-encoding") ||
+         beast::iequals(name, "connection") || beast::iequals(name, "server");
+}
+
+// Errors meaning the peer went away or the connection ended without a request to answer.
+bool IsDisconnect(const beast::error_code& ec) {
+  return ec == http::error::end_of_stream || ec == http::error::partial_message || ec == asio::error::eof ||
+         ec == asio::error::connection_reset || ec == asio::error::broken_pipe ||
+         ec == asio::error::connection_aborted || ec == asio::error::not_connected;
+}
+
+class HttpSession final : public Connection, public std::enable_shared_from_this<HttpSession> {
+ public:
+  HttpSession(tcp::socket&& socket, SharedState& state)
+      : state_(state), executor_(socket.get_executor()), stream_(std::move(socket)) {
+    beast::error_code ec;
+    stream_.socket().set_option(tcp::no_delay(true), ec);
+    const tcp::endpoint peer = stream_.socket().remote_endpoint(ec);
+    if (ec) {
+      remote_ = remote_ip_ = "-";
+    } else {
+      remote_ip_ = peer.address().to_string();
+      remote_ = (peer.address().is_v6() ? "[" + remote_ip_ + "]" : remote_ip_) + ":" + std::to_string(peer.port());
+    }
+  }
+
+  ~HttpSession() override {
+    if (registered_) state_.connections.Remove(this);
+  }
+
+  void Start() {
+    if (!state_.connections.Add(this, weak_from_this())) return;  // shutting down: the socket closes here
+    registered_ = true;
+    asio::dispatch(executor_, [self = shared_from_this()] { self->ReadRequest(/*first=*/true); });
+  }
+
+  void Shutdown() override {
+    asio::post(executor_, [self = shared_from_this()] { self->OnShutdown(); });
+  }
+
+  void Close() override {
+    asio::post(executor_, [self = shared_from_this()] { self->CloseNow(); });
+  }
+
+ private:
+  enum class Phase { kNew, kIdle, kReadingHeader, kContinue, kReadingBody, kHandling, kWriting, kLingering, kClosed };
+
+  // ---- reading -------------------------------------------------------------------------------
+
+  void ReadRequest(bool first) {
+    if (stopping_) return CloseNow();
+    parser_.emplace();
+    parser_->body_limit(state_.options.max_body_bytes);
+    parser_->header_limit(state_.options.max_header_bytes);
+    method_.clear();
+    target_.clear();
+    version_ = 11;
+    keep_alive_ = false;
+    close_after_write_ = false;
+    if (first || buffer_.size() > 0) return ReadHeader();
+    phase_ = Phase::kIdle;
+    stream_.expires_after(Seconds(state_.options.keep_alive_timeout_s));
+    stream_.async_read_some(buffer_.prepare(kReadChunkBytes),
+                            [self = shared_from_this()](beast::error_code ec, size_t n) {
+                              if (ec) return self->OnReadError(ec);
+                              self->buffer_.commit(n);
+                              self->ReadHeader();
+                            });
+  }
+
+  void ReadHeader() {
+    phase_ = Phase::kReadingHeader;
+    start_ = Clock::now();
+    stream_.expires_after(Seconds(state_.options.read_header_timeout_s));
+    http::async_read_header(stream_, buffer_, *parser_, [self = shared_from_this()](beast::error_code ec, size_t) {
+      self->OnHeader(ec);
+    });
+  }
+
+  void OnHeader(beast::error_code ec) {
+    if (ec == http::error::body_limit) {  // Content-Length over the limit: refuse before the body
+      CaptureRequestLine();
+      return RespondTooLarge();
+    }
+    if (ec) return OnReadError(ec);
+    CaptureRequestLine();
+    if (parser_->is_done()) return OnRequest();
+    const auto& header = parser_->get();
+    if (header.version() >= 11 && beast::iequals(header[http::field::expect], "100-continue")) {
+      phase_ = Phase::kContinue;
+      stream_.expires_after(Seconds(state_.options.write_timeout_s));
+      asio::async_write(stream_, asio::buffer(kContinue.data(), kContinue.size()),
+                        [self = shared_from_this()](beast::error_code write_ec, size_t) {
+                          if (write_ec) return self->OnReadError(write_ec);
+                          self->ReadBody();
+                        });
+      return;
+    }
+    ReadBody();
+  }
+
+  void ReadBody() {
+    phase_ = Phase::kReadingBody;
+    stream_.expires_after(Seconds(state_.options.read_body_timeout_s));
+    http::async_read(stream_, buffer_, *parser_, [self = shared_from_this()](beast::error_code ec, size_t) {
+      if (ec == http::error::body_limit) return self->RespondTooLarge();
+      if (ec) return self->OnReadError(ec);
+      self->OnRequest();
+    });
+  }
+
+  void CaptureRequestLine() {
+    const auto& header = parser_->get();
+    method_.assign(header.method_string().data(), header.method_string().size());
+    target_.assign(header.target().data(), header.target().size());
+    version_ = header.version();
+  }
+
+  void OnReadError(beast::error_code ec) {
+    if (parser_ && method_.empty()) CaptureRequestLine();  // for the log, when the request line parsed
+    if (ec == asio::error::operation_aborted || phase_ == Phase::kClosed) return CloseNow();  // our own close
+    if (ec == beast::error::timeout) {  // the stream has closed the socket already
+      LogDebug(phase_ == Phase::kIdle ? "idle connection timed out" : "timed out reading a request");
+      return CloseNow();
+    }
+    if (IsDisconnect(ec)) {
+      LogDebug("peer closed the connection");
+      return CloseNow();
+    }
+    if (ec == http::error::header_limit) {
+      return RespondError(ErrorResponse(431, "headers_too_large",
+                                        "request header exceeds " + std::to_string(state_.options.max_header_bytes) +
+                                            " bytes"));
+    }
+    if (ec == http::error::bad_version && HasHttpVersion()) {  // Beast serves only 1.0 and 1.1
+      version_ = 11;
+      return RespondError(
+          ErrorResponse(505, "http_version_not_supported", "only HTTP/1.0 and HTTP/1.1 are served"));
+    }
+    if (ec.category() == http::make_error_code(http::error::bad_target).category()) {
+      return RespondError(ErrorResponse(400, "bad_request", "malformed HTTP request: " + ec.message()));
+    }
+    LogDebug("read failed: " + ec.message());
+    CloseNow();
+  }
+
+  // Whether the unparsed request line ends in a well-formed "HTTP/d.d" (then a bad version is one we
+  // do not serve, not garbage).
+  bool HasHttpVersion() const {
+    const auto data = buffer_.cdata();
+    const std::string_view text(static_cast<const char*>(data.data()), data.size());
+    const size_t end = text.find("\r\n");
+    if (end == std::string_view::npos || end < 9) return false;
+    const std::string_view version = text.substr(end - 9, 9);  // " HTTP/d.d"
+    return version.substr(0, 6) == " HTTP/" && std::isdigit(static_cast<unsigned char>(version[6])) &&
+           version[7] == '.' && std::isdigit(static_cast<unsigned char>(version[8]));
+  }
+
+  // ---- handling ------------------------------------------------------------------------------
+
+  void OnRequest() {
+    http::request<http::string_body> message = parser_->release();
+    parser_.reset();
+    keep_alive_ = message.keep_alive();
+    head_ = message.method() == http::verb::head;
+
+    api::Request request;
+    request.method = method_;
+    std::string_view target = target_;
+    // Absolute form ("http://host/path", RFC 7230 5.3.2) is answered like its path.
+    if (const size_t scheme = target.find("://"); scheme != std::string_view::npos && target.front() != '/') {
+      const size_t path = target.find('/', scheme + 3);
+      target = path == std::string_view::npos ? std::string_view("/") : target.substr(path);
+    }
+    if (target.empty() || target.front() != '/') {
+      return RespondKeepingAlive(ErrorResponse(400, "bad_request", "request target must be a path"));
+    }
+    const size_t question = target.find('?');
+    std::optional<std::string> path = api::DecodePercent(std::string(target.substr(0, question)), false);
+    if (!path) return RespondKeepingAlive(ErrorResponse(400, "bad_request", "bad percent-encoding in path"));
+    request.path = std::move(*path);
+    if (question != std::string_view::npos) {
+      auto query = api::ParseQuery(std::string(target.substr(question + 1)));
+      if (!query) return RespondKeepingAlive(ErrorResponse(400, "bad_request", "bad percent-encoding in query"));
+      request.query = std::move(*query);
+    }
+    for (const auto& field : message) {
+      std::string name(field.name_string().data(), field.name_string().size());
+      for (char& c : name) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+      auto [it, inserted] = request.headers.try_emplace(std::move(name), field.value().data(), field.value().size());
+      if (!inserted) {  // repeated field: one value, comma-separated (RFC 7230 3.2.2)
+        it->second += ", ";
+        it->second.append(field.value().data(), field.value().size());
+      }
+    }
+    request.body = std::move(message.body());
+    request.remote = remote_ip_;
+
+    phase_ = Phase::kHandling;
+    ++state_.handlers_running;
+    asio::post(state_.workers, [self = shared_from_this(), request = std::move(request)]() mutable {
+      api::Response response = self->Handle(request);
+      --self->state_.handlers_running;
+      asio::post(self->executor_, [self, response = std::move(response)]() mutable {
+        self->WriteResponse(std::move(response));
+      });
+    });
+  }
+
+  // On a worker thread: touches only the (thread-safe) API and logger.
+  api::Response Handle(const api::Request& request) noexcept {
+    try {
+      return state_.api.Handle(request);
+    } catch (const std::exception& e) {
+      state_.logger.Log(LogLevel::kError, "handler threw for " + request.method + " " + request.path + ": " + e.what());
+    } catch (...) {
+      state_.logger.Log(LogLevel::kError, "handler threw for " + request.method + " " + request.path);
+    }
+    return ErrorResponse(500, "internal", "internal server error");
+  }
+
+  // ---- writing -------------------------------------------------------------------------------
+
+  void RespondTooLarge() {
+    RespondError(ErrorResponse(413, "payload_too_large",
+                               "request body exceeds the limit of " + std::to_string(state_.options.max_body_bytes) +
+                                   " bytes"));
+  }
+
+  // An error that leaves the connection unusable (bad framing, too large): answer, then close.
+  void RespondError(api::Response response) {
+    keep_alive_ = false;
+    close_after_write_ = true;
+    head_ = false;
+    parser_.reset();
+    WriteResponse(std::move(response));
+  }
+
+  // An error in a well-framed request: the connection can carry on.
+  void RespondKeepingAlive(api::Response response) { WriteResponse(std::move(response)); }
+
+  void WriteResponse(api::Response&& from_api) {
+    if (phase_ == Phase::kClosed) {  // force-closed while the handler ran
+      status_ = from_api.status;
+      LogRequest(0, "connection closed before the response");
+      return;
+    }
+    int status = from_api.status;
+    if (status < 100 || status > 599) {
+      state_.logger.Log(LogLevel::kError, "handler returned HTTP status " + std::to_string(status));
+      from_api = ErrorResponse(500, "internal", "internal server error");
+      status = 500;
+    }
+    status_ = status;
+    const bool no_body = status / 100 == 1 || status == 204 || status == 304;
+    response_ = {};
+    response_.version(version_);
+    response_.result(static_cast<unsigned>(status));
+    response_.set(http::field::server, state_.server_header);
+    if (!no_body && !from_api.content_type.empty() && HeaderValueIsSafe(from_api.content_type)) {
+      response_.set(http::field::content_type, from_api.content_type);
+    }
+    for (const auto& [name, value] : from_api.headers) {
+      if (IsFramingHeader(name) || name.empty() || !HeaderValueIsSafe(name) || !HeaderValueIsSafe(value)) {
+        state_.logger.Log(LogLevel::kWarn, "dropped response header '" + name + "' for " + method_ + " " + target_);
+        continue;
+      }
+      response_.insert(name, value);
+    }
+    if (no_body) from_api.body.clear();
+    response_.body() = std::move(from_api.body);
+    response_.keep_alive(keep_alive_ && !stopping_ && !close_after_write_);
+    if (!no_body) response_.prepare_payload();  // 1xx, 204, 304: no Content-Length (RFC 7230 3.3.2)
+    body_bytes_ = response_.body().size();
+    if (head_) {  // same header as GET, no body
+      response_.body().clear();
+      body_bytes_ = 0;
+    }
+
+    phase_ = Phase::kWriting;
+    stream_.expires_after(Seconds(state_.options.write_timeout_s));
+    http::async_write(stream_, response_, [self = shared_from_this()](beast::error_code ec, size_t) {
+      self->OnWrite(ec);
+    });
+  }
+
+  void OnWrite(beast::error_code ec) {
+    LogRequest(ec ? 0 : body_bytes_, ec ? std::string_view("write failed: ") : std::string_view(), ec);
+    if (ec) return CloseNow();
+    const bool keep_alive = response_.keep_alive();
+    response_ = {};  // release the body now, not at the next response
+    if (close_after_write_) return LingerThenClose();
+    if (!keep_alive || stopping_) {
+      beast::error_code ignored;
+      stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+      phase_ = Phase::kClosed;
+      return;  // the socket closes with the session, now
+    }
+    ReadRequest(/*first=*/false);
+  }
+
+  // ---- closing -------------------------------------------------------------------------------
+
+  void LingerThenClose() {
+    phase_ = Phase::kLingering;
+    beast::error_code ignored;
+    stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+    buffer_.clear();
+    stream_.expires_after(kLingerTime);
+    Drain();
+  }
+
+  void Drain() {
+    stream_.async_read_some(buffer_.prepare(kReadChunkBytes), [self = shared_from_this()](beast::error_code ec, size_t n) {
+      if (ec) return self->CloseNow();
+      self->buffer_.commit(n);
+      self->buffer_.consume(self->buffer_.size());
+      self->Drain();
+    });
+  }
+
+  void OnShutdown() {
+    stopping_ = true;
+    switch (phase_) {
+      case Phase::kIdle:
+      case Phase::kReadingHeader:
+      case Phase::kLingering:
+        return CloseNow();  // nothing acknowledged is lost; a partial header is dropped
+      case Phase::kNew:        // ReadRequest() sees stopping_
+      case Phase::kContinue:   // the header is in: read, handle and answer with Connection: close
+      case Phase::kReadingBody:
+      case Phase::kHandling:
+      case Phase::kWriting:
+      case Phase::kClosed:
+        return;
+    }
+  }
+
+  void CloseNow() {
+    if (phase_ == Phase::kClosed && !stream_.socket().is_open()) return;
+    phase_ = Phase::kClosed;
+    beast::error_code ignored;
+    stream_.socket().shutdown(tcp::socket::shutdown_both, ignored);
+    stream_.close();
+  }
+
+  // ---- logging -------------------------------------------------------------------------------
+
+  // "<remote> <method> <target> <status> <latency>ms <body bytes>B[ note]"
+  void LogRequest(size_t bytes, std::string_view note, beast::error_code ec = {}) {
+    if (!state_.logger.Enabled(LogLevel::kInfo)) return;
+    const double latency_ms = std::chrono::duration<double, std::milli>(Clock::now() - start_).count();
+    Logger::BeginLine(log_line_, LogLevel::kInfo);
+    log_line_ += remote_;
+    log_line_ += ' ';
+    log_line_ += method_.empty() ? std::string_view("-") : std::string_view(method_);
+    log_line_ += ' ';
+    log_line_ += target_.empty() ? std::string_view("-") : std::string_view(target_);
+    char numbers[96];
+    const int n = std::snprintf(numbers, sizeof numbers, " %d %.3fms %zuB", status_, latency_ms, bytes);
+    if (n > 0) log_line_.append(numbers, static_cast<size_t>(n));
+    if (!note.empty()) {
+      log_line_ += ' ';
+      log_line_ += note;
+      if (ec) log_line_ += ec.message();
+    }
+    state_.logger.Write(log_line_);
+  }
+
+  void LogDebug(std::string_view what) {
+    if (!state_.logger.Enabled(LogLevel::kDebug)) return;
+    std::string line = remote_;
+    line += ": ";
+    line += what;
+    state_.logger.Log(LogLevel::kDebug, line);
+  }
+
+  SharedState& state_;
+  const asio::any_io_executor executor_;  // the connection's strand; copied once, read from any thread
+  beast::tcp_stream stream_;
+  beast::flat_buffer buffer_;
+  std::optional<http::request_parser<http::string_body>> parser_;
+  http::response<http::string_body> response_;
+  std::string remote_ip_;  // for api::Request::remote
+  std::string remote_;     // "ip:port", for logs
+  std::string log_line_;   // reused for every request line
+
+  // The current exchange.
+  std::string method_;
+  std::string target_;
+  unsigned version_ = 11;
+  bool keep_alive_ = false;
+  bool head_ = false;
+  bool close_after_write_ = false;
+  int status_ = 0;
+  size_t body_bytes_ = 0;
+  Clock::time_point start_ = Clock::now();
+
+  Phase phase_ = Phase::kNew;
+  bool stopping_ = false;
+  bool registered_ = false;
+};
+
+}  // namespace
+
+void StartHttpSession(tcp::socket socket, SharedState& state) {
+  std::make_shared<HttpSession>(std::move(socket), state)->Start();
+}
+
+}  // namespace mapfuse::server

@@ -1,0 +1,62 @@
+// mapfused: parse the configuration, open the store, load the API, serve until SIGTERM/SIGINT.
+// Exit codes: 0 after a clean shutdown (and for --help/--version), 1 when startup fails (database,
+// address in use...), 2 for a bad configuration.
+#include <cstdio>
+#include <exception>
+#include <string>
+
+#include "mapfuse/api/api.h"
+#include "mapfuse/core/error.h"
+#include "mapfuse/server/config.h"
+#include "mapfuse/server/server.h"
+#include "mapfuse/storage/store.h"
+
+namespace {
+
+constexpr int kExitStartupFailed = 1;
+constexpr int kExitBadConfig = 2;
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  using namespace mapfuse;
+  server::CommandLine command_line;
+  try {
+    command_line = server::ParseCommandLine(argc, argv);
+  } catch (const server::ConfigError& e) {
+    std::fprintf(stderr, "mapfused: bad configuration: %s\nmapfused: see --help\n", e.what());
+    return kExitBadConfig;
+  }
+  switch (command_line.command) {
+    case server::Command::kHelp:
+      std::fputs(server::HelpText().c_str(), stdout);
+      return 0;
+    case server::Command::kVersion:
+      std::printf("mapfused %.*s\n", static_cast<int>(server::Version().size()), server::Version().data());
+      return 0;
+    case server::Command::kRun:
+      break;
+  }
+
+  server::DaemonOptions& options = command_line.options;
+  options.server.handle_signals = true;
+  std::string stage = "cannot open the database '" + options.store.path + "'";
+  try {
+    // Destroyed in reverse: the server (all handlers finished) before the API before the store,
+    // which closes SQLite cleanly.
+    storage::Store store(options.store);
+    stage = "cannot load the maps";
+    api::Api api(store, options.api);
+    stage = "cannot start the server";
+    server::Server server(options.server, api);
+    server.Run();
+  } catch (const core::Error& e) {
+    std::fprintf(stderr, "mapfused: %s: %s (%s%s%s)\n", stage.c_str(), e.what(), e.reason().c_str(),
+                 e.detail().empty() ? "" : "; ", e.detail().c_str());
+    return kExitStartupFailed;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "mapfused: %s: %s\n", stage.c_str(), e.what());
+    return kExitStartupFailed;
+  }
+  return 0;
+}

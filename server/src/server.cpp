@@ -1,0 +1,216 @@
+#include "mapfuse/server/server.h"
+
+#include <unistd.h>
+
+#include <boost/asio/executor_work_guard.hpp>
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/ip/address.hpp>
+#include <boost/asio/post.hpp>
+#include <boost/asio/signal_set.hpp>
+#include <boost/asio/thread_pool.hpp>
+#include <condition_variable>
+#include <csignal>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <stdexcept>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "listener.h"
+#include "log.h"
+#include "shared_state.h"
+
+namespace mapfuse::server {
+namespace {
+
+namespace asio = boost::asio;
+using tcp = asio::ip::tcp;
+
+tcp::endpoint ParseEndpoint(const ServerOptions& options) {
+  boost::system::error_code ec;
+  const asio::ip::address address = asio::ip::make_address(options.host, ec);
+  if (ec) throw std::runtime_error("bad listen address '" + options.host + "': " + ec.message());
+  return {address, options.port};
+}
+
+// Written to a temporary file and renamed, so a reader never sees a partial number.
+void WritePortFile(const std::string& path, uint16_t port) {
+  const std::string temporary = path + ".tmp." + std::to_string(::getpid());
+  {
+    std::ofstream out(temporary, std::ios::trunc);
+    out << port << '\n';
+    out.close();
+    if (!out) throw std::runtime_error("cannot write port file '" + temporary + "'");
+  }
+  std::error_code ec;
+  std::filesystem::rename(temporary, path, ec);
+  if (ec) {
+    std::filesystem::remove(temporary, ec);
+    throw std::runtime_error("cannot rename port file to '" + path + "'");
+  }
+}
+
+std::string Url(const std::string& host, uint16_t port) {
+  const bool v6 = host.find(':') != std::string::npos;
+  return "http://" + (v6 ? "[" + host + "]" : host) + ":" + std::to_string(port);
+}
+
+std::string FormatSeconds(double s) {
+  char text[32];
+  std::snprintf(text, sizeof text, "%g s", s);
+  return text;
+}
+
+}  // namespace
+
+struct Server::Impl {
+  Impl(ServerOptions server_options, api::Api& api_ref)
+      : options(std::move(server_options)),
+        logger(options.log_level),
+        state{options, api_ref, logger, workers, connections, "mapfused/" + std::string(Version())},
+        ioc(options.io_threads),
+        workers(static_cast<size_t>(options.worker_threads)),
+        signals(ioc),
+        listener(std::make_shared<Listener>(ioc, ParseEndpoint(options), state)) {}
+
+  void Serve();
+  void ShutDown();
+  void OnSignal(const boost::system::error_code& ec, int signal);
+
+  // Destroyed in reverse order. Sessions still queued in the worker pool or the io_context die with
+  // them and need `state` (and what it refers to) alive; the pool goes first as its queued sessions
+  // own sockets of the io_context.
+  const ServerOptions options;
+  Logger logger;
+  ConnectionRegistry connections;
+  SharedState state;  // refers to `workers` before it is constructed; uses it only later
+  asio::io_context ioc;
+  asio::thread_pool workers;
+  asio::signal_set signals;
+  std::shared_ptr<Listener> listener;
+  std::vector<std::thread> io_threads;
+
+  std::mutex mutex;
+  std::condition_variable stop_requested_cv;
+  bool stop_requested = false;
+  bool ran = false;
+};
+
+void Server::Impl::OnSignal(const boost::system::error_code& ec, int signal) {
+  if (ec) return;  // cancelled
+  logger.Log(LogLevel::kInfo, std::string("received ") + (signal == SIGTERM ? "SIGTERM" : "SIGINT") +
+                                  ", shutting down");
+  {
+    std::lock_guard lock(mutex);
+    stop_requested = true;
+  }
+  stop_requested_cv.notify_all();
+  // Keep catching: a second signal during the drain must not kill the process half-way.
+  signals.async_wait([this](const boost::system::error_code& next_ec, int next) { OnSignal(next_ec, next); });
+}
+
+void Server::Impl::Serve() {
+  if (!options.port_file.empty()) WritePortFile(options.port_file, listener->port());
+  if (options.handle_signals) {
+    signals.add(SIGINT);
+    signals.add(SIGTERM);
+    signals.async_wait([this](const boost::system::error_code& ec, int signal) { OnSignal(ec, signal); });
+  }
+  listener->Start();
+  logger.Log(LogLevel::kInfo, "mapfused " + std::string(Version()) + " listening on " +
+                                  Url(options.host, listener->port()) + " (io threads " +
+                                  std::to_string(options.io_threads) + ", worker threads " +
+                                  std::to_string(options.worker_threads) + ", max body " +
+                                  std::to_string(options.max_body_bytes) + " B)");
+
+  // Keeps the io threads running while handlers finish during shutdown, when no socket op is pending.
+  auto work = asio::make_work_guard(ioc);
+  io_threads.reserve(static_cast<size_t>(options.io_threads));
+  for (int i = 0; i < options.io_threads; ++i) {
+    io_threads.emplace_back([this] {
+      for (;;) {
+        try {
+          ioc.run();
+          return;
+        } catch (const std::exception& e) {  // a bug in a handler: log it, keep serving
+          logger.Log(LogLevel::kError, std::string("io thread caught: ") + e.what());
+        }
+      }
+    });
+  }
+
+  {
+    std::unique_lock lock(mutex);
+    stop_requested_cv.wait(lock, [this] { return stop_requested; });
+  }
+  ShutDown();
+}
+
+void Server::Impl::ShutDown() {
+  logger.Log(LogLevel::kInfo, "shutting down: closing the listener and idle connections; waiting up to " +
+                                  FormatSeconds(options.shutdown_timeout_s) + " for " +
+                                  std::to_string(connections.size()) + " open connections (" +
+                                  std::to_string(state.handlers_running.load()) + " handlers running)");
+  listener->Stop();
+  connections.ShutdownAll();
+  const auto deadline = std::chrono::steady_clock::now() +
+                        std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                            std::chrono::duration<double>(options.shutdown_timeout_s));
+  if (!connections.WaitUntilEmpty(deadline)) {
+    logger.Log(LogLevel::kWarn, std::to_string(connections.size()) + " connections still open after " +
+                                    FormatSeconds(options.shutdown_timeout_s) + "; closing them");
+    connections.CloseAll();
+    // A moment for the closes to run on the io threads before they stop.
+    (void)connections.WaitUntilEmpty(std::chrono::steady_clock::now() + std::chrono::milliseconds(200));
+  }
+  ioc.stop();
+  for (auto& thread : io_threads) thread.join();
+  io_threads.clear();
+  // Handlers cannot be interrupted safely (one may be committing a version): wait for them.
+  if (const int running = state.handlers_running.load(); running > 0) {
+    logger.Log(LogLevel::kWarn, "waiting for " + std::to_string(running) + " running handlers to finish");
+  }
+  workers.join();
+  logger.Log(LogLevel::kInfo, "stopped");
+}
+
+Server::Server(ServerOptions options, api::Api& api) {
+  if (options.io_threads < 1 || options.worker_threads < 1) {
+    throw std::invalid_argument("io_threads and worker_threads must be at least 1");
+  }
+  impl_ = std::make_unique<Impl>(std::move(options), api);
+}
+
+Server::~Server() {
+  if (!impl_) return;
+  // Run() was never called or has returned; make sure no thread is left.
+  Stop();
+  impl_->ioc.stop();
+  for (auto& thread : impl_->io_threads) thread.join();
+  impl_->workers.join();
+}
+
+void Server::Run() {
+  {
+    std::lock_guard lock(impl_->mutex);
+    if (impl_->ran) throw std::logic_error("Server::Run() called twice");
+    impl_->ran = true;
+    if (impl_->stop_requested) return;
+  }
+  impl_->Serve();
+}
+
+void Server::Stop() {
+  {
+    std::lock_guard lock(impl_->mutex);
+    impl_->stop_requested = true;
+  }
+  impl_->stop_requested_cv.notify_all();
+}
+
+uint16_t Server::port() const { return impl_->listener->port(); }
+
+}  // namespace mapfuse::server

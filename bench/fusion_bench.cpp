@@ -45,12 +45,18 @@ bool SameTree(const octomap::OcTree& a, const octomap::OcTree& b) {
   return ia == ea && ib == eb;
 }
 
-void Run(const char* name, const Points3f& points, double resolution, int repeats) {
+// `warm`: the map already holds the same frame seen from 10 cm to the side (the next frame of a
+// stream), so the insertion updates existing voxels instead of creating them.
+void Run(const char* name, const Points3f& points, double resolution, int repeats, bool warm) {
   octomap::Pointcloud cloud;
   for (const auto& p : points) cloud.push_back(p.x(), p.y(), p.z());
   const octomap::point3d origin(0, 0, 0);
+  const octomap::point3d side(0.1f, 0, 0);
   std::unique_ptr<octomap::OcTree> stock;
-  auto fresh_stock = [&] { stock = std::make_unique<octomap::OcTree>(resolution); };
+  auto fresh_stock = [&] {
+    stock = std::make_unique<octomap::OcTree>(resolution);
+    if (warm) stock->insertPointCloud(cloud, side, -1, false, true);
+  };
   const double t_default =
       MedianMs(repeats, fresh_stock, [&] { stock->insertPointCloud(cloud, origin, -1, false, false); });
   const double t_discrete =
@@ -59,12 +65,16 @@ void Run(const char* name, const Points3f& points, double resolution, int repeat
   options.resolution_m = resolution;
   std::unique_ptr<OccupancyMap> ours;
   size_t changes = 0;
-  const double t_ours = MedianMs(repeats, [&] { ours = std::make_unique<OccupancyMap>(options); },
+  const double t_ours = MedianMs(repeats,
+                                 [&] {
+                                   ours = std::make_unique<OccupancyMap>(options);
+                                   if (warm) ours->InsertPointCloud(points, Eigen::Vector3f(0.1f, 0, 0));
+                                 },
                                  [&] { changes = ours->InsertPointCloud(points, Eigen::Vector3f::Zero()).size(); });
   const bool same = SameTree(ours->tree(), *stock);
-  std::printf("%-22s %8zu pts  stock default %8.1f ms  stock discretized %7.1f ms  mapfuse %7.1f ms  "
+  std::printf("%-22s %-5s %7zu pts  stock default %8.1f ms  stock discretized %7.1f ms  mapfuse %7.1f ms  "
               "speed-up vs discretized %.2fx  leaves %zu  changed %zu  identical %s\n",
-              name, points.size(), t_default, t_discrete, t_ours, t_discrete / t_ours, ours->NumLeaves(), changes,
+              name, warm ? "warm" : "empty", points.size(), t_default, t_discrete, t_ours, t_discrete / t_ours, ours->NumLeaves(), changes,
               same ? "yes" : "NO");
 }
 
@@ -100,7 +110,9 @@ int main(int argc, char** argv) {
   const int repeats = argc > 2 ? std::atoi(argv[2]) : 5;
   const char* env = std::getenv("MAPFUSE_DATA_DIR");
   const std::filesystem::path data = env ? env : MAPFUSE_DEFAULT_DATA_DIR;
-  std::printf("resolution %.3f m, median of %d runs, each into an empty map\n", resolution, repeats);
+  std::printf("resolution %.3f m, median of %d runs; empty: into an empty map, warm: into a map holding the "
+              "same frame from 10 cm aside\n",
+              resolution, repeats);
   const auto office = data / "pcl-office" / "office1.pcd";
   if (std::filesystem::exists(office)) {
     pcl::PointCloud<pcl::PointXYZ> cloud;
@@ -108,10 +120,12 @@ int main(int argc, char** argv) {
     Points3f points;
     for (const auto& p : cloud.points)
       if (std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.z)) points.emplace_back(p.x, p.y, p.z);
-    Run("pcl-office/office1", points, resolution, repeats);
+    Run("pcl-office/office1", points, resolution, repeats, false);
+    Run("pcl-office/office1", points, resolution, repeats, true);
   } else {
     std::printf("pcl-office/office1.pcd not found under %s (set MAPFUSE_DATA_DIR)\n", data.c_str());
   }
-  Run("synthetic 640x480", SyntheticFrame(), resolution, repeats);
+  Run("synthetic 640x480", SyntheticFrame(), resolution, repeats, false);
+  Run("synthetic 640x480", SyntheticFrame(), resolution, repeats, true);
   return 0;
 }

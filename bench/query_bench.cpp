@@ -62,6 +62,23 @@ int main(int argc, char** argv) {
   std::printf("in-process OcTree::search, 1 thread: %zu points in %.1f ms = %.2f M points/s (%zu occupied)\n", n,
               best_local * 1e3, n / best_local / 1e6, occupied);
 
+  {
+    mapfuse::core::OccupancyMap::Options options;
+    options.resolution_m = 0.08;
+    mapfuse::core::OccupancyMap map(options);
+    std::ifstream bt_in(path, std::ios::binary);
+    map.Apply(map.ChangesToReplaceWith(bt_in, true));
+    std::vector<mapfuse::core::PointResult> results(n);
+    double best = 1e9;
+    for (int r = 0; r < repeats; ++r) {
+      const auto t0 = std::chrono::steady_clock::now();
+      map.QueryPoints(xyz.data(), n, results.data());
+      best = std::min(best, Seconds(t0));
+    }
+    std::printf("in-process OccupancyMap::QueryPoints, 1 thread: %zu points in %.1f ms = %.2f M points/s\n", n,
+                best * 1e3, n / best / 1e6);
+  }
+
   mapfuse::testing::ServerProcess server;
   mapfuse::testing::HttpClient client(server.port(), 300);
   (void)client.Post("/v1/maps", R"({"name":"geb079","resolution_m":0.08})");

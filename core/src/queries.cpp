@@ -2,6 +2,7 @@
 // leaves in a box and 2D projections.
 #include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/occupancy_map.h"
@@ -45,14 +46,45 @@ PointResult OccupancyMap::QueryPoint(const Eigen::Vector3d& point_map) const {
 }
 
 void OccupancyMap::QueryPoints(const float* xyz, size_t n, PointResult* out) const {
+  // OcTree::search per point, without its per-level function calls: the same key computation
+  // (coordToKeyChecked) and the same descent, on the raw children arrays.
   const octomap::OcTree& tree = *tree_;
-  octomap::OcTreeKey key;
+  const detail::Node* root = tree_->root_node();
+  const double factor = 1.0 / tree.getResolution();
+  const float threshold = tree.getOccupancyThresLog();
+  constexpr int kMaxKey = 1 << 16;
+  // probability() costs an exp(); maps hold few distinct log-odds values, so remember the last.
+  float last_log_odds = std::numeric_limits<float>::quiet_NaN();
+  float last_probability = 0.5f;
   for (size_t i = 0; i < n; ++i, xyz += 3) {
-    if (!tree.coordToKeyChecked(xyz[0], xyz[1], xyz[2], key)) {
-      out[i] = {};
-    } else {
-      out[i] = ResultOf(tree, tree.search(key));
+    out[i] = {};
+    if (root == nullptr) continue;
+    int key[3];
+    bool inside = true;
+    for (int a = 0; a < 3; ++a) {
+      key[a] = static_cast<int>(std::floor(factor * xyz[a])) + 32768;
+      inside = inside && key[a] >= 0 && key[a] < kMaxKey;
     }
+    if (!inside) continue;
+    const detail::Node* node = root;
+    for (int level = kTreeDepth - 1; level >= 0; --level) {
+      auto* const* children = detail::Access::Children(node);
+      if (children == nullptr) break;  // a pruned leaf covers the point
+      const unsigned index = ((key[0] >> level) & 1) | (((key[1] >> level) & 1) << 1) | (((key[2] >> level) & 1) << 2);
+      const auto* child = static_cast<const detail::Node*>(children[index]);
+      if (child == nullptr) {
+        node = detail::HasChildren(node) ? nullptr : node;
+        break;
+      }
+      node = child;
+    }
+    if (node == nullptr) continue;
+    const float l = node->getLogOdds();
+    if (l != last_log_odds) {
+      last_log_odds = l;
+      last_probability = static_cast<float>(node->getOccupancy());
+    }
+    out[i] = {l >= threshold ? VoxelState::kOccupied : VoxelState::kFree, last_probability};
   }
 }
 

@@ -1,3 +1,6 @@
+# PCL only for the filters; private, so its headers and definitions stay out of dependants' builds.
+find_package(PCL 1.10 REQUIRED COMPONENTS common filters surface search kdtree)
+
 add_library(mapfuse_core
   src/sensor_model.cpp
   src/change_set.cpp
@@ -5,6 +8,11 @@ add_library(mapfuse_core
   src/fusion.cpp
   src/queries.cpp
   src/shared_map.cpp
+  src/pose.cpp
+  src/sensor.cpp
+  src/filters.cpp
 )
 target_include_directories(mapfuse_core PUBLIC include PRIVATE src)
-target_link_libraries(mapfuse_core PUBLIC Eigen3::Eigen PRIVATE mapfuse_octomap Threads::Threads)
+target_include_directories(mapfuse_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(mapfuse_core PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(mapfuse_core PUBLIC Eigen3::Eigen PRIVATE mapfuse_octomap Threads::Threads ${PCL_LIBRARIES})

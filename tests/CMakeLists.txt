@@ -8,6 +8,7 @@ add_library(mapfuse_testing STATIC
   testing/data_dir.cpp
   testing/http_client.cpp
   testing/server_process.cpp
+  testing/ws_client.cpp
 )
 target_include_directories(mapfuse_testing PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(mapfuse_testing PUBLIC

@@ -14,6 +14,7 @@
 #include "grid_io.h"
 #include "json_io.h"
 #include "map_service.h"
+#include "stream_session.h"
 #include "mapfuse/core/error.h"
 #include "mapfuse/storage/store.h"
 
@@ -164,12 +165,14 @@ const char* ContentTypeOfFile(const std::filesystem::path& p) {
 struct Api::Impl {
   Impl(storage::Store& store, ApiOptions opts)
       : options(std::move(opts)),
-        service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}) {
+        service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}),
+        streams(service) {
     AddRoutes();
   }
 
   ApiOptions options;
   MapService service;
+  StreamHub streams;  // after service: sessions commit through it, so they end first
   std::vector<Route> routes;
 
   void Add(const std::string& method, const std::string& pattern, const std::string& scope,
@@ -792,6 +795,52 @@ Api::Api(storage::Store& store, ApiOptions options) : impl_(std::make_unique<Imp
 Api::~Api() = default;
 
 Response Api::Handle(const Request& request) { return impl_->Handle(request); }
+
+bool Api::IsStreamRequest(const Request& request) {
+  const auto segments = Split(request.path);
+  return request.method == "GET" && segments.size() == 4 && segments[0] == "v1" && segments[1] == "maps" &&
+         segments[3] == "stream";
+}
+
+Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSink> sink) {
+  StreamOpen result;
+  const auto segments = Split(upgrade.path);
+  try {
+    const RouteInfo route{"GET", "/v1/maps/{id}/stream", "maps:write"};
+    if (impl_->options.auth) {
+      if (auto rejected = impl_->options.auth(upgrade, route)) {
+        result.rejection = *rejected;
+        return result;
+      }
+    }
+    char* end = nullptr;
+    const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
+    if (segments[2].empty() || *end != '\0' || id <= 0) {
+      throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
+    }
+    (void)impl_->service.Get(id);
+    bool offered = false;
+    const std::string protocols = upgrade.Header("sec-websocket-protocol");
+    size_t start = 0;
+    while (start <= protocols.size()) {
+      size_t comma = protocols.find(',', start);
+      if (comma == std::string::npos) comma = protocols.size();
+      std::string p = protocols.substr(start, comma - start);
+      p.erase(0, p.find_first_not_of(' '));
+      p.erase(p.find_last_not_of(' ') + 1);
+      offered = offered || p == kStreamSubprotocol;
+      start = comma + 1;
+    }
+    if (!offered) {
+      throw Error(ErrorCode::kInvalidArgument, "unsupported_protocol",
+                  "the WebSocket subprotocol must be " + std::string(kStreamSubprotocol));
+    }
+    result.connection = impl_->streams.Connect(id, std::move(sink));
+  } catch (const Error& e) {
+    result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+  }
+  return result;
+}
 
 const ApiOptions& Api::options() const { return impl_->options; }
 

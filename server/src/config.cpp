@@ -24,7 +24,8 @@ po::options_description SettingOptions() {
   const ServerOptions server;
   const storage::StoreOptions store;
   const api::ApiOptions api;
-  po::options_description d("Settings (flags, or `key = value` lines in --config FILE)", kHelpWidth, kHelpWidth / 2);
+  po::options_description d("Settings (flags, or `key = value` lines in --config FILE)", kHelpWidth,
+                            kHelpWidth / 2);
   auto text = [](std::string def, const char* name) {
     return po::value<std::string>()->default_value(std::move(def))->value_name(name);
   };
@@ -168,8 +169,9 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());
   o.api.web_root = get("web-root");
-  o.api.snapshot_every_changed_leaves = ParseUnsigned(
-      "snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1, std::numeric_limits<int64_t>::max());
+  o.api.snapshot_every_changed_leaves =
+      ParseUnsigned("snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1,
+                    std::numeric_limits<int64_t>::max());
   return o;
 }
 
@@ -193,7 +195,8 @@ CommandLine ParseCommandLine(int argc, const char* const* argv) {
     const int style = po::command_line_style::default_style & ~po::command_line_style::allow_guessing;
     // An empty positional description turns a stray argument into an error instead of ignoring it.
     const po::positional_options_description no_positional;
-    po::store(po::command_line_parser(argc, argv).options(all).positional(no_positional).style(style).run(), vm);
+    po::store(po::command_line_parser(argc, argv).options(all).positional(no_positional).style(style).run(),
+              vm);
   } catch (const po::error_with_option_name& e) {
     throw ConfigError(BareKey(e), std::string("command line: ") + e.what());
   } catch (const po::error& e) {

@@ -18,6 +18,7 @@
 #include <boost/asio/write.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
+#include <boost/beast/websocket/rfc6455.hpp>
 #include <cctype>
 #include <charconv>
 #include <chrono>
@@ -29,6 +30,7 @@
 
 #include "mapfuse/api/api.h"
 #include "mapfuse/api/http.h"
+#include "websocket_session.h"
 
 namespace mapfuse::server {
 namespace {
@@ -36,6 +38,7 @@ namespace {
 namespace asio = boost::asio;
 namespace beast = boost::beast;
 namespace http = beast::http;
+namespace websocket = beast::websocket;
 using tcp = asio::ip::tcp;
 using Clock = std::chrono::steady_clock;
 
@@ -120,7 +123,8 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
       remote_ = remote_ip_ = "-";
     } else {
       remote_ip_ = peer.address().to_string();
-      remote_ = (peer.address().is_v6() ? "[" + remote_ip_ + "]" : remote_ip_) + ":" + std::to_string(peer.port());
+      remote_ =
+          (peer.address().is_v6() ? "[" + remote_ip_ + "]" : remote_ip_) + ":" + std::to_string(peer.port());
     }
   }
 
@@ -143,7 +147,17 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   }
 
  private:
-  enum class Phase { kNew, kIdle, kReadingHeader, kContinue, kReadingBody, kHandling, kWriting, kLingering, kClosed };
+  enum class Phase {
+    kNew,
+    kIdle,
+    kReadingHeader,
+    kContinue,
+    kReadingBody,
+    kHandling,
+    kWriting,
+    kLingering,
+    kClosed
+  };
 
   // ---- reading -------------------------------------------------------------------------------
 
@@ -172,9 +186,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     phase_ = Phase::kReadingHeader;
     start_ = Clock::now();
     stream_.expires_after(Seconds(state_.options.read_header_timeout_s));
-    http::async_read_header(stream_, buffer_, *parser_, [self = shared_from_this()](beast::error_code ec, size_t) {
-      self->OnHeader(ec);
-    });
+    http::async_read_header(
+        stream_, buffer_, *parser_,
+        [self = shared_from_this()](beast::error_code ec, size_t) { self->OnHeader(ec); });
   }
 
   void OnHeader(beast::error_code ec) {
@@ -228,9 +242,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
       return CloseNow();
     }
     if (ec == http::error::header_limit) {
-      return RespondError(ErrorResponse(431, "headers_too_large",
-                                        "request header exceeds " + std::to_string(state_.options.max_header_bytes) +
-                                            " bytes"));
+      return RespondError(ErrorResponse(
+          431, "headers_too_large",
+          "request header exceeds " + std::to_string(state_.options.max_header_bytes) + " bytes"));
     }
     if (ec == http::error::bad_version && HasHttpVersion()) {  // Beast serves only 1.0 and 1.1
       version_ = 11;
@@ -281,13 +295,15 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     request.path = std::move(*path);
     if (question != std::string_view::npos) {
       auto query = api::ParseQuery(std::string(target.substr(question + 1)));
-      if (!query) return RespondKeepingAlive(ErrorResponse(400, "bad_request", "bad percent-encoding in query"));
+      if (!query)
+        return RespondKeepingAlive(ErrorResponse(400, "bad_request", "bad percent-encoding in query"));
       request.query = std::move(*query);
     }
     for (const auto& field : message) {
       std::string name(field.name_string().data(), field.name_string().size());
       for (char& c : name) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
-      auto [it, inserted] = request.headers.try_emplace(std::move(name), field.value().data(), field.value().size());
+      auto [it, inserted] =
+          request.headers.try_emplace(std::move(name), field.value().data(), field.value().size());
       if (!inserted) {  // repeated field: one value, comma-separated (RFC 7230 3.2.2)
         it->second += ", ";
         it->second.append(field.value().data(), field.value().size());
@@ -295,6 +311,8 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     }
     request.body = std::move(message.body());
     request.remote = remote_ip_;
+
+    if (api::Api::IsStreamRequest(request) && websocket::is_upgrade(message)) return Upgrade(request);
 
     phase_ = Phase::kHandling;
     ++state_.handlers_running;
@@ -307,12 +325,29 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     });
   }
 
+  // GET /v1/maps/{id}/stream with an upgrade: the API decides (auth, map, subprotocol); on yes the
+  // socket moves to a WebSocket session and this HTTP session ends.
+  void Upgrade(const api::Request& request) {
+    auto ws = MakeWebSocketSession(state_, remote_);
+    api::Api::StreamOpen open = state_.api.OpenStream(request, AsSink(ws));
+    if (open.rejection) {
+      keep_alive_ = false;
+      return WriteResponse(std::move(*open.rejection));
+    }
+    status_ = 101;
+    LogRequest(0, "upgraded to a stream");
+    phase_ = Phase::kClosed;
+    stream_.expires_never();
+    StartWebSocketSession(ws, stream_.release_socket(), request, std::move(open.connection));
+  }
+
   // On a worker thread: touches only the (thread-safe) API and logger.
   api::Response Handle(const api::Request& request) noexcept {
     try {
       return state_.api.Handle(request);
     } catch (const std::exception& e) {
-      state_.logger.Log(LogLevel::kError, "handler threw for " + request.method + " " + request.path + ": " + e.what());
+      state_.logger.Log(LogLevel::kError,
+                        "handler threw for " + request.method + " " + request.path + ": " + e.what());
     } catch (...) {
       state_.logger.Log(LogLevel::kError, "handler threw for " + request.method + " " + request.path);
     }
@@ -322,9 +357,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   // ---- writing -------------------------------------------------------------------------------
 
   void RespondTooLarge() {
-    RespondError(ErrorResponse(413, "payload_too_large",
-                               "request body exceeds the limit of " + std::to_string(state_.options.max_body_bytes) +
-                                   " bytes"));
+    RespondError(ErrorResponse(
+        413, "payload_too_large",
+        "request body exceeds the limit of " + std::to_string(state_.options.max_body_bytes) + " bytes"));
   }
 
   // An error that leaves the connection unusable (bad framing, too large): answer, then close.
@@ -362,7 +397,8 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     }
     for (const auto& [name, value] : from_api.headers) {
       if (IsFramingHeader(name) || name.empty() || !HeaderValueIsSafe(name) || !HeaderValueIsSafe(value)) {
-        state_.logger.Log(LogLevel::kWarn, "dropped response header '" + name + "' for " + method_ + " " + target_);
+        state_.logger.Log(LogLevel::kWarn,
+                          "dropped response header '" + name + "' for " + method_ + " " + target_);
         continue;
       }
       response_.insert(name, value);
@@ -379,9 +415,8 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
 
     phase_ = Phase::kWriting;
     stream_.expires_after(Seconds(state_.options.write_timeout_s));
-    http::async_write(stream_, response_, [self = shared_from_this()](beast::error_code ec, size_t) {
-      self->OnWrite(ec);
-    });
+    http::async_write(stream_, response_,
+                      [self = shared_from_this()](beast::error_code ec, size_t) { self->OnWrite(ec); });
   }
 
   void OnWrite(beast::error_code ec) {
@@ -411,12 +446,13 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   }
 
   void Drain() {
-    stream_.async_read_some(buffer_.prepare(kReadChunkBytes), [self = shared_from_this()](beast::error_code ec, size_t n) {
-      if (ec) return self->CloseNow();
-      self->buffer_.commit(n);
-      self->buffer_.consume(self->buffer_.size());
-      self->Drain();
-    });
+    stream_.async_read_some(buffer_.prepare(kReadChunkBytes),
+                            [self = shared_from_this()](beast::error_code ec, size_t n) {
+                              if (ec) return self->CloseNow();
+                              self->buffer_.commit(n);
+                              self->buffer_.consume(self->buffer_.size());
+                              self->Drain();
+                            });
   }
 
   void OnShutdown() {
@@ -425,9 +461,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
       case Phase::kIdle:
       case Phase::kReadingHeader:
       case Phase::kLingering:
-        return CloseNow();  // nothing acknowledged is lost; a partial header is dropped
-      case Phase::kNew:        // ReadRequest() sees stopping_
-      case Phase::kContinue:   // the header is in: read, handle and answer with Connection: close
+        return CloseNow();    // nothing acknowledged is lost; a partial header is dropped
+      case Phase::kNew:       // ReadRequest() sees stopping_
+      case Phase::kContinue:  // the header is in: read, handle and answer with Connection: close
       case Phase::kReadingBody:
       case Phase::kHandling:
       case Phase::kWriting:

@@ -41,7 +41,9 @@ Listener::Listener(asio::io_context& ioc, const tcp::endpoint& endpoint, SharedS
   if (ec) fail("read the bound port of");
 }
 
-void Listener::Start() { asio::dispatch(strand_, [self = shared_from_this()] { self->Accept(); }); }
+void Listener::Start() {
+  asio::dispatch(strand_, [self = shared_from_this()] { self->Accept(); });
+}
 
 void Listener::Stop() {
   asio::post(strand_, [self = shared_from_this()] {

@@ -33,9 +33,9 @@ void Logger::BeginLine(std::string& line, LogLevel level) {
   std::tm utc{};
   gmtime_r(&seconds, &utc);
   char prefix[64];
-  const int n = std::snprintf(prefix, sizeof prefix, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ %s ", utc.tm_year + 1900,
-                              utc.tm_mon + 1, utc.tm_mday, utc.tm_hour, utc.tm_min, utc.tm_sec,
-                              static_cast<int>(ms % 1000), LevelName(level));
+  const int n = std::snprintf(prefix, sizeof prefix, "%04d-%02d-%02dT%02d:%02d:%02d.%03dZ %s ",
+                              utc.tm_year + 1900, utc.tm_mon + 1, utc.tm_mday, utc.tm_hour, utc.tm_min,
+                              utc.tm_sec, static_cast<int>(ms % 1000), LevelName(level));
   line.assign(prefix, n > 0 ? static_cast<size_t>(n) : 0);
 }
 

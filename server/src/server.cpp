@@ -101,8 +101,8 @@ struct Server::Impl {
 
 void Server::Impl::OnSignal(const boost::system::error_code& ec, int signal) {
   if (ec) return;  // cancelled
-  logger.Log(LogLevel::kInfo, std::string("received ") + (signal == SIGTERM ? "SIGTERM" : "SIGINT") +
-                                  ", shutting down");
+  logger.Log(LogLevel::kInfo,
+             std::string("received ") + (signal == SIGTERM ? "SIGTERM" : "SIGINT") + ", shutting down");
   {
     std::lock_guard lock(mutex);
     stop_requested = true;
@@ -156,9 +156,9 @@ void Server::Impl::ShutDown() {
                                   std::to_string(state.handlers_running.load()) + " handlers running)");
   listener->Stop();
   connections.ShutdownAll();
-  const auto deadline = std::chrono::steady_clock::now() +
-                        std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                            std::chrono::duration<double>(options.shutdown_timeout_s));
+  const auto deadline =
+      std::chrono::steady_clock::now() + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                                             std::chrono::duration<double>(options.shutdown_timeout_s));
   if (!connections.WaitUntilEmpty(deadline)) {
     logger.Log(LogLevel::kWarn, std::to_string(connections.size()) + " connections still open after " +
                                     FormatSeconds(options.shutdown_timeout_s) + "; closing them");

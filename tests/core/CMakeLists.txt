@@ -1,7 +1,12 @@
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgcodecs)
+
 mapfuse_test(core_test
   change_set_test.cpp
   fusion_test.cpp
   occupancy_map_test.cpp
   shared_map_test.cpp
+  pose_test.cpp
+  sensor_test.cpp
+  filters_test.cpp
 )
-target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap)
+target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap opencv_core opencv_imgcodecs)

@@ -112,12 +112,14 @@ TEST(ServerTest, ChunkedAndExpectContinueBodiesAreRead) {
     return std::string(text);
   };
   HttpResponse r = client.SendRaw(
-      "POST /v1/maps HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\nTransfer-Encoding: chunked\r\n\r\n" +
+      "POST /v1/maps HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\nTransfer-Encoding: "
+      "chunked\r\n\r\n" +
       hex(half.size()) + "\r\n" + half + "\r\n" + hex(rest.size()) + "\r\n" + rest + "\r\n0\r\n\r\n");
   EXPECT_EQ(r.status, 201) << r.body;
-  r = client.SendRaw("POST /v1/maps HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\nExpect: 100-continue\r\n"
-                     "Content-Length: " +
-                     std::to_string(body.size()) + "\r\n\r\n" + body);
+  r = client.SendRaw(
+      "POST /v1/maps HTTP/1.1\r\nHost: t\r\nContent-Type: application/json\r\nExpect: 100-continue\r\n"
+      "Content-Length: " +
+      std::to_string(body.size()) + "\r\n\r\n" + body);
   EXPECT_EQ(r.status, 201) << r.body;  // the client skipped the interim 100 Continue
   EXPECT_EQ(client.connections_opened(), 1);
 }
@@ -245,7 +247,8 @@ TEST(ServerTest, LogsOneLinePerRequest) {
   const std::regex line(
       R"(\n\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z INFO 127\.0\.0\.1:\d+ GET /v1/nothing\?probe=1 404 \d+\.\d{3}ms \d+B\n)");
   EXPECT_TRUE(std::regex_search(log, line)) << log;
-  EXPECT_NE(log.find("listening on http://127.0.0.1:" + std::to_string(server.port())), std::string::npos) << log;
+  EXPECT_NE(log.find("listening on http://127.0.0.1:" + std::to_string(server.port())), std::string::npos)
+      << log;
 }
 
 // ---- configuration ----
@@ -321,7 +324,8 @@ TEST(ServerTest, SigtermLetsAnInFlightInsertionFinishAndKeepsIt) {
   const std::string scan = SphereScan(kPoints, kRadiusM);
   auto insertion = std::async(std::launch::async, [&] {
     HttpClient writer = server.Client(300);
-    return writer.Post("/v1/maps/" + std::to_string(id) + "/scans?origin=0,0,0", scan, "application/octet-stream");
+    return writer.Post("/v1/maps/" + std::to_string(id) + "/scans?origin=0,0,0", scan,
+                       "application/octet-stream");
   });
   std::this_thread::sleep_for(std::chrono::milliseconds(300));
   EXPECT_EQ(server.Terminate(), 0);

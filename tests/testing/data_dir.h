@@ -25,11 +25,11 @@ namespace mapfuse::testing {
 /// when the file is missing:
 ///   const std::filesystem::path scan = MAPFUSE_REQUIRE_DATA("pcl-office/office1.pcd");
 /// A GNU statement expression (GCC and Clang), so that it can both skip and yield a value.
-#define MAPFUSE_REQUIRE_DATA(relative_path)                                                      \
-  ({                                                                                             \
-    const std::filesystem::path mapfuse_relative_(relative_path);                                \
-    const std::optional<std::filesystem::path> mapfuse_found_ =                                  \
-        ::mapfuse::testing::FindData(mapfuse_relative_);                                         \
+#define MAPFUSE_REQUIRE_DATA(relative_path)                                                         \
+  ({                                                                                                \
+    const std::filesystem::path mapfuse_relative_(relative_path);                                   \
+    const std::optional<std::filesystem::path> mapfuse_found_ =                                     \
+        ::mapfuse::testing::FindData(mapfuse_relative_);                                            \
     if (!mapfuse_found_) GTEST_SKIP() << ::mapfuse::testing::MissingDataMessage(mapfuse_relative_); \
-    *mapfuse_found_;                                                                             \
+    *mapfuse_found_;                                                                                \
   })

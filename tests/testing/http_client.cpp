@@ -1,6 +1,7 @@
 #include "testing/http_client.h"
 
 #include <arpa/inet.h>
+#include <fcntl.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
@@ -10,7 +11,6 @@
 #include <cerrno>
 #include <cstring>
 #include <ctime>
-#include <fcntl.h>
 #include <stdexcept>
 
 namespace mapfuse::testing {
@@ -188,7 +188,8 @@ HttpResponse HttpClient::ReadResponse(std::string_view method, bool* received_no
     }
     *received_nothing = false;
     const std::string status_line = take_line();
-    if (status_line.size() < 12 || status_line.compare(0, 5, "HTTP/") != 0) Fail("bad status line: " + status_line);
+    if (status_line.size() < 12 || status_line.compare(0, 5, "HTTP/") != 0)
+      Fail("bad status line: " + status_line);
     http10 = status_line.compare(0, 8, "HTTP/1.0") == 0;
     response.status = std::atoi(status_line.c_str() + 9);
     response.headers.clear();
@@ -227,7 +228,8 @@ HttpResponse HttpClient::ReadResponse(std::string_view method, bool* received_no
     }
   }
   const std::string connection = response.Header("connection");
-  if (until_close || HasToken(connection, "close") || (http10 && !HasToken(connection, "keep-alive"))) Close();
+  if (until_close || HasToken(connection, "close") || (http10 && !HasToken(connection, "keep-alive")))
+    Close();
   return response;
 }
 

@@ -91,7 +91,7 @@ class HttpClient {
   double timeout_s_;
   int fd_ = -1;
   int connections_opened_ = 0;
-  std::string buffer_;  // received but not yet consumed
+  std::string buffer_;   // received but not yet consumed
   double deadline_ = 0;  // monotonic seconds for the current request
 };
 

@@ -28,7 +28,8 @@ constexpr auto kPollInterval = std::chrono::milliseconds(20);
 
 std::filesystem::path MakeTempDir() {
   const char* base = std::getenv("TMPDIR");
-  std::string pattern = std::string(base != nullptr && *base != '\0' ? base : "/tmp") + "/mapfuse-test-XXXXXX";
+  std::string pattern =
+      std::string(base != nullptr && *base != '\0' ? base : "/tmp") + "/mapfuse-test-XXXXXX";
   if (::mkdtemp(pattern.data()) == nullptr) {
     throw std::runtime_error("ServerProcess: mkdtemp(" + pattern + "): " + std::strerror(errno));
   }

@@ -9,6 +9,7 @@
 #include <string>
 
 #include "mapfuse/api/http.h"
+#include "mapfuse/api/stream.h"
 
 namespace mapfuse::storage {
 class Store;
@@ -59,6 +60,19 @@ class Api {
   [[nodiscard]] Response Handle(const Request& request);
 
   [[nodiscard]] const ApiOptions& options() const;
+
+  /// True for GET /v1/maps/{id}/stream: the server must upgrade such a request to a WebSocket.
+  [[nodiscard]] static bool IsStreamRequest(const Request& request);
+
+  /// The outcome of an upgrade request: either a response to send instead of upgrading (unknown
+  /// map, auth refused, bad subprotocol), or the connection to feed with the socket's messages.
+  struct StreamOpen {
+    std::optional<Response> rejection;
+    std::shared_ptr<StreamConnection> connection;
+  };
+  /// Thread safe. Checks the route's auth, the map and the subprotocol; on success the caller
+  /// accepts the upgrade (answering with kStreamSubprotocol) and then feeds `connection`.
+  [[nodiscard]] StreamOpen OpenStream(const Request& upgrade, std::shared_ptr<StreamSink> sink);
 
  private:
   struct Impl;

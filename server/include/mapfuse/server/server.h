@@ -28,15 +28,15 @@ struct ServerOptions {
   uint16_t port = 8080;            ///< 0 picks a free port; see Server::port()
   /// Once listening, the bound port is written here (atomically, via rename). Empty: not written.
   std::string port_file;
-  int io_threads = 2;                          ///< threads running the sockets
+  int io_threads = 2;                           ///< threads running the sockets
   int worker_threads = DefaultWorkerThreads();  ///< threads running api::Api::Handle
   uint64_t max_body_bytes = 256ull << 20;       ///< larger request bodies get 413
   uint32_t max_header_bytes = 64u << 10;        ///< larger request headers get 431
-  double keep_alive_timeout_s = 30;  ///< an idle connection waiting for its next request is closed
-  double read_header_timeout_s = 10;  ///< from a request's first byte to the end of its header
-  double read_body_timeout_s = 300;   ///< to read one request body
-  double write_timeout_s = 300;       ///< to write one response
-  double shutdown_timeout_s = 10;     ///< how long Run() waits for in-flight exchanges on Stop()
+  double keep_alive_timeout_s = 30;             ///< an idle connection waiting for its next request is closed
+  double read_header_timeout_s = 10;            ///< from a request's first byte to the end of its header
+  double read_body_timeout_s = 300;             ///< to read one request body
+  double write_timeout_s = 300;                 ///< to write one response
+  double shutdown_timeout_s = 10;               ///< how long Run() waits for in-flight exchanges on Stop()
   LogLevel log_level = LogLevel::kInfo;
   /// Run() also stops on SIGINT and SIGTERM. Not a config key: mapfused sets it, in-process tests
   /// leave it off.

@@ -1,0 +1,749 @@
+#include "stream_session.h"
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+#include "json_io.h"
+#include "mapfuse/core/error.h"
+#include "stream_codec.h"
+
+namespace mapfuse::api {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using core::ThrowInvalid;
+
+[[noreturn]] void BadHello(const std::string& message) { ThrowInvalid("invalid_hello", message); }
+
+core::Pose3 PoseJson(const json& v, const std::string& where) {
+  if (!v.is_array() || v.size() != 7) BadHello(where + " must be [tx, ty, tz, qx, qy, qz, qw]");
+  std::array<double, 7> a;
+  for (int i = 0; i < 7; ++i) {
+    if (!v[i].is_number()) BadHello(where + " must hold numbers");
+    a[i] = v[i].get<double>();
+  }
+  try {
+    return core::PoseFromArray(a);
+  } catch (const core::Error& e) {
+    BadHello(where + ": " + e.what());
+  }
+}
+
+double Number(const json& object, const char* key, double fallback, const std::string& where) {
+  const json* v = Member(object, key);
+  if (v == nullptr) return fallback;
+  if (!v->is_number() || !std::isfinite(v->get<double>())) BadHello(where + "." + key + " must be a finite number");
+  return v->get<double>();
+}
+
+Eigen::Vector3f Vec3f(const json& v, const std::string& where) {
+  if (!v.is_array() || v.size() != 3) BadHello(where + " must be [x, y, z]");
+  Eigen::Vector3f out;
+  for (int i = 0; i < 3; ++i) {
+    if (!v[i].is_number() || !std::isfinite(v[i].get<double>())) BadHello(where + " must hold finite numbers");
+    out[i] = static_cast<float>(v[i].get<double>());
+  }
+  return out;
+}
+
+std::string NewSessionId(uint64_t counter) {
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::random_device device;
+  std::string id = "s-";
+  uint64_t r = (static_cast<uint64_t>(device()) << 32) ^ device() ^ (counter * 0x9E3779B97F4A7C15ull);
+  for (int i = 0; i < 12; ++i, r >>= 4) id.push_back(kHex[r & 15]);
+  return id;
+}
+
+bool InBounds(const core::Points3f& points, const Eigen::Vector3f& origin, double resolution) {
+  const float bound = static_cast<float>(resolution * 32767.0);
+  if ((origin.cwiseAbs().array() >= bound).any()) return false;
+  for (const auto& p : points)
+    if ((p.cwiseAbs().array() >= bound).any()) return false;
+  return true;
+}
+
+}  // namespace
+
+SessionConfig ParseHello(const std::string& text) {
+  const json hello = json::parse(text, nullptr, false);
+  if (!hello.is_object()) BadHello("hello must be a JSON object");
+  RejectUnknownKeys(hello, {"op", "protocol", "robot", "pose_source", "T_map_odom", "sensors", "filters", "commit",
+                            "queue", "resume", "pose_timeout_s"},
+                    "hello");
+  SessionConfig c;
+  if (const json* p = Member(hello, "protocol"); p != nullptr && !(p->is_number_integer() && p->get<int>() == 1)) {
+    BadHello("protocol must be 1");
+  }
+  if (const json* r = Member(hello, "robot")) {
+    if (!r->is_string() || r->get<std::string>().size() > 200) BadHello("robot must be a string of at most 200 bytes");
+    c.robot = r->get<std::string>();
+  }
+  if (const json* ps = Member(hello, "pose_source")) {
+    if (*ps == "client") {
+      c.pose_source = PoseSource::kClient;
+    } else if (*ps == "odometry") {
+      c.pose_source = PoseSource::kOdometry;
+    } else {
+      BadHello("pose_source must be \"client\" or \"odometry\"");
+    }
+  }
+  if (const json* t = Member(hello, "T_map_odom")) c.T_map_odom = PoseJson(*t, "T_map_odom");
+  c.pose_timeout_s = Number(hello, "pose_timeout_s", c.pose_timeout_s, "hello");
+  if (!(c.pose_timeout_s > 0 && c.pose_timeout_s <= 60)) BadHello("pose_timeout_s must be in (0, 60]");
+  const json* sensors = Member(hello, "sensors");
+  if (sensors == nullptr || !sensors->is_array() || sensors->empty() || sensors->size() > 64) {
+    BadHello("sensors must be a non-empty array (at most 64)");
+  }
+  for (size_t i = 0; i < sensors->size(); ++i) {
+    const json& s = (*sensors)[i];
+    const std::string where = "sensors[" + std::to_string(i) + "]";
+    if (!s.is_object()) BadHello(where + " must be an object");
+    RejectUnknownKeys(s, {"id", "type", "name", "T_base_sensor", "intrinsics", "min_range_m", "max_range_m"}, where);
+    SensorConfig sensor;
+    const json* id = Member(s, "id");
+    if (id == nullptr || !id->is_number_unsigned() || id->get<uint64_t>() > 65535) BadHello(where + ".id must be 0..65535");
+    sensor.id = static_cast<uint16_t>(id->get<uint64_t>());
+    const json* type = Member(s, "type");
+    if (type == nullptr || !type->is_string()) BadHello(where + ".type is required");
+    const std::string t = type->get<std::string>();
+    if (t == "depth") {
+      sensor.type = SensorType::kDepth;
+    } else if (t == "laser") {
+      sensor.type = SensorType::kLaser;
+    } else if (t == "cloud") {
+      sensor.type = SensorType::kCloud;
+    } else if (t == "color") {
+      sensor.type = SensorType::kColor;
+    } else {
+      BadHello(where + ".type must be depth, laser, cloud or color");
+    }
+    if (const json* n = Member(s, "name"); n != nullptr && n->is_string()) sensor.name = n->get<std::string>();
+    if (const json* tb = Member(s, "T_base_sensor")) sensor.T_base_sensor = PoseJson(*tb, where + ".T_base_sensor");
+    if (const json* k = Member(s, "intrinsics")) {
+      if (!k->is_object()) BadHello(where + ".intrinsics must be an object");
+      RejectUnknownKeys(*k, {"fx", "fy", "cx", "cy", "width", "height"}, where + ".intrinsics");
+      sensor.intrinsics.fx = Number(*k, "fx", sensor.intrinsics.fx, where + ".intrinsics");
+      sensor.intrinsics.fy = Number(*k, "fy", sensor.intrinsics.fy, where + ".intrinsics");
+      sensor.intrinsics.cx = Number(*k, "cx", sensor.intrinsics.cx, where + ".intrinsics");
+      sensor.intrinsics.cy = Number(*k, "cy", sensor.intrinsics.cy, where + ".intrinsics");
+      const double w = Number(*k, "width", sensor.intrinsics.width, where + ".intrinsics");
+      const double h = Number(*k, "height", sensor.intrinsics.height, where + ".intrinsics");
+      if (w < 1 || w > 4096 || h < 1 || h > 4096) BadHello(where + ".intrinsics width/height must be 1..4096");
+      sensor.intrinsics.width = static_cast<uint32_t>(w);
+      sensor.intrinsics.height = static_cast<uint32_t>(h);
+      try {
+        core::Validate(sensor.intrinsics);
+      } catch (const core::Error& e) {
+        BadHello(where + ".intrinsics: " + e.what());
+      }
+      sensor.has_intrinsics = true;
+    }
+    if (sensor.type == SensorType::kDepth && !sensor.has_intrinsics) BadHello(where + ": a depth sensor needs intrinsics");
+    sensor.min_range_m = Number(s, "min_range_m", 0.0, where);
+    sensor.max_range_m = Number(s, "max_range_m", 0.0, where);
+    if (sensor.min_range_m < 0 || sensor.max_range_m < 0 ||
+        (sensor.max_range_m > 0 && sensor.max_range_m <= sensor.min_range_m)) {
+      BadHello(where + ": ranges must be >= 0 and max_range_m > min_range_m");
+    }
+    if (!c.sensors.emplace(sensor.id, sensor).second) BadHello(where + ".id is used twice");
+  }
+  if (const json* f = Member(hello, "filters")) {
+    if (!f->is_object()) BadHello("filters must be an object");
+    RejectUnknownKeys(*f, {"pass_through", "statistical_outlier", "voxel_grid", "mls"}, "filters");
+    if (const json* p = Member(*f, "pass_through")) {
+      RejectUnknownKeys(*p, {"min", "max", "frame"}, "filters.pass_through");
+      core::FilterOptions::PassThrough pt;
+      const json* mn = Member(*p, "min");
+      const json* mx = Member(*p, "max");
+      if (mn == nullptr || mx == nullptr) BadHello("filters.pass_through needs min and max");
+      pt.min = Vec3f(*mn, "filters.pass_through.min");
+      pt.max = Vec3f(*mx, "filters.pass_through.max");
+      if (const json* fr = Member(*p, "frame")) {
+        if (*fr == "map") {
+          pt.in_map_frame = true;
+        } else if (*fr == "sensor") {
+          pt.in_map_frame = false;
+        } else {
+          BadHello("filters.pass_through.frame must be map or sensor");
+        }
+      }
+      c.filters.pass_through = pt;
+    }
+    if (const json* p = Member(*f, "statistical_outlier")) {
+      RejectUnknownKeys(*p, {"mean_k", "stddev_mul"}, "filters.statistical_outlier");
+      core::FilterOptions::StatisticalOutlier so;
+      so.mean_k = static_cast<int>(Number(*p, "mean_k", so.mean_k, "filters.statistical_outlier"));
+      so.stddev_mul = Number(*p, "stddev_mul", so.stddev_mul, "filters.statistical_outlier");
+      c.filters.statistical_outlier = so;
+    }
+    if (const json* p = Member(*f, "voxel_grid")) {
+      RejectUnknownKeys(*p, {"leaf_size_m"}, "filters.voxel_grid");
+      core::FilterOptions::VoxelGrid vg;
+      vg.leaf_size_m = Number(*p, "leaf_size_m", vg.leaf_size_m, "filters.voxel_grid");
+      c.filters.voxel_grid = vg;
+    }
+    if (const json* p = Member(*f, "mls")) {
+      RejectUnknownKeys(*p, {"search_radius_m", "upsampling_radius_m", "upsampling_step_m"}, "filters.mls");
+      core::FilterOptions::Mls mls;
+      mls.search_radius_m = Number(*p, "search_radius_m", mls.search_radius_m, "filters.mls");
+      mls.upsampling_radius_m = Number(*p, "upsampling_radius_m", mls.upsampling_radius_m, "filters.mls");
+      mls.upsampling_step_m = Number(*p, "upsampling_step_m", mls.upsampling_step_m, "filters.mls");
+      c.filters.mls = mls;
+    }
+    try {
+      core::Validate(c.filters);
+    } catch (const core::Error& e) {
+      BadHello(e.what());
+    }
+  }
+  if (const json* cm = Member(hello, "commit")) {
+    if (!cm->is_object()) BadHello("commit must be an object");
+    RejectUnknownKeys(*cm, {"every_frames", "every_s"}, "commit");
+    const double frames = Number(*cm, "every_frames", c.commit_every_frames, "commit");
+    c.commit_every_s = Number(*cm, "every_s", c.commit_every_s, "commit");
+    if (frames < 1 || frames > 100000 || !(c.commit_every_s > 0 && c.commit_every_s <= 3600)) {
+      BadHello("commit.every_frames must be 1..100000 and commit.every_s in (0, 3600]");
+    }
+    c.commit_every_frames = static_cast<uint32_t>(frames);
+  }
+  if (const json* q = Member(hello, "queue")) {
+    if (!q->is_object()) BadHello("queue must be an object");
+    RejectUnknownKeys(*q, {"max_frames"}, "queue");
+    const double max = Number(*q, "max_frames", c.queue_max_frames, "queue");
+    if (max < 1 || max > 4096) BadHello("queue.max_frames must be 1..4096");
+    c.queue_max_frames = static_cast<uint32_t>(max);
+  }
+  return c;
+}
+
+// ---------------------------------------------------------------- connection
+
+namespace {
+
+class Connection : public StreamConnection {
+ public:
+  Connection(StreamHub& hub, int64_t map_id, std::shared_ptr<StreamSink> sink)
+      : hub_(hub), map_id_(map_id), sink_(std::move(sink)) {}
+
+  void OnText(std::string_view text) override {
+    const json message = json::parse(text, nullptr, false);
+    if (!message.is_object() || !message.contains("op") || !message["op"].is_string()) {
+      return Fail(1002, "text messages must be JSON objects with an op");
+    }
+    const std::string op = message["op"];
+    if (!session_) {
+      if (op != "hello") return Fail(1002, "the first message must be hello");
+      return Hello(message);
+    }
+    if (op == "stats" || op == "flush" || op == "bye") return session_->OnControl(op);
+    if (op == "hello") {
+      sink_->SendText(json{{"op", "error"}, {"code", "invalid_hello"}, {"message", "hello was already sent"}}.dump());
+      return;
+    }
+    Fail(1002, "unknown op '" + op + "'");
+  }
+
+  void OnBinary(std::string_view bytes) override {
+    if (!session_) return Fail(1002, "the first message must be hello");
+    std::string why;
+    if (!ReadHeader(bytes, why)) return Fail(1002, why);
+    session_->OnFrame(std::string(bytes));
+  }
+
+  void OnClosed() override {
+    if (session_) session_->Detach(sink_.get());
+    closed_ = true;
+  }
+
+ private:
+  void Fail(uint16_t code, const std::string& reason) {
+    sink_->SendText(json{{"op", "error"}, {"code", code == 1002 ? "protocol_error" : "invalid_hello"},
+                         {"message", reason}}.dump());
+    sink_->Close(code, reason.substr(0, 120));
+  }
+
+  void Hello(const json& message) {
+    try {
+      std::optional<uint64_t> last_acked;
+      if (const json* resume = Member(message, "resume")) {
+        if (!resume->is_object() || !resume->contains("session") || !(*resume)["session"].is_string()) {
+          BadHello("resume must be {\"session\": \"...\", \"last_acked_seq\": N}");
+        }
+        auto session = hub_.Find((*resume)["session"].get<std::string>());
+        if (!session || session->map_id() != map_id_) BadHello("no session to resume with that id on this map");
+        if (const json* la = Member(*resume, "last_acked_seq")) {
+          if (!la->is_number_unsigned()) BadHello("resume.last_acked_seq must be a non-negative integer");
+          last_acked = la->get<uint64_t>();
+        } else {
+          last_acked = 0;
+        }
+        session_ = session;
+      } else {
+        session_ = hub_.Create(map_id_, ParseHello(message.dump()));
+      }
+      session_->Attach(sink_, last_acked);
+    } catch (const core::Error& e) {
+      session_.reset();
+      sink_->SendText(json{{"op", "error"}, {"code", e.reason()}, {"message", e.what()}}.dump());
+      sink_->Close(e.code() == core::ErrorCode::kNotFound ? 4004 : 1008, std::string(e.what()).substr(0, 120));
+    }
+  }
+
+  StreamHub& hub_;
+  const int64_t map_id_;
+  std::shared_ptr<StreamSink> sink_;
+  std::shared_ptr<Session> session_;
+  bool closed_ = false;
+};
+
+}  // namespace
+
+// ---------------------------------------------------------------- hub
+
+StreamHub::StreamHub(MapService& service, double resume_grace_s) : service_(service), resume_grace_s_(resume_grace_s) {}
+
+StreamHub::~StreamHub() {
+  std::map<std::string, std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard lock(mutex_);
+    sessions.swap(sessions_);
+  }
+  for (auto& [id, session] : sessions) session->Stop();
+}
+
+std::shared_ptr<StreamConnection> StreamHub::Connect(int64_t map_id, std::shared_ptr<StreamSink> sink) {
+  Reap();
+  return std::make_shared<Connection>(*this, map_id, std::move(sink));
+}
+
+std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config) {
+  (void)service_.Get(map_id);  // 404 if the map went away
+  std::shared_ptr<Session> session;
+  {
+    std::lock_guard lock(mutex_);
+    std::string id = NewSessionId(next_id_++);
+    session = std::make_shared<Session>(*this, id, map_id, std::move(config));
+    sessions_.emplace(id, session);
+  }
+  session->Start();
+  return session;
+}
+
+std::shared_ptr<Session> StreamHub::Find(const std::string& id) {
+  std::lock_guard lock(mutex_);
+  auto it = sessions_.find(id);
+  return it == sessions_.end() ? nullptr : it->second;
+}
+
+void StreamHub::Reap() {
+  std::vector<std::shared_ptr<Session>> ended;
+  {
+    std::lock_guard lock(mutex_);
+    const auto now = Clock::now();
+    for (auto it = sessions_.begin(); it != sessions_.end();) {
+      if (it->second->Expired(now, resume_grace_s_) || it->second->finished()) {
+        ended.push_back(it->second);
+        it = sessions_.erase(it);
+      } else {
+        ++it;
+      }
+    }
+  }
+  for (auto& session : ended) session->Stop();
+}
+
+size_t StreamHub::LiveSessions(int64_t map_id) {
+  std::lock_guard lock(mutex_);
+  size_t n = 0;
+  for (const auto& [id, session] : sessions_) n += session->map_id() == map_id && !session->finished();
+  return n;
+}
+
+// ---------------------------------------------------------------- session
+
+Session::Session(StreamHub& hub, std::string id, int64_t map_id, SessionConfig config)
+    : hub_(hub), id_(std::move(id)), map_id_(map_id), config_(std::move(config)) {}
+
+Session::~Session() { Stop(); }
+
+void Session::Start() {
+  const storage::MapRecord record = hub_.service().Get(map_id_);
+  version_ = record.version;
+  resolution_m_ = record.resolution_m;
+  worker_ = std::thread([this] { Run(); });
+}
+
+void Session::Stop() {
+  {
+    std::lock_guard lock(mutex_);
+    stopping_ = true;
+  }
+  wake_.notify_all();
+  if (worker_.joinable() && worker_.get_id() != std::this_thread::get_id()) worker_.join();
+}
+
+void Session::Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked) {
+  std::lock_guard lock(mutex_);
+  sink_ = std::move(sink);
+  sink_->SendText(json{{"op", "welcome"},
+                       {"protocol", 1},
+                       {"session", id_},
+                       {"map_id", map_id_},
+                       {"version", version_},
+                       {"next_seq", last_received_ + 1},
+                       {"resume_grace_s", hub_.resume_grace_s()}}
+                      .dump());
+  // After the welcome, the acks the client missed while it was away.
+  if (last_acked) {
+    for (const auto& [seq, version] : recent_acks_) {
+      if (seq > *last_acked) sink_->SendText(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
+    }
+  }
+}
+
+void Session::Detach(const StreamSink* sink) {
+  std::lock_guard lock(mutex_);
+  if (sink_.get() != sink) return;  // a newer connection took over
+  sink_.reset();
+  detached_at_ = Clock::now();
+}
+
+bool Session::Expired(Clock::time_point now, double grace_s) {
+  std::lock_guard lock(mutex_);
+  return !sink_ && !finished_ && detached_at_ != Clock::time_point{} &&
+         std::chrono::duration<double>(now - detached_at_).count() > grace_s;
+}
+
+bool Session::finished() {
+  std::lock_guard lock(mutex_);
+  return finished_;
+}
+
+void Session::Send(std::string text) {
+  // mutex_ held by the caller
+  if (sink_) sink_->SendText(std::move(text));
+}
+
+void Session::OnFrame(std::string bytes) {
+  std::string why;
+  const FrameHeader header = *ReadHeader(bytes, why);
+  std::lock_guard lock(mutex_);
+  if (finished_) return;
+  if (header.seq <= last_received_) {
+    // Already received (a resend after a resume): acknowledge again if committed, never re-fuse.
+    for (const auto& [seq, version] : recent_acks_) {
+      if (seq == header.seq) return Send(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
+    }
+    if (in_flight_.count(header.seq)) return;  // still in the pipeline: its ack will come
+    ++errors_;
+    return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", "out_of_order"},
+                     {"message", "sequence number " + std::to_string(header.seq) + " is not above " +
+                                     std::to_string(last_received_)}}
+                    .dump());
+  }
+  if (queue_.size() >= config_.queue_max_frames) {
+    ++rejected_;
+    return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", "queue_full"},
+                     {"message", "the session's queue is full; send the frame again later"}}
+                    .dump());
+  }
+  last_received_ = header.seq;
+  in_flight_.insert(header.seq);
+  ++received_;
+  queue_.push_back({Item::kFrame, std::move(bytes), header.seq, Clock::now()});
+  wake_.notify_one();
+}
+
+void Session::OnControl(const std::string& op) {
+  std::lock_guard lock(mutex_);
+  if (op == "stats") {
+    Send(StatsJson());
+    return;
+  }
+  queue_.push_back({op == "bye" ? Item::kBye : Item::kFlush, {}, 0, Clock::now()});
+  wake_.notify_one();
+}
+
+std::string Session::StatsJson() {
+  std::vector<double> l(latencies_ms_.begin(), latencies_ms_.end());
+  std::sort(l.begin(), l.end());
+  auto pct = [&](double q) { return l.empty() ? 0.0 : l[std::min(l.size() - 1, static_cast<size_t>(q * l.size()))]; };
+  return json{{"op", "stats"},
+              {"session", id_},
+              {"received", received_},
+              {"queued", queue_.size() + in_pipeline_.load()},
+              {"fused", fused_},
+              {"acked", acked_},
+              {"rejected", rejected_},
+              {"errors", errors_},
+              {"version", version_},
+              {"latency_ms", {{"p50", pct(0.5)}, {"p99", pct(0.99)}}}}
+      .dump();
+}
+
+void Session::Run() {
+  for (;;) {
+    Item item;
+    {
+      std::unique_lock lock(mutex_);
+      const auto deadline = batch_.empty() ? Clock::now() + std::chrono::milliseconds(200)
+                                           : batch_started_ + std::chrono::duration_cast<Clock::duration>(
+                                                                  std::chrono::duration<double>(config_.commit_every_s));
+      wake_.wait_until(lock, deadline, [&] { return stopping_ || !queue_.empty(); });
+      if (queue_.empty()) {
+        const bool stop = stopping_;
+        lock.unlock();
+        RetryWaiting(/*timeout_only=*/true);
+        if (!batch_.empty() && (stop || Clock::now() >= deadline)) Commit();
+        if (stop) break;
+        continue;
+      }
+      item = std::move(queue_.front());
+      queue_.pop_front();
+    }
+    Process(item);
+  }
+  // Stopping: whatever still waits for a pose cannot get one any more.
+  for (auto& w : waiting_) SendError(w.item.seq, "no_pose", "the session ended before odometry at this stamp arrived");
+  waiting_.clear();
+  if (!batch_.empty()) Commit();
+  std::lock_guard lock(mutex_);
+  finished_ = true;
+}
+
+void Session::Process(Item& item) {
+  if (item.kind == Item::kFlush || item.kind == Item::kBye) {
+    RetryWaiting(false);
+    Commit();
+    std::lock_guard lock(mutex_);
+    Send(json{{"op", item.kind == Item::kBye ? "bye" : "flushed"}, {"version", version_}}.dump());
+    if (item.kind == Item::kBye) {
+      if (sink_) sink_->Close(1000, "bye");
+      sink_.reset();
+      finished_ = true;
+      stopping_ = true;
+    }
+    return;
+  }
+  Ready ready;
+  std::optional<int64_t> wait_for;
+  try {
+    if (!Prepare(item, ready, wait_for)) {
+      const int64_t stamp = wait_for.value_or(0);
+      waiting_.push_back({std::move(item), stamp});
+      in_pipeline_ = batch_.size() + waiting_.size();
+      return;
+    }
+  } catch (const core::Error& e) {
+    SendError(item.seq, e.reason(), e.what());
+    return;
+  }
+  if (batch_.empty()) batch_started_ = Clock::now();
+  const bool was_odometry = !ready.fuses;
+  batch_.push_back(std::move(ready));
+  if (was_odometry && !waiting_.empty()) RetryWaiting(false);
+  in_pipeline_ = batch_.size() + waiting_.size();
+  size_t fusing = 0;
+  for (const auto& r : batch_) fusing += r.fuses;
+  if (fusing >= config_.commit_every_frames ||
+      std::chrono::duration<double>(Clock::now() - batch_started_).count() >= config_.commit_every_s) {
+    Commit();
+  }
+}
+
+bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wait_for) {
+  std::string why;
+  const FrameHeader header = *ReadHeader(item.bytes, why);
+  ready.seq = item.seq;
+  ready.arrived = item.arrived;
+  const std::string_view payload = Payload(header, item.bytes);
+  if (header.type == FrameType::kOdometry) {
+    if (config_.pose_source != PoseSource::kOdometry) {
+      // Accepted and acknowledged; a client-pose session has no use for it.
+      (void)DecodeOdometry(payload);
+    } else {
+      odometry_.Add(header.stamp_ns, DecodeOdometry(payload));
+    }
+    ready.fuses = false;
+    return true;
+  }
+  if (header.type < FrameType::kDepth || header.type > FrameType::kIntrinsics) {
+    ThrowInvalid("unknown_type", "unknown frame type " + std::to_string(static_cast<int>(header.type)));
+  }
+  auto sensor_it = config_.sensors.find(header.sensor_id);
+  if (sensor_it == config_.sensors.end()) {
+    ThrowInvalid("unknown_sensor", "sensor " + std::to_string(header.sensor_id) + " is not in hello");
+  }
+  SensorConfig& sensor = sensor_it->second;
+  if (header.type == FrameType::kIntrinsics) {
+    sensor.intrinsics = DecodeIntrinsics(payload);
+    sensor.has_intrinsics = true;
+    ready.fuses = false;
+    return true;
+  }
+  if (header.type == FrameType::kColor) {
+    ValidateColor(payload);
+    ready.fuses = false;
+    return true;
+  }
+  const bool type_matches = (header.type == FrameType::kDepth && sensor.type == SensorType::kDepth) ||
+                            (header.type == FrameType::kLaser && sensor.type == SensorType::kLaser) ||
+                            (header.type == FrameType::kCloud && sensor.type == SensorType::kCloud);
+  if (!type_matches) ThrowInvalid("invalid_frame", "frame type does not match sensor " + std::to_string(sensor.id));
+
+  // The pose of the base at the frame's stamp.
+  core::Pose3 T_map_base;
+  if (config_.pose_source == PoseSource::kClient) {
+    const auto pose = ReadPose(header, item.bytes);
+    if (!pose) ThrowInvalid("missing_pose", "pose_source client: every sensor frame needs a pose block");
+    T_map_base = *pose;
+  } else {
+    core::Pose3 T_odom_base;
+    switch (odometry_.At(header.stamp_ns, T_odom_base)) {
+      case core::OdometryBuffer::Lookup::kOk:
+        break;
+      case core::OdometryBuffer::Lookup::kTooOld:
+        ThrowInvalid("no_pose", "the frame is older than the odometry kept");
+      case core::OdometryBuffer::Lookup::kNotYet:
+      case core::OdometryBuffer::Lookup::kEmpty:
+        wait_for = header.stamp_ns;
+        return false;
+    }
+    T_map_base = config_.T_map_odom * T_odom_base;
+  }
+  const core::Pose3 T_map_sensor = T_map_base * sensor.T_base_sensor;
+
+  core::Points3f points_sensor;
+  double max_range = sensor.max_range_m > 0 ? sensor.max_range_m : -1.0;
+  if (header.type == FrameType::kDepth) {
+    const DepthImage depth = DecodeDepth(payload, sensor.intrinsics);
+    core::DepthOptions options;
+    options.min_range_m = sensor.min_range_m;
+    options.max_range_m = sensor.max_range_m;
+    points_sensor = core::BackProject(depth.pixels.data(), depth.width, depth.height, sensor.intrinsics,
+                                      depth.depth_scale, options);
+  } else if (header.type == FrameType::kLaser) {
+    core::ScanPoints scan = core::LaserToPoints(DecodeLaser(payload), sensor.max_range_m);
+    points_sensor = std::move(scan.points_sensor);
+    max_range = scan.max_range_m;
+  } else {
+    points_sensor = DecodeCloud(payload);
+    if (sensor.min_range_m > 0) {
+      std::erase_if(points_sensor, [&](const Eigen::Vector3f& p) { return p.norm() < sensor.min_range_m; });
+    }
+  }
+  const auto& pt = config_.filters.pass_through;
+  if (pt && !pt->in_map_frame) points_sensor = core::PassThrough(points_sensor, pt->min, pt->max);
+  core::Points3f points_map = core::Transform(points_sensor, T_map_sensor);
+  if (pt && pt->in_map_frame) points_map = core::PassThrough(points_map, pt->min, pt->max);
+  points_map = core::ApplyCloudFilters(points_map, config_.filters);
+  ready.origin_map = T_map_sensor.translation().cast<float>();
+  if (!InBounds(points_map, ready.origin_map, resolution_m_)) {
+    ThrowInvalid("out_of_bounds", "points or sensor origin outside the map's representable volume");
+  }
+  ready.points_map = std::move(points_map);
+  ready.max_range_m = max_range;
+  ready.fuses = true;
+  return true;
+}
+
+void Session::RetryWaiting(bool timeout_only) {
+  const auto now = Clock::now();
+  while (!waiting_.empty()) {
+    Waiting& w = waiting_.front();
+    if (std::chrono::duration<double>(now - w.item.arrived).count() > config_.pose_timeout_s) {
+      SendError(w.item.seq, "no_pose", "no odometry at the frame's stamp arrived within pose_timeout_s");
+      waiting_.pop_front();
+      continue;
+    }
+    if (timeout_only) return;
+    Ready ready;
+    std::optional<int64_t> wait_for;
+    try {
+      if (!Prepare(w.item, ready, wait_for)) return;  // still waiting: later frames wait behind it
+    } catch (const core::Error& e) {
+      SendError(w.item.seq, e.reason(), e.what());
+      waiting_.pop_front();
+      continue;
+    }
+    if (batch_.empty()) batch_started_ = Clock::now();
+    batch_.push_back(std::move(ready));
+    waiting_.pop_front();
+  }
+}
+
+void Session::Commit() {
+  if (batch_.empty()) return;
+  std::vector<Ready> batch;
+  batch.swap(batch_);
+  in_pipeline_ = waiting_.size();
+  uint64_t version;
+  bool any = false;
+  for (const auto& r : batch) any = any || r.fuses;
+  if (any) {
+    const json source = {{"kind", "stream"},
+                         {"robot", config_.robot},
+                         {"session", id_},
+                         {"seq_from", batch.front().seq},
+                         {"seq_to", batch.back().seq},
+                         {"frames", batch.size()}};
+    try {
+      const auto result = hub_.service().Modify(map_id_, source.dump(), [&](core::OccupancyMap& map) {
+        core::ChangeSet all;
+        for (const auto& r : batch) {
+          if (!r.fuses) continue;
+          // Bounds and values were checked in Prepare, so this cannot throw half-way.
+          core::ChangeSet changes = map.InsertPointCloud(r.points_map, r.origin_map, r.max_range_m);
+          all = all.empty() ? std::move(changes) : core::Compose(all, changes);
+        }
+        return all;
+      });
+      version = result.version;
+    } catch (const core::Error& e) {
+      for (const auto& r : batch) {
+        SendError(r.seq, e.code() == core::ErrorCode::kNotFound ? "map_not_found" : "storage_error",
+                  "the commit failed; the frame is not in the map");
+      }
+      if (e.code() == core::ErrorCode::kNotFound) {
+        std::lock_guard lock(mutex_);
+        if (sink_) sink_->Close(4004, "the map was deleted");
+        stopping_ = true;
+      }
+      return;
+    }
+  } else {
+    version = hub_.service().Get(map_id_).version;
+  }
+  std::lock_guard lock(mutex_);
+  version_ = std::max(version_, version);
+  for (const auto& r : batch) {
+    fused_ += r.fuses;
+    SendAck(r.seq, version, r.arrived);
+  }
+}
+
+void Session::SendAck(uint64_t seq, uint64_t version, Clock::time_point arrived) {
+  // mutex_ held
+  ++acked_;
+  in_flight_.erase(seq);
+  recent_acks_.emplace_back(seq, version);
+  if (recent_acks_.size() > 8192) recent_acks_.pop_front();
+  latencies_ms_.push_back(std::chrono::duration<double, std::milli>(Clock::now() - arrived).count());
+  if (latencies_ms_.size() > 1000) latencies_ms_.pop_front();
+  Send(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
+}
+
+void Session::SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message) {
+  std::lock_guard lock(mutex_);
+  ++errors_;
+  json e = {{"op", "error"}, {"code", code}, {"message", message}};
+  if (seq) {
+    e["seq"] = *seq;
+    in_flight_.erase(*seq);
+  }
+  Send(e.dump());
+}
+
+}  // namespace mapfuse::api

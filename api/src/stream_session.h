@@ -1,0 +1,169 @@
+// Private: streaming sessions (docs/protocol.md). Each session has its own worker thread that turns
+// frames into points in the map frame, fuses them in batches through MapService::Modify (one
+// version per commit) and acknowledges every frame with the version that holds it.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "mapfuse/api/stream.h"
+#include "mapfuse/core/filters.h"
+#include "mapfuse/core/pose.h"
+#include "mapfuse/core/sensor.h"
+#include "map_service.h"
+
+namespace mapfuse::api {
+
+enum class PoseSource { kClient, kOdometry };
+enum class SensorType { kDepth, kLaser, kCloud, kColor };
+
+struct SensorConfig {
+  uint16_t id = 0;
+  SensorType type = SensorType::kCloud;
+  std::string name;
+  core::Pose3 T_base_sensor = core::Pose3::Identity();
+  core::CameraIntrinsics intrinsics;
+  bool has_intrinsics = false;
+  double min_range_m = 0.0;
+  double max_range_m = 0.0;  ///< 0: none
+};
+
+struct SessionConfig {
+  std::string robot;
+  PoseSource pose_source = PoseSource::kClient;
+  core::Pose3 T_map_odom = core::Pose3::Identity();
+  std::map<uint16_t, SensorConfig> sensors;
+  core::FilterOptions filters;
+  bool pass_through_in_map = true;
+  uint32_t commit_every_frames = 10;
+  double commit_every_s = 1.0;
+  uint32_t queue_max_frames = 64;
+  double pose_timeout_s = 2.0;
+};
+
+/// Parses and validates a hello message (throws core::Error "invalid_hello").
+SessionConfig ParseHello(const std::string& text_json_object_dump);
+
+class Session;
+
+/// All sessions of the server: creates them, finds them again for resume, ends them. Thread safe.
+class StreamHub {
+ public:
+  StreamHub(MapService& service, double resume_grace_s = 60.0);
+  ~StreamHub();
+
+  /// A connection for map `map_id` whose first message has not arrived yet.
+  std::shared_ptr<StreamConnection> Connect(int64_t map_id, std::shared_ptr<StreamSink> sink);
+
+  MapService& service() { return service_; }
+  double resume_grace_s() const { return resume_grace_s_; }
+  std::shared_ptr<Session> Create(int64_t map_id, SessionConfig config);
+  std::shared_ptr<Session> Find(const std::string& id);
+  /// Ends sessions whose connection has been gone longer than the grace period.
+  void Reap();
+  /// Number of live sessions of a map (for the viewer / map listing).
+  size_t LiveSessions(int64_t map_id);
+
+ private:
+  MapService& service_;
+  double resume_grace_s_;
+  std::mutex mutex_;
+  std::map<std::string, std::shared_ptr<Session>> sessions_;
+  uint64_t next_id_ = 1;
+};
+
+/// One robot's session. Frames are queued by the connection thread and processed by the worker.
+class Session : public std::enable_shared_from_this<Session> {
+ public:
+  Session(StreamHub& hub, std::string id, int64_t map_id, SessionConfig config);
+  ~Session();
+
+  void Start();
+  /// Stops the worker after committing what is pending.
+  void Stop();
+
+  const std::string& id() const { return id_; }
+  int64_t map_id() const { return map_id_; }
+
+  /// Attaches a (new) connection: sends the welcome, then re-sends the acks after `last_acked`.
+  void Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked);
+  void Detach(const StreamSink* sink);
+  bool Expired(std::chrono::steady_clock::time_point now, double grace_s);
+  bool finished();
+
+  /// Connection thread: a binary frame (already header-checked) / a control op.
+  void OnFrame(std::string bytes);
+  void OnControl(const std::string& op);
+
+ private:
+  struct Item {
+    enum Kind { kFrame, kFlush, kBye, kStats } kind = kFrame;
+    std::string bytes;
+    uint64_t seq = 0;
+    std::chrono::steady_clock::time_point arrived;
+  };
+  struct Ready {  // a frame turned into points in the map frame, waiting for the next commit
+    uint64_t seq = 0;
+    std::chrono::steady_clock::time_point arrived;
+    core::Points3f points_map;
+    Eigen::Vector3f origin_map = Eigen::Vector3f::Zero();
+    double max_range_m = -1.0;
+    bool fuses = true;  ///< false: odometry, colour, intrinsics (acked, nothing to insert)
+  };
+  struct Waiting {  // a frame waiting for odometry at its stamp
+    Item item;
+    int64_t stamp_ns = 0;
+  };
+
+  void Run();
+  void Process(Item& item);
+  // Turns a frame into a Ready entry, or throws core::Error for a per-frame error.
+  bool Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wait_for_stamp);
+  void RetryWaiting(bool timeout_only);
+  void Commit();
+  void SendAck(uint64_t seq, uint64_t version, std::chrono::steady_clock::time_point arrived);
+  void SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message);
+  void Send(std::string text);
+  std::string StatsJson();
+
+  StreamHub& hub_;
+  const std::string id_;
+  const int64_t map_id_;
+  SessionConfig config_;  // sensors' intrinsics change with intrinsics frames (worker thread only)
+  core::OdometryBuffer odometry_;
+
+  std::mutex mutex_;  // guards everything below that the connection thread touches
+  std::condition_variable wake_;
+  std::deque<Item> queue_;
+  bool stopping_ = false;
+  bool finished_ = false;
+  std::shared_ptr<StreamSink> sink_;
+  std::chrono::steady_clock::time_point detached_at_;
+  uint64_t last_received_ = 0;
+  std::set<uint64_t> in_flight_;  // received, neither acked nor rejected yet
+  std::deque<std::pair<uint64_t, uint64_t>> recent_acks_;  // (seq, version), for resume
+  uint64_t received_ = 0, fused_ = 0, acked_ = 0, rejected_ = 0, errors_ = 0;
+  std::deque<double> latencies_ms_;
+  uint64_t version_ = 0;
+
+  std::atomic<size_t> in_pipeline_{0};  // batch + waiting, for stats
+  double resolution_m_ = 0.05;
+
+  // worker thread only
+  std::vector<Ready> batch_;
+  std::deque<Waiting> waiting_;
+  std::chrono::steady_clock::time_point batch_started_;
+  std::thread worker_;
+};
+
+}  // namespace mapfuse::api

@@ -1,0 +1,203 @@
+// WebSocket session, after Boost.Beast's websocket chat-multi example: one strand per connection,
+// one read loop, a write queue of shared messages with a bound (a client that stops reading is
+// closed, never allowed to grow the server's memory), close codes from the protocol.
+#include "websocket_session.h"
+
+#include <boost/asio/dispatch.hpp>
+#include <boost/asio/post.hpp>
+#include <boost/beast/core.hpp>
+#include <boost/beast/http.hpp>
+#include <boost/beast/websocket.hpp>
+#include <deque>
+#include <optional>
+
+namespace mapfuse::server {
+
+namespace asio = boost::asio;
+namespace beast = boost::beast;
+namespace http = beast::http;
+namespace websocket = beast::websocket;
+using tcp = asio::ip::tcp;
+
+namespace {
+constexpr size_t kMaxQueuedMessages = 65536;
+}
+
+class WebSocketSession final : public api::StreamSink,
+                               public Connection,
+                               public std::enable_shared_from_this<WebSocketSession> {
+ public:
+  WebSocketSession(SharedState& state, std::string remote) : state_(state), remote_(std::move(remote)) {}
+
+  ~WebSocketSession() override {
+    if (registered_) state_.connections.Remove(this);
+  }
+
+  void Start(tcp::socket socket, const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection) {
+    connection_ = std::move(connection);
+    executor_.emplace(socket.get_executor());
+    ws_.emplace(std::move(socket));
+    if (!state_.connections.Add(this, weak_from_this())) {
+      connection_->OnClosed();
+      return;
+    }
+    registered_ = true;
+    // Rebuild the upgrade request for Beast's handshake from what the HTTP session parsed.
+    http::request<http::empty_body> request;
+    request.method(http::verb::get);
+    request.target(upgrade.path);
+    request.version(11);
+    for (const auto& [name, value] : upgrade.headers) request.set(name, value);
+    ws_->set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+    ws_->set_option(websocket::stream_base::decorator([server = state_.server_header](websocket::response_type& r) {
+      r.set(http::field::server, server);
+      r.set(http::field::sec_websocket_protocol, std::string(api::kStreamSubprotocol));
+    }));
+    ws_->read_message_max(api::kMaxStreamMessageBytes);
+    ws_->async_accept(request, [self = shared_from_this()](beast::error_code ec) { self->OnAccept(ec); });
+  }
+
+  // ---- api::StreamSink (any thread) ----
+  void SendText(std::string text) override {
+    auto message = std::make_shared<const std::string>(std::move(text));
+    Post([self = shared_from_this(), message] { self->Queue(message); });
+  }
+
+  void Close(uint16_t code, std::string reason) override {
+    Post([self = shared_from_this(), code, reason = std::move(reason)] {
+      self->close_code_ = code;
+      self->close_reason_ = reason;
+      self->closing_ = true;
+      if (!self->writing_) self->DoClose();
+    });
+  }
+
+  // ---- Connection (shutdown) ----
+  void Shutdown() override { Close(1001, "server shutting down"); }
+  void Close() override {
+    Post([self = shared_from_this()] {
+      beast::error_code ec;
+      if (self->ws_) beast::get_lowest_layer(*self->ws_).socket().close(ec);
+    });
+  }
+
+ private:
+  template <class F>
+  void Post(F&& f) {
+    if (executor_) {
+      asio::post(*executor_, std::forward<F>(f));
+    } else {
+      std::lock_guard lock(early_mutex_);  // before Start(): keep it for when the strand exists
+      early_.push_back(std::forward<F>(f));
+    }
+  }
+
+  void OnAccept(beast::error_code ec) {
+    if (ec) {
+      state_.logger.Log(LogLevel::kWarn, "websocket handshake with " + remote_ + " failed: " + ec.message());
+      return Finish();
+    }
+    accepted_ = true;
+    state_.logger.Log(LogLevel::kInfo, remote_ + " stream opened");
+    std::deque<std::function<void()>> early;
+    {
+      std::lock_guard lock(early_mutex_);
+      early.swap(early_);
+    }
+    for (auto& f : early) f();
+    Read();
+    if (!writing_ && !queue_.empty()) Write();
+  }
+
+  void Read() {
+    ws_->async_read(buffer_, [self = shared_from_this()](beast::error_code ec, size_t) { self->OnRead(ec); });
+  }
+
+  void OnRead(beast::error_code ec) {
+    if (ec) {
+      if (ec == websocket::error::message_too_big) {
+        state_.logger.Log(LogLevel::kWarn, remote_ + " sent a message over the limit");
+      } else if (ec != websocket::error::closed && ec != asio::error::operation_aborted) {
+        state_.logger.Log(LogLevel::kDebug, remote_ + " stream read ended: " + ec.message());
+      }
+      return Finish();
+    }
+    const auto data = buffer_.cdata();
+    const std::string_view bytes(static_cast<const char*>(data.data()), data.size());
+    if (ws_->got_text()) {
+      connection_->OnText(bytes);
+    } else {
+      connection_->OnBinary(bytes);
+    }
+    buffer_.consume(buffer_.size());
+    if (!finished_) Read();
+  }
+
+  void Queue(std::shared_ptr<const std::string> message) {
+    if (finished_ || closing_) return;
+    if (queue_.size() >= kMaxQueuedMessages) {
+      state_.logger.Log(LogLevel::kWarn, remote_ + " does not read its stream; closing it");
+      close_code_ = 1008;
+      close_reason_ = "client does not read its messages";
+      closing_ = true;
+      queue_.clear();
+      if (!writing_ && accepted_) DoClose();
+      return;
+    }
+    queue_.push_back(std::move(message));
+    if (accepted_ && !writing_) Write();
+  }
+
+  void Write() {
+    writing_ = true;
+    ws_->text(true);
+    ws_->async_write(asio::buffer(*queue_.front()), [self = shared_from_this()](beast::error_code ec, size_t) {
+      self->writing_ = false;
+      if (ec) return self->Finish();
+      self->queue_.pop_front();
+      if (!self->queue_.empty()) return self->Write();
+      if (self->closing_) self->DoClose();
+    });
+  }
+
+  void DoClose() {
+    if (!accepted_ || close_sent_) return;
+    close_sent_ = true;
+    websocket::close_reason reason(static_cast<websocket::close_code>(close_code_), close_reason_);
+    ws_->async_close(reason, [self = shared_from_this()](beast::error_code) { self->Finish(); });
+  }
+
+  void Finish() {
+    if (finished_) return;
+    finished_ = true;
+    if (connection_) connection_->OnClosed();
+    state_.logger.Log(LogLevel::kInfo, remote_ + " stream closed");
+  }
+
+  SharedState& state_;
+  const std::string remote_;
+  std::optional<asio::any_io_executor> executor_;
+  std::optional<websocket::stream<beast::tcp_stream>> ws_;
+  std::shared_ptr<api::StreamConnection> connection_;
+  beast::flat_buffer buffer_;
+  std::deque<std::shared_ptr<const std::string>> queue_;
+  std::mutex early_mutex_;
+  std::deque<std::function<void()>> early_;
+  bool registered_ = false, accepted_ = false, writing_ = false, closing_ = false, close_sent_ = false,
+       finished_ = false;
+  uint16_t close_code_ = 1000;
+  std::string close_reason_;
+};
+
+std::shared_ptr<WebSocketSession> MakeWebSocketSession(SharedState& state, std::string remote) {
+  return std::make_shared<WebSocketSession>(state, std::move(remote));
+}
+
+std::shared_ptr<api::StreamSink> AsSink(const std::shared_ptr<WebSocketSession>& session) { return session; }
+
+void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, tcp::socket socket,
+                           const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection) {
+  session->Start(std::move(socket), upgrade, std::move(connection));
+}
+
+}  // namespace mapfuse::server

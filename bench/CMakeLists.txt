@@ -11,3 +11,8 @@ if(TARGET mapfuse_testing)  # reuses the tests' server launcher and HTTP client
   add_executable(query_bench query_bench.cpp)
   target_link_libraries(query_bench PRIVATE mapfuse_testing mapfuse_storage mapfuse_core mapfuse_octomap)
 endif()
+
+if(TARGET mapfuse_testing)
+  add_executable(stream_bench stream_bench.cpp)
+  target_link_libraries(stream_bench PRIVATE mapfuse_testing mapfuse_core nlohmann_json::nlohmann_json)
+endif()

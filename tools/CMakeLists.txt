@@ -1,1 +1,24 @@
-# The mapfuse CLI client arrives with the streaming issue.
+# mapfuse_tools: log parsers (TUM, CARMEN, BreezySLAM), the mapfuse.v1 frame encoder and the replay
+# logic, all network-free and unit-tested. The `mapfuse` CLI adds the Beast client (src/client.cpp, the
+# only tools file that includes Beast).
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+find_package(ZLIB REQUIRED)
+
+add_library(mapfuse_tools STATIC
+  src/text.cpp
+  src/line_reader.cpp
+  src/protocol.cpp
+  src/hello.cpp
+  src/replay.cpp
+  src/carmen.cpp
+  src/breezy.cpp
+  src/tum.cpp
+)
+target_include_directories(mapfuse_tools PUBLIC include PRIVATE src)
+target_include_directories(mapfuse_tools SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(mapfuse_tools
+  PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json ${OpenCV_LIBS} ZLIB::ZLIB Threads::Threads)
+
+add_executable(mapfuse main.cpp src/client.cpp)
+target_include_directories(mapfuse PRIVATE src)
+target_link_libraries(mapfuse PRIVATE mapfuse_tools nlohmann_json::nlohmann_json Boost::boost Threads::Threads)

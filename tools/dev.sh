@@ -13,6 +13,7 @@ RUN_PACKAGES=(
   liboctomap-dev libpcl-dev libboost-dev libboost-program-options-dev nlohmann-json3-dev
   libeigen3-dev libopencv-dev libopencv-contrib-dev libzstd-dev libsqlite3-dev libgtest-dev
   libceres-dev ninja-build ccache cmake g++ pkg-config octomap-tools
+  zlib1g-dev  # tools/: the CLI reads gzip-compressed CARMEN logs
 )
 TEST_PACKAGES=(
   wrk  # bench/ load tests

@@ -70,6 +70,9 @@ class MapService {
   /// The change set from version `from` to version `to` (either order).
   [[nodiscard]] core::ChangeSet Diff(int64_t id, uint64_t from, uint64_t to);
 
+  /// The latest published version (no store access). Throws kNotFound.
+  [[nodiscard]] uint64_t LatestVersion(int64_t id) { return Find(id)->shared->version(); }
+
   /// Map statistics at the latest version.
   struct Stats {
     uint64_t leaves = 0;

@@ -431,7 +431,8 @@ void Session::OnFrame(std::string bytes) {
   const FrameHeader header = *ReadHeader(bytes, why);
   std::lock_guard lock(mutex_);
   if (finished_) return;
-  if (header.seq <= last_received_) {
+  const bool resend_of_rejected = rejected_seqs_.count(header.seq) > 0;
+  if (header.seq <= last_received_ && !resend_of_rejected) {
     // Already received (a resend after a resume): acknowledge again if committed, never re-fuse.
     for (const auto& [seq, version] : recent_acks_) {
       if (seq == header.seq) return Send(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
@@ -445,11 +446,17 @@ void Session::OnFrame(std::string bytes) {
   }
   if (queue_.size() >= config_.queue_max_frames) {
     ++rejected_;
+    // Remember it, bounded: its resend is accepted even if later frames got in meanwhile.
+    rejected_seqs_.insert(header.seq);
+    if (rejected_seqs_.size() > 4 * static_cast<size_t>(config_.queue_max_frames) + 1024) {
+      rejected_seqs_.erase(rejected_seqs_.begin());
+    }
     return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", "queue_full"},
                      {"message", "the session's queue is full; send the frame again later"}}
                     .dump());
   }
-  last_received_ = header.seq;
+  rejected_seqs_.erase(header.seq);
+  last_received_ = std::max(last_received_, header.seq);
   in_flight_.insert(header.seq);
   ++received_;
   queue_.push_back({Item::kFrame, std::move(bytes), header.seq, Clock::now()});
@@ -547,7 +554,10 @@ void Session::Process(Item& item) {
   in_pipeline_ = batch_.size() + waiting_.size();
   size_t fusing = 0;
   for (const auto& r : batch_) fusing += r.fuses;
-  if (fusing >= config_.commit_every_frames ||
+  // Frames that change nothing (odometry, colour, intrinsics) need no commit: with no fused frame
+  // ahead of them they are acknowledged at once, so they do not fill the client's window.
+  if (fusing == 0 ||
+      fusing >= config_.commit_every_frames ||
       std::chrono::duration<double>(Clock::now() - batch_started_).count() >= config_.commit_every_s) {
     Commit();
   }
@@ -714,7 +724,11 @@ void Session::Commit() {
       return;
     }
   } else {
-    version = hub_.service().Get(map_id_).version;
+    try {
+      version = hub_.service().LatestVersion(map_id_);
+    } catch (const core::Error&) {
+      version = version_;
+    }
   }
   std::lock_guard lock(mutex_);
   version_ = std::max(version_, version);

@@ -150,7 +150,8 @@ class Session : public std::enable_shared_from_this<Session> {
   std::shared_ptr<StreamSink> sink_;
   std::chrono::steady_clock::time_point detached_at_;
   uint64_t last_received_ = 0;
-  std::set<uint64_t> in_flight_;  // received, neither acked nor rejected yet
+  std::set<uint64_t> in_flight_;      // received, neither acked nor rejected yet
+  std::set<uint64_t> rejected_seqs_;  // refused with queue_full, may come again
   std::deque<std::pair<uint64_t, uint64_t>> recent_acks_;  // (seq, version), for resume
   uint64_t received_ = 0, fused_ = 0, acked_ = 0, rejected_ = 0, errors_ = 0;
   std::deque<double> latencies_ms_;

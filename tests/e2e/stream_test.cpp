@@ -391,9 +391,9 @@ TEST_F(MapfusedTest, FullQueueRejectsFramesWithoutLosingAny) {
   ReceiveOp(ws, "welcome");
   core::Pose3 I = core::Pose3::Identity();
   // Heavy frames sent at once: most find the one-frame queue full.
-  auto cloud = RoomScan(1, Eigen::Vector3f::Zero(), 30000);
+  auto cloud = RoomScan(1, Eigen::Vector3f::Zero(), 20000);
   const std::string payload = CloudPayload(cloud);
-  constexpr int kFrames = 12;
+  constexpr int kFrames = 8;
   for (int i = 1; i <= kFrames; ++i) ws.SendBinary(Frame(kCloud, i, i, 0, payload, &I));
   std::set<uint64_t> acked, rejected;
   while (acked.size() + rejected.size() < kFrames) {
@@ -410,6 +410,13 @@ TEST_F(MapfusedTest, FullQueueRejectsFramesWithoutLosingAny) {
   EXPECT_GT(acked.size(), 0u);
   ws.SendText(R"({"op":"stats"})");
   EXPECT_EQ(ReceiveOp(ws, "stats")["rejected"], rejected.size());
+  // Resent with their own sequence numbers, one at a time, the rejected frames all get in.
+  for (uint64_t seq : rejected) {
+    ws.SendBinary(Frame(kCloud, seq, static_cast<int64_t>(seq), 0, payload, &I));
+    EXPECT_EQ(ReceiveOp(ws, "ack")["seq"], seq);
+  }
+  ws.SendText(R"({"op":"stats"})");
+  EXPECT_EQ(ReceiveOp(ws, "stats")["fused"], kFrames);
 }
 
 }  // namespace

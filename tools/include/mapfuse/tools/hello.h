@@ -1,0 +1,52 @@
+// The session's `hello` message (docs/protocol.md, "Session start"), built from typed options.
+#pragma once
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "mapfuse/tools/protocol.h"
+
+namespace mapfuse::tools {
+
+/// Where the poses of a session's frames come from.
+enum class PoseSource {
+  kClient,    ///< each sensor frame carries T_map_base in its pose block
+  kOdometry,  ///< the server interpolates the session's odometry messages (T_odom_base)
+};
+
+/// `hello.sensors[].type`.
+enum class SensorType { kDepth, kLaser, kCloud, kColor };
+
+/// One entry of `hello.sensors`.
+struct SensorConfig {
+  uint16_t id = 0;
+  SensorType type = SensorType::kLaser;
+  std::string name;  ///< optional; omitted when empty
+  Pose7 T_base_sensor = kIdentityPose7;
+  std::optional<Intrinsics> intrinsics;  ///< required by the server for depth sensors
+  std::optional<double> min_range_m;
+  std::optional<double> max_range_m;
+};
+
+/// Everything `hello` says. Unset optionals are left out, so the server's defaults apply.
+struct SessionConfig {
+  std::string robot = "mapfuse-cli";
+  PoseSource pose_source = PoseSource::kClient;
+  Pose7 T_map_odom = kIdentityPose7;  ///< sent with PoseSource::kOdometry only
+  std::vector<SensorConfig> sensors;
+  std::optional<double> voxel_grid_leaf_m;
+  std::optional<int> commit_every_frames;
+  std::optional<double> commit_every_s;
+  int queue_max_frames = 64;  ///< 1..4096
+};
+
+/// The `hello` JSON text. Thread safe.
+[[nodiscard]] std::string BuildHello(const SessionConfig& config);
+
+/// "client" / "odometry"; and back (nullopt for an unknown name).
+[[nodiscard]] const char* PoseSourceName(PoseSource source);
+[[nodiscard]] std::optional<PoseSource> ParsePoseSource(std::string_view name);
+
+}  // namespace mapfuse::tools

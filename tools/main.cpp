@@ -1,0 +1,586 @@
+// mapfuse: command-line client of mapfused — maps, queries and exports over the REST API
+// (docs/api/openapi.yaml), and log replays over the streaming protocol (docs/protocol.md).
+#include <unistd.h>
+
+#include <charconv>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <limits>
+#include <map>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "client.h"
+#include "mapfuse/tools/breezy.h"
+#include "mapfuse/tools/carmen.h"
+#include "mapfuse/tools/hello.h"
+#include "mapfuse/tools/replay.h"
+#include "mapfuse/tools/text.h"
+#include "mapfuse/tools/tum.h"
+
+namespace mapfuse::tools {
+namespace {
+
+using nlohmann::json;
+
+constexpr int kExitOk = 0;
+constexpr int kExitFailure = 1;
+constexpr int kExitUsage = 2;
+constexpr const char* kDefaultServer = "http://127.0.0.1:8080";
+constexpr int kSmallQueue = 64;    // depth images: hundreds of KB each
+constexpr int kLargeQueue = 1024;  // laser scans and odometry: at most a few KB each
+
+constexpr const char* kUsage =
+    R"(usage: mapfuse [--server URL] COMMAND ...   (default server http://127.0.0.1:8080)
+
+  maps list
+  maps create NAME --resolution R
+  query points --map ID [--version V] x,y,z [x,y,z ...]
+  query segment --map ID [--version V] x0,y0,z0 x1,y1,z1
+  export bt|ot|pcd|grid-pgm|grid-png|grid-yaml --map ID -o FILE [--version V] [--z-min Z] [--z-max Z]
+
+  replay tum DIR --map ID [--fx F --fy F --cx C --cy C] [--depth-scale 5000] [--stride K]
+         [--max-frames N] [--color] [--min-range M] [--max-range M] [--max-pose-gap S]
+  replay carmen LOG --map ID [--pose-source client|odometry] [--max-range 30] [--laser-height 0.3]
+         [--timestamps auto|log|synthetic] [--max-frames N]
+  replay breezy FILE --map ID [--max-frames N] [--laser-height 0] [--zeros miss|no-return]
+         [--detection-margin 70]
+  every replay: [--fast | --realtime] [--robot NAME] [--voxel-grid LEAF] [--commit-every N]
+         [--commit-every-s S] [--queue N (default 64 for tum, 1024 for laser logs)] [--window N] [--quiet]
+
+Exit status: 0 done, 1 failed (server error, connection lost, a frame never answered), 2 bad usage.
+)";
+
+/// Bad command line: the message and the usage go to stderr, exit 2.
+class UsageError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+/// Parsed arguments of one command.
+class Args {
+ public:
+  Args(const std::vector<std::string>& tokens, const std::set<std::string>& value_options,
+       const std::set<std::string>& flag_options) {
+    for (size_t i = 0; i < tokens.size(); ++i) {
+      std::string token = tokens[i];
+      if (token == "-o") token = "--output";
+      if (token.rfind("--", 0) != 0) {
+        positional_.push_back(token);
+        continue;
+      }
+      std::optional<std::string> inline_value;
+      if (const size_t eq = token.find('='); eq != std::string::npos) {
+        inline_value = token.substr(eq + 1);
+        token = token.substr(0, eq);
+      }
+      const std::string name = token.substr(2);
+      if (value_options.count(name) != 0) {
+        if (inline_value) {
+          values_[name] = *inline_value;
+        } else if (i + 1 < tokens.size()) {
+          values_[name] = tokens[++i];
+        } else {
+          throw UsageError("--" + name + " needs a value");
+        }
+      } else if (flag_options.count(name) != 0 && !inline_value) {
+        flags_.insert(name);
+      } else {
+        throw UsageError("unknown option --" + name);
+      }
+    }
+  }
+
+  [[nodiscard]] const std::vector<std::string>& positional() const { return positional_; }
+  [[nodiscard]] bool Flag(const std::string& name) const { return flags_.count(name) != 0; }
+  [[nodiscard]] std::optional<std::string> Value(const std::string& name) const {
+    const auto it = values_.find(name);
+    return it == values_.end() ? std::nullopt : std::optional<std::string>(it->second);
+  }
+  [[nodiscard]] std::string Required(const std::string& name) const {
+    const std::optional<std::string> v = Value(name);
+    if (!v) throw UsageError("--" + name + " is required");
+    return *v;
+  }
+  [[nodiscard]] std::optional<double> Number(const std::string& name) const {
+    const std::optional<std::string> v = Value(name);
+    if (!v) return std::nullopt;
+    const std::optional<double> d = ParseDouble(*v);
+    if (!d) throw UsageError("--" + name + " '" + *v + "' is not a number");
+    return d;
+  }
+  [[nodiscard]] double Number(const std::string& name, double fallback) const {
+    return Number(name).value_or(fallback);
+  }
+  [[nodiscard]] std::optional<int64_t> Integer(const std::string& name, int64_t min, int64_t max) const {
+    const std::optional<std::string> v = Value(name);
+    if (!v) return std::nullopt;
+    const std::optional<int64_t> n = ParseInt(*v);
+    if (!n || *n < min || *n > max) {
+      throw UsageError("--" + name + " '" + *v + "' is not an integer in [" + std::to_string(min) + ", " +
+                       std::to_string(max) + "]");
+    }
+    return n;
+  }
+  [[nodiscard]] int64_t MapId() const {
+    const std::optional<int64_t> id = Integer("map", 1, std::numeric_limits<int64_t>::max());
+    if (!id) throw UsageError("--map ID is required");
+    return *id;
+  }
+  void ExpectPositional(size_t count, const std::string& what) const {
+    if (positional_.size() != count) throw UsageError("expected " + what);
+  }
+
+ private:
+  std::vector<std::string> positional_;
+  std::map<std::string, std::string> values_;
+  std::set<std::string> flags_;
+};
+
+/// Prints an HTTP error answer ("HTTP 404 map_not_found: map 7 not found") and returns kExitFailure.
+int ReportHttpError(const HttpAnswer& answer) {
+  const json body = json::parse(answer.body, nullptr, false);
+  std::string text = "HTTP " + std::to_string(answer.status);
+  if (body.is_object() && body.contains("error") && body["error"].is_object()) {
+    text += " " + body["error"].value("code", std::string("?")) + ": " +
+            body["error"].value("message", std::string());
+  } else if (!answer.body.empty()) {
+    text += ": " + answer.body.substr(0, 300);
+  }
+  std::cerr << "mapfuse: error: " << text << "\n";
+  return kExitFailure;
+}
+
+bool Ok(const HttpAnswer& answer) { return answer.status >= 200 && answer.status < 300; }
+
+std::string VersionQuery(const Args& args, char separator) {
+  const std::optional<int64_t> version = args.Integer("version", 0, std::numeric_limits<int64_t>::max());
+  return version ? std::string(1, separator) + "version=" + std::to_string(*version) : std::string();
+}
+
+json ParseJsonBody(const HttpAnswer& answer) {
+  json body = json::parse(answer.body, nullptr, false);
+  if (body.is_discarded())
+    throw std::runtime_error("the server's answer is not JSON: " + answer.body.substr(0, 200));
+  return body;
+}
+
+std::string FormatNumber(double value) {
+  char buffer[32];
+  std::snprintf(buffer, sizeof buffer, "%.6g", value);
+  return buffer;
+}
+
+// A number for a query string: shortest round-trip form, '+' of an exponent percent-encoded.
+std::string QueryNumber(double value) {
+  char buffer[64];
+  const auto [end, ec] = std::to_chars(buffer, buffer + sizeof buffer, value);
+  std::string out;
+  for (const char* c = buffer; c != end; ++c) out += *c == '+' ? std::string("%2B") : std::string(1, *c);
+  return out;
+}
+
+// ---- maps -------------------------------------------------------------------------------------------
+
+int MapsList(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(0, "no argument: mapfuse maps list");
+  const HttpAnswer answer = HttpRequest(server, "GET", "/v1/maps");
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json body = ParseJsonBody(answer);
+  std::printf("%-6s %-24s %-12s %-8s %s\n", "id", "name", "resolution_m", "version", "leaves");
+  for (const json& map : body.value("maps", json::array())) {
+    const int64_t leaves = map.contains("stats") ? map["stats"].value("leaves", int64_t{0}) : 0;
+    std::printf("%-6lld %-24s %-12s %-8lld %lld\n", static_cast<long long>(map.value("id", int64_t{0})),
+                map.value("name", std::string()).c_str(),
+                FormatNumber(map.value("resolution_m", 0.0)).c_str(),
+                static_cast<long long>(map.value("version", int64_t{0})), static_cast<long long>(leaves));
+  }
+  return kExitOk;
+}
+
+int MapsCreate(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(1, "a name: mapfuse maps create NAME --resolution R");
+  const std::optional<double> resolution = args.Number("resolution");
+  if (!resolution) throw UsageError("--resolution R is required");
+  const json request = {{"name", args.positional()[0]}, {"resolution_m", *resolution}};
+  const HttpAnswer answer = HttpRequest(server, "POST", "/v1/maps", request.dump());
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json body = ParseJsonBody(answer);
+  const int64_t id = body.value("id", int64_t{0});
+  std::cerr << "created map " << id << " '" << body.value("name", std::string()) << "' at "
+            << FormatNumber(body.value("resolution_m", 0.0)) << " m\n";
+  std::printf("%lld\n", static_cast<long long>(id));
+  return kExitOk;
+}
+
+// ---- queries ----------------------------------------------------------------------------------------
+
+json PointJson(const std::array<double, 3>& p) { return json::array({p[0], p[1], p[2]}); }
+
+// A point on the command line; a bad one is a usage error.
+std::array<double, 3> PointArgument(const std::string& text, const char* what) {
+  try {
+    return ParseVec3(text, what);
+  } catch (const InputError& e) {
+    throw UsageError(e.what());
+  }
+}
+
+int QueryPoints(const ServerAddress& server, const Args& args) {
+  if (args.positional().empty()) throw UsageError("expected points: mapfuse query points --map ID x,y,z ...");
+  const int64_t map = args.MapId();
+  json points = json::array();
+  for (const std::string& text : args.positional()) points.push_back(PointJson(PointArgument(text, "point")));
+  const json request = {{"points", points}};
+  const HttpAnswer answer = HttpRequest(
+      server, "POST", "/v1/maps/" + std::to_string(map) + "/query/points" + VersionQuery(args, '?'),
+      request.dump());
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json body = ParseJsonBody(answer);
+  const json results = body.value("results", json::array());
+  for (size_t i = 0; i < results.size() && i < args.positional().size(); ++i) {
+    std::printf("%s %s %s\n", args.positional()[i].c_str(),
+                results[i].value("state", std::string("?")).c_str(),
+                FormatNumber(results[i].value("probability", 0.0)).c_str());
+  }
+  std::cerr << "version " << body.value("version", int64_t{-1}) << "\n";
+  return kExitOk;
+}
+
+int QuerySegment(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(2, "two points: mapfuse query segment --map ID x0,y0,z0 x1,y1,z1");
+  const int64_t map = args.MapId();
+  const json request = {
+      {"segments", json::array({{{"from", PointJson(PointArgument(args.positional()[0], "from"))},
+                                 {"to", PointJson(PointArgument(args.positional()[1], "to"))}}})}};
+  const HttpAnswer answer = HttpRequest(
+      server, "POST", "/v1/maps/" + std::to_string(map) + "/query/segments" + VersionQuery(args, '?'),
+      request.dump());
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json body = ParseJsonBody(answer);
+  const json results = body.value("results", json::array());
+  if (results.empty()) throw std::runtime_error("the server answered no segment result");
+  const json& r = results[0];
+  std::printf("occupied %lld free %lld unknown %lld occupied_runs %lld occupied_length_m %s length_m %s\n",
+              static_cast<long long>(r.value("occupied", int64_t{0})),
+              static_cast<long long>(r.value("free", int64_t{0})),
+              static_cast<long long>(r.value("unknown", int64_t{0})),
+              static_cast<long long>(r.value("occupied_runs", int64_t{0})),
+              FormatNumber(r.value("occupied_length_m", 0.0)).c_str(),
+              FormatNumber(r.value("length_m", 0.0)).c_str());
+  std::cerr << "version " << body.value("version", int64_t{-1}) << "\n";
+  return kExitOk;
+}
+
+// ---- export -----------------------------------------------------------------------------------------
+
+int Export(const ServerAddress& server, const std::string& format, const Args& args) {
+  args.ExpectPositional(0, "no argument after the format: mapfuse export FORMAT --map ID -o FILE");
+  const int64_t map = args.MapId();
+  const std::filesystem::path output = args.Required("output");
+  const std::string base = "/v1/maps/" + std::to_string(map);
+  std::string target;
+  if (format == "bt") {
+    target = base + "/octomap.bt" + VersionQuery(args, '?');
+  } else if (format == "ot") {
+    target = base + "/octomap.ot" + VersionQuery(args, '?');
+  } else if (format == "pcd") {
+    target = base + "/cloud.pcd" + VersionQuery(args, '?');
+  } else if (format == "grid-pgm" || format == "grid-png" || format == "grid-yaml") {
+    target = base + "/grid?format=" + format.substr(5);
+    if (const auto z = args.Number("z-min")) target += "&z_min=" + QueryNumber(*z);
+    if (const auto z = args.Number("z-max")) target += "&z_max=" + QueryNumber(*z);
+    target += VersionQuery(args, '&');
+  } else {
+    throw UsageError("unknown export format '" + format + "' (bt, ot, pcd, grid-pgm, grid-png, grid-yaml)");
+  }
+  if (format.rfind("grid-", 0) != 0 && (args.Value("z-min") || args.Value("z-max"))) {
+    throw UsageError("--z-min / --z-max only apply to grid exports");
+  }
+  // Written beside the target, then renamed: a failed export never leaves half a file under its name.
+  // Opened before the request, so that an unwritable path fails before the download.
+  const std::filesystem::path partial = output.string() + ".part";
+  std::ofstream out(partial, std::ios::binary | std::ios::trunc);
+  if (!out) throw InputError("cannot write " + partial.string());
+  HttpAnswer answer;
+  try {
+    answer = HttpRequest(server, "GET", target);
+  } catch (...) {
+    out.close();
+    std::filesystem::remove(partial);
+    throw;
+  }
+  if (!Ok(answer)) {
+    out.close();
+    std::filesystem::remove(partial);
+    return ReportHttpError(answer);
+  }
+  out.write(answer.body.data(), static_cast<std::streamsize>(answer.body.size()));
+  out.close();
+  if (!out) {
+    std::filesystem::remove(partial);
+    throw InputError("writing " + partial.string() + " failed");
+  }
+  std::filesystem::rename(partial, output);
+  const std::string version = answer.Header("x-mapfuse-version");
+  std::cerr << "wrote " << output.string() << ": " << answer.body.size() << " bytes"
+            << (version.empty() ? std::string() : ", version " + version) << "\n";
+  return kExitOk;
+}
+
+// ---- replays ----------------------------------------------------------------------------------------
+
+const std::set<std::string> kReplayValues = {"server",     "map",          "robot",
+                                             "voxel-grid", "commit-every", "commit-every-s",
+                                             "queue",      "window",       "max-frames"};
+const std::set<std::string> kReplayFlags = {"fast", "realtime", "quiet"};
+
+std::set<std::string> With(std::set<std::string> base, std::initializer_list<std::string> more) {
+  base.insert(more);
+  return base;
+}
+
+// Applies the options every replay shares to its session and runs it.
+// `default_queue`: frames a replay keeps in flight unless --queue says otherwise. Laser logs use a large
+// one: their frames are small, and with odometry most frames are acknowledged only at the next commit
+// (acks come in sequence order), so a 64-frame window would cap a replay at 64 frames per commit period.
+int RunSession(const ServerAddress& server, const Args& args, SessionConfig session, FrameSource source,
+               int default_queue) {
+  if (args.Flag("fast") && args.Flag("realtime"))
+    throw UsageError("--fast and --realtime exclude each other");
+  const int64_t map = args.MapId();
+  if (const auto robot = args.Value("robot")) session.robot = *robot;
+  if (const auto leaf = args.Number("voxel-grid")) {
+    if (*leaf <= 0) throw UsageError("--voxel-grid must be > 0");
+    session.voxel_grid_leaf_m = *leaf;
+  }
+  if (const auto n = args.Integer("commit-every", 1, 1'000'000))
+    session.commit_every_frames = static_cast<int>(*n);
+  if (const auto s = args.Number("commit-every-s")) session.commit_every_s = *s;
+  session.queue_max_frames = static_cast<int>(args.Integer("queue", 1, 4096).value_or(default_queue));
+
+  ReplayOptions options;
+  options.realtime = args.Flag("realtime");
+  options.window_frames =
+      static_cast<int>(args.Integer("window", 1, 4096).value_or(session.queue_max_frames));
+  options.progress = !args.Flag("quiet");
+  options.progress_carriage_return = isatty(STDERR_FILENO) != 0;
+  options.progress_period_s = options.progress_carriage_return ? 0.5 : 5.0;
+
+  std::unique_ptr<StreamTransport> transport;
+  try {
+    transport = ConnectStream(server, "/v1/maps/" + std::to_string(map) + "/stream");
+  } catch (const ConnectError& e) {
+    if (e.status() != 0) return ReportHttpError(HttpAnswer{e.status(), {}, e.body()});
+    throw;
+  }
+  const ReplayResult result =
+      RunReplay(*transport, BuildHello(session), std::move(source), options, std::cerr);
+  std::cerr << SummaryLine(result) << "\n";
+  if (result.failed) std::cerr << "mapfuse: error: " << result.failure << "\n";
+  if (result.unanswered != 0)
+    std::cerr << "mapfuse: error: " << result.unanswered << " frames were never acknowledged\n";
+  return result.ok() ? kExitOk : kExitFailure;
+}
+
+FrameSource VectorSource(std::vector<OutgoingFrame> frames) {
+  auto shared = std::make_shared<std::vector<OutgoingFrame>>(std::move(frames));
+  auto next = std::make_shared<size_t>(0);
+  return [shared, next]() -> std::optional<OutgoingFrame> {
+    if (*next >= shared->size()) return std::nullopt;
+    return std::move((*shared)[(*next)++]);
+  };
+}
+
+size_t MaxFrames(const Args& args) {
+  return static_cast<size_t>(args.Integer("max-frames", 0, std::numeric_limits<int64_t>::max()).value_or(0));
+}
+
+int ReplayTum(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(1, "a folder: mapfuse replay tum DIR --map ID");
+  (void)args.MapId();
+  TumReplayOptions options;
+  options.intrinsics.fx = args.Number("fx", options.intrinsics.fx);
+  options.intrinsics.fy = args.Number("fy", options.intrinsics.fy);
+  options.intrinsics.cx = args.Number("cx", options.intrinsics.cx);
+  options.intrinsics.cy = args.Number("cy", options.intrinsics.cy);
+  options.depth_scale = static_cast<float>(args.Number("depth-scale", options.depth_scale));
+  if (options.depth_scale <= 0) throw UsageError("--depth-scale must be > 0");
+  options.max_frames = MaxFrames(args);
+  options.stride = static_cast<size_t>(args.Integer("stride", 1, 1'000'000).value_or(1));
+  options.send_color = args.Flag("color");
+  options.min_range_m = args.Number("min-range");
+  options.max_range_m = args.Number("max-range");
+  TumAssociationOptions association_options;
+  association_options.max_pose_gap_s = args.Number("max-pose-gap", association_options.max_pose_gap_s);
+
+  const TumAssociation association = AssociateTum(args.positional()[0], association_options);
+  std::vector<TumFrame> frames = SelectTumFrames(association, options);
+  if (frames.empty()) {
+    throw InputError(args.positional()[0] + ": none of the " + std::to_string(association.depth_images) +
+                     " depth images has a ground-truth pose");
+  }
+  const DepthImage first = LoadDepthPng(frames.front().depth_path, options.depth_scale);
+  Intrinsics intrinsics = options.intrinsics;
+  intrinsics.width = first.width;
+  intrinsics.height = first.height;
+  std::cerr << "tum: " << association.depth_images << " depth images, " << association.without_pose
+            << " without a pose, sending " << frames.size() << " of " << intrinsics.width << "x"
+            << intrinsics.height << (options.send_color ? " with colour" : "") << "\n";
+  SessionConfig session = TumSession(options, intrinsics);
+  return RunSession(server, args, std::move(session),
+                    TumFrameSource(std::move(frames), options, intrinsics, std::cerr), kSmallQueue);
+}
+
+int ReplayCarmen(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(1, "a log: mapfuse replay carmen LOG --map ID");
+  (void)args.MapId();
+  CarmenReplayOptions options;
+  if (const auto source = args.Value("pose-source")) {
+    const std::optional<PoseSource> parsed = ParsePoseSource(*source);
+    if (!parsed) throw UsageError("--pose-source must be client or odometry");
+    options.pose_source = *parsed;
+  }
+  options.max_range_m = args.Number("max-range", options.max_range_m);
+  if (options.max_range_m <= 0) throw UsageError("--max-range must be > 0");
+  options.laser_height_m = args.Number("laser-height", options.laser_height_m);
+  if (const auto stamps = args.Value("timestamps")) {
+    if (*stamps == "auto") {
+      options.stamps = StampMode::kAuto;
+    } else if (*stamps == "log") {
+      options.stamps = StampMode::kLog;
+    } else if (*stamps == "synthetic") {
+      options.stamps = StampMode::kSynthetic;
+    } else {
+      throw UsageError("--timestamps must be auto, log or synthetic");
+    }
+  }
+  options.max_scans = MaxFrames(args);
+  const CarmenLog log = ReadCarmenLog(args.positional()[0]);
+  CarmenFrames frames = BuildCarmenFrames(log, options);
+  std::cerr << "carmen: " << log.laser_count << " FLASER, " << log.odom_count << " ODOM; "
+            << (frames.log_stamps ? "the log's timestamps" : "synthetic timestamps (the log's are unusable)")
+            << "; sending " << frames.scans << " scans";
+  if (options.pose_source == PoseSource::kOdometry) {
+    std::cerr << " and " << frames.odometry << " odometry (" << frames.dropped_odometry
+              << " ODOM dropped: stamp missing or going back)";
+  }
+  std::cerr << "\n";
+  return RunSession(server, args, CarmenSession(options), VectorSource(std::move(frames.frames)),
+                    kLargeQueue);
+}
+
+int ReplayBreezy(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(1, "a log: mapfuse replay breezy FILE --map ID");
+  (void)args.MapId();
+  BreezyModel model;
+  model.laser_height_m = args.Number("laser-height", model.laser_height_m);
+  model.detection_margin = static_cast<size_t>(args.Integer("detection-margin", 0, 340).value_or(70));
+  if (const auto zeros = args.Value("zeros")) {
+    if (*zeros != "miss" && *zeros != "no-return") throw UsageError("--zeros must be miss or no-return");
+    model.zero_is_miss = *zeros == "miss";
+  }
+  const std::vector<BreezyRecord> records = ReadBreezyLog(args.positional()[0], model);
+  std::vector<OutgoingFrame> frames = BuildBreezyFrames(records, model, MaxFrames(args));
+  std::cerr << "breezy: " << records.size() << " scans of " << model.ranges << " ranges; sending "
+            << frames.size() / 2 << " scans with wheel odometry\n";
+  return RunSession(server, args, BreezySession(model), VectorSource(std::move(frames)), kLargeQueue);
+}
+
+// ---- dispatch ---------------------------------------------------------------------------------------
+
+int Main(std::vector<std::string> tokens) {
+  // --server may come before the command (and, being in every command's options, after it).
+  std::string server_url = kDefaultServer;
+  while (!tokens.empty() && tokens.front().rfind("-", 0) == 0) {
+    const std::string token = tokens.front();
+    if (token == "-h" || token == "--help") {
+      std::cout << kUsage;
+      return kExitOk;
+    }
+    if (token == "--server" && tokens.size() >= 2) {
+      server_url = tokens[1];
+      tokens.erase(tokens.begin(), tokens.begin() + 2);
+    } else if (token.rfind("--server=", 0) == 0) {
+      server_url = token.substr(9);
+      tokens.erase(tokens.begin());
+    } else {
+      throw UsageError("unknown option " + token + " before the command");
+    }
+  }
+  if (tokens.size() < 2)
+    throw UsageError(tokens.empty() ? "no command" : "incomplete command '" + tokens[0] + "'");
+  const std::string group = tokens[0];
+  const std::string command = tokens[1];
+  const std::vector<std::string> rest(tokens.begin() + 2, tokens.end());
+  auto parse = [&](const std::set<std::string>& values, const std::set<std::string>& flags) {
+    Args args(rest, With(values, {"server"}), flags);
+    if (const auto url = args.Value("server")) server_url = *url;
+    return args;
+  };
+
+  if (group == "maps" && command == "list") {
+    const Args args = parse({}, {});
+    return MapsList(ParseServerUrl(server_url), args);
+  }
+  if (group == "maps" && command == "create") {
+    const Args args = parse({"resolution"}, {});
+    return MapsCreate(ParseServerUrl(server_url), args);
+  }
+  if (group == "query" && command == "points") {
+    const Args args = parse({"map", "version"}, {});
+    return QueryPoints(ParseServerUrl(server_url), args);
+  }
+  if (group == "query" && (command == "segment" || command == "segments")) {
+    const Args args = parse({"map", "version"}, {});
+    return QuerySegment(ParseServerUrl(server_url), args);
+  }
+  if (group == "export") {
+    const Args args = parse({"map", "output", "version", "z-min", "z-max"}, {});
+    return Export(ParseServerUrl(server_url), command, args);
+  }
+  if (group == "replay" && command == "tum") {
+    const Args args = parse(With(kReplayValues, {"fx", "fy", "cx", "cy", "depth-scale", "stride", "min-range",
+                                                 "max-range", "max-pose-gap"}),
+                            With(kReplayFlags, {"color"}));
+    return ReplayTum(ParseServerUrl(server_url), args);
+  }
+  if (group == "replay" && command == "carmen") {
+    const Args args =
+        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps"}), kReplayFlags);
+    return ReplayCarmen(ParseServerUrl(server_url), args);
+  }
+  if (group == "replay" && command == "breezy") {
+    const Args args = parse(With(kReplayValues, {"laser-height", "detection-margin", "zeros"}), kReplayFlags);
+    return ReplayBreezy(ParseServerUrl(server_url), args);
+  }
+  throw UsageError("unknown command '" + group + " " + command + "'");
+}
+
+}  // namespace
+}  // namespace mapfuse::tools
+
+int main(int argc, char** argv) {
+  using namespace mapfuse::tools;
+  try {
+    return Main(std::vector<std::string>(argv + 1, argv + argc));
+  } catch (const UsageError& e) {
+    std::cerr << "mapfuse: " << e.what() << "\n\n" << kUsage;
+    return kExitUsage;
+  } catch (const InputError& e) {
+    std::cerr << "mapfuse: error: " << e.what() << "\n";
+    return kExitFailure;
+  } catch (const ConnectError& e) {
+    std::cerr << "mapfuse: error: " << e.what() << "\n";
+    return kExitFailure;
+  } catch (const std::exception& e) {
+    std::cerr << "mapfuse: error: " << e.what() << "\n";
+    return kExitFailure;
+  }
+}

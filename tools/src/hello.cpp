@@ -1,0 +1,73 @@
+#include "mapfuse/tools/hello.h"
+
+#include <nlohmann/json.hpp>
+
+namespace mapfuse::tools {
+namespace {
+
+using nlohmann::json;
+
+json PoseJson(const Pose7& pose) {
+  return json::array({pose[0], pose[1], pose[2], pose[3], pose[4], pose[5], pose[6]});
+}
+
+const char* SensorTypeName(SensorType type) {
+  switch (type) {
+    case SensorType::kDepth:
+      return "depth";
+    case SensorType::kLaser:
+      return "laser";
+    case SensorType::kCloud:
+      return "cloud";
+    case SensorType::kColor:
+      return "color";
+  }
+  return "?";
+}
+
+}  // namespace
+
+const char* PoseSourceName(PoseSource source) {
+  return source == PoseSource::kClient ? "client" : "odometry";
+}
+
+std::optional<PoseSource> ParsePoseSource(std::string_view name) {
+  if (name == "client") return PoseSource::kClient;
+  if (name == "odometry") return PoseSource::kOdometry;
+  return std::nullopt;
+}
+
+std::string BuildHello(const SessionConfig& config) {
+  json hello = {{"op", "hello"},
+                {"protocol", 1},
+                {"robot", config.robot},
+                {"pose_source", PoseSourceName(config.pose_source)}};
+  if (config.pose_source == PoseSource::kOdometry) hello["T_map_odom"] = PoseJson(config.T_map_odom);
+  json sensors = json::array();
+  for (const SensorConfig& s : config.sensors) {
+    json sensor = {{"id", s.id}, {"type", SensorTypeName(s.type)}};
+    if (!s.name.empty()) sensor["name"] = s.name;
+    if (s.type != SensorType::kColor) sensor["T_base_sensor"] = PoseJson(s.T_base_sensor);
+    if (s.intrinsics) {
+      sensor["intrinsics"] = {{"fx", s.intrinsics->fx},       {"fy", s.intrinsics->fy},
+                              {"cx", s.intrinsics->cx},       {"cy", s.intrinsics->cy},
+                              {"width", s.intrinsics->width}, {"height", s.intrinsics->height}};
+    }
+    if (s.min_range_m) sensor["min_range_m"] = *s.min_range_m;
+    if (s.max_range_m) sensor["max_range_m"] = *s.max_range_m;
+    sensors.push_back(std::move(sensor));
+  }
+  hello["sensors"] = std::move(sensors);
+  if (config.voxel_grid_leaf_m)
+    hello["filters"] = {{"voxel_grid", {{"leaf_size_m", *config.voxel_grid_leaf_m}}}};
+  if (config.commit_every_frames || config.commit_every_s) {
+    json commit = json::object();
+    if (config.commit_every_frames) commit["every_frames"] = *config.commit_every_frames;
+    if (config.commit_every_s) commit["every_s"] = *config.commit_every_s;
+    hello["commit"] = std::move(commit);
+  }
+  hello["queue"] = {{"max_frames", config.queue_max_frames}};
+  return hello.dump();
+}
+
+}  // namespace mapfuse::tools

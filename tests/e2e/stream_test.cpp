@@ -300,6 +300,46 @@ TEST_F(MapfusedTest, RealRgbdFramesAreFused) {
   EXPECT_EQ(q["results"][0]["state"], "free");
 }
 
+TEST_F(MapfusedTest, SessionFiltersShapeWhatIsFused) {
+  // A dense wall at x = 2, a floor patch at z = -1 and one stray return at (1, 1.5, 0.5).
+  core::Points3f cloud;
+  for (float y = -1.0f; y <= 1.0f; y += 0.01f)
+    for (float z = -0.5f; z <= 0.5f; z += 0.01f) cloud.emplace_back(2.02f, y, z);
+  for (float x = 0.5f; x <= 1.5f; x += 0.05f)
+    for (float y = -0.5f; y <= 0.5f; y += 0.05f) cloud.emplace_back(x, y, -1.02f);
+  cloud.emplace_back(1.02f, 1.52f, 0.52f);
+  const core::Pose3 I = core::Pose3::Identity();
+  auto stream = [&](const json& filters) {
+    const int64_t id = CreateMap("filters", kResolution);
+    testing::WsClient ws(server().port(), StreamPath(id));
+    ws.SendText(Hello("r", CloudSensor(), {{"commit", {{"every_frames", 1}}}, {"filters", filters}}));
+    ReceiveOp(ws, "welcome");
+    ws.SendBinary(Frame(kCloud, 1, 0, 0, CloudPayload(cloud), &I));
+    EXPECT_EQ(ReceiveOp(ws, "ack")["seq"], 1);
+    return id;
+  };
+  auto state = [&](int64_t id, double x, double y, double z) {
+    return PostJson(MapPath(id, "/query/points"), {{"points", {{x, y, z}}}})["results"][0]["state"].get<std::string>();
+  };
+  auto occupied_count = [&](int64_t id) {
+    return Json(http().Get(MapPath(id, "/voxels?state=occupied")))["count"].get<int>();
+  };
+  const int64_t plain = stream(json::object());
+  EXPECT_EQ(state(plain, 1.05, 0.05, -1.05), "occupied");  // floor
+  EXPECT_EQ(state(plain, 1.05, 1.55, 0.55), "occupied");   // stray return
+  const int64_t cut = stream({{"pass_through", {{"min", {-5, -5, -0.8}}, {"max", {5, 5, 5}}}}});
+  EXPECT_EQ(state(cut, 1.05, 0.05, -1.05), "unknown");  // the floor was cut away in the map frame
+  EXPECT_EQ(state(cut, 2.05, 0.05, 0.05), "occupied");
+  const int64_t sor = stream({{"statistical_outlier", {{"mean_k", 10}, {"stddev_mul", 1.0}}}});
+  EXPECT_EQ(state(sor, 1.05, 1.55, 0.55), "unknown");  // the stray return was an outlier
+  EXPECT_EQ(state(sor, 2.05, 0.05, 0.05), "occupied");
+  const int64_t coarse = stream({{"voxel_grid", {{"leaf_size_m", 0.5}}}});
+  EXPECT_LT(occupied_count(coarse), occupied_count(plain) / 4);  // one end point per 0.5 m cell
+  const int64_t smooth = stream({{"mls", {{"search_radius_m", 0.05}}}});
+  EXPECT_GT(occupied_count(smooth), 0);
+  EXPECT_EQ(state(smooth, 2.05, 0.05, 0.05), "occupied");
+}
+
 // ---- malformed input ----
 
 TEST_F(MapfusedTest, StreamRejectsBadFramesAndKeepsTheMap) {

@@ -252,6 +252,19 @@ class Connection : public StreamConnection {
     session_->OnFrame(std::string(bytes));
   }
 
+  void OnServerShutdown() override {
+    std::shared_ptr<Session> session;
+    {
+      std::lock_guard lock(mutex_);
+      session = session_;
+    }
+    if (session) {
+      session->OnControl("shutdown");
+    } else {
+      sink_->Close(1001, "server shutting down");
+    }
+  }
+
   void OnClosed() override {
     if (session_) session_->Detach(sink_.get());
     closed_ = true;
@@ -279,13 +292,19 @@ class Connection : public StreamConnection {
         } else {
           last_acked = 0;
         }
+        std::lock_guard lock(mutex_);
         session_ = session;
       } else {
-        session_ = hub_.Create(map_id_, ParseHello(message.dump()));
+        auto created = hub_.Create(map_id_, ParseHello(message.dump()));
+        std::lock_guard lock(mutex_);
+        session_ = created;
       }
       session_->Attach(sink_, last_acked);
     } catch (const core::Error& e) {
-      session_.reset();
+      {
+        std::lock_guard lock(mutex_);
+        session_.reset();
+      }
       sink_->SendText(json{{"op", "error"}, {"code", e.reason()}, {"message", e.what()}}.dump());
       sink_->Close(e.code() == core::ErrorCode::kNotFound ? 4004 : 1008, std::string(e.what()).substr(0, 120));
     }
@@ -294,6 +313,7 @@ class Connection : public StreamConnection {
   StreamHub& hub_;
   const int64_t map_id_;
   std::shared_ptr<StreamSink> sink_;
+  std::mutex mutex_;  // session_ is read by OnServerShutdown from another thread
   std::shared_ptr<Session> session_;
   bool closed_ = false;
 };
@@ -469,7 +489,7 @@ void Session::OnControl(const std::string& op) {
     Send(StatsJson());
     return;
   }
-  queue_.push_back({op == "bye" ? Item::kBye : Item::kFlush, {}, 0, Clock::now()});
+  queue_.push_back({op == "bye" ? Item::kBye : op == "shutdown" ? Item::kShutdown : Item::kFlush, {}, 0, Clock::now()});
   wake_.notify_one();
 }
 
@@ -521,10 +541,16 @@ void Session::Run() {
 }
 
 void Session::Process(Item& item) {
-  if (item.kind == Item::kFlush || item.kind == Item::kBye) {
+  if (item.kind == Item::kFlush || item.kind == Item::kBye || item.kind == Item::kShutdown) {
     RetryWaiting(false);
     Commit();
     std::lock_guard lock(mutex_);
+    if (item.kind == Item::kShutdown) {
+      Send(json{{"op", "bye"}, {"version", version_}, {"reason", "server_shutdown"}}.dump());
+      if (sink_) sink_->Close(1001, "server shutting down");
+      sink_.reset();
+      return;
+    }
     Send(json{{"op", item.kind == Item::kBye ? "bye" : "flushed"}, {"version", version_}}.dump());
     if (item.kind == Item::kBye) {
       if (sink_) sink_->Close(1000, "bye");

@@ -107,7 +107,7 @@ class Session : public std::enable_shared_from_this<Session> {
 
  private:
   struct Item {
-    enum Kind { kFrame, kFlush, kBye, kStats } kind = kFrame;
+    enum Kind { kFrame, kFlush, kBye, kShutdown } kind = kFrame;
     std::string bytes;
     uint64_t seq = 0;
     std::chrono::steady_clock::time_point arrived;

@@ -5,9 +5,11 @@
 
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
+#include <chrono>
 #include <deque>
 #include <optional>
 
@@ -21,6 +23,7 @@ using tcp = asio::ip::tcp;
 
 namespace {
 constexpr size_t kMaxQueuedMessages = 65536;
+constexpr auto kCloseGrace = std::chrono::seconds(8);  // below the server's shutdown timeout
 }
 
 class WebSocketSession final : public api::StreamSink,
@@ -73,7 +76,24 @@ class WebSocketSession final : public api::StreamSink,
   }
 
   // ---- Connection (shutdown) ----
-  void Shutdown() override { Close(1001, "server shutting down"); }
+  /// Going away: the session commits and acknowledges what it has, then closes with 1001; the
+  /// socket is closed for good if that has not happened within kCloseGrace.
+  void Shutdown() override {
+    Post([self = shared_from_this()] {
+      if (self->connection_ && self->accepted_ && !self->finished_) {
+        self->connection_->OnServerShutdown();
+      } else {
+        self->Close(1001, "server shutting down");
+      }
+      self->shutdown_timer_.emplace(*self->executor_);
+      self->shutdown_timer_->expires_after(kCloseGrace);
+      self->shutdown_timer_->async_wait([self](beast::error_code ec) {
+        if (ec) return;
+        beast::error_code ignored;
+        if (self->ws_) beast::get_lowest_layer(*self->ws_).socket().close(ignored);
+      });
+    });
+  }
   void Close() override {
     Post([self = shared_from_this()] {
       beast::error_code ec;
@@ -122,6 +142,7 @@ class WebSocketSession final : public api::StreamSink,
       }
       return Finish();
     }
+    if (finished_ || !connection_) return;  // a failed write ended the session meanwhile
     const auto data = buffer_.cdata();
     const std::string_view bytes(static_cast<const char*>(data.data()), data.size());
     if (ws_->got_text()) {
@@ -170,7 +191,10 @@ class WebSocketSession final : public api::StreamSink,
   void Finish() {
     if (finished_) return;
     finished_ = true;
-    if (connection_) connection_->OnClosed();
+    // The connection holds this session as its sink: dropping it here breaks that cycle, so the
+    // session is destroyed (and unregistered) once its last operation completes.
+    if (auto connection = std::move(connection_)) connection->OnClosed();
+    if (shutdown_timer_) shutdown_timer_->cancel();
     state_.logger.Log(LogLevel::kInfo, remote_ + " stream closed");
   }
 
@@ -178,6 +202,7 @@ class WebSocketSession final : public api::StreamSink,
   const std::string remote_;
   std::optional<asio::any_io_executor> executor_;
   std::optional<websocket::stream<beast::tcp_stream>> ws_;
+  std::optional<asio::steady_timer> shutdown_timer_;
   std::shared_ptr<api::StreamConnection> connection_;
   beast::flat_buffer buffer_;
   std::deque<std::shared_ptr<const std::string>> queue_;

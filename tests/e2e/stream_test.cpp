@@ -5,6 +5,8 @@
 #include <pcl/io/pcd_io.h>
 #include <pcl/point_types.h>
 
+#include <signal.h>
+
 #include <fstream>
 #include <set>
 #include <thread>
@@ -338,6 +340,38 @@ TEST_F(MapfusedTest, SessionFiltersShapeWhatIsFused) {
   const int64_t smooth = stream({{"mls", {{"search_radius_m", 0.05}}}});
   EXPECT_GT(occupied_count(smooth), 0);
   EXPECT_EQ(state(smooth, 2.05, 0.05, 0.05), "occupied");
+}
+
+TEST_F(MapfusedTest, SigtermCommitsAndAcknowledgesWhatSessionsHold) {
+  const int64_t id = CreateMap("shutdown", kResolution);
+  testing::WsClient ws(server().port(), StreamPath(id));
+  // A cadence that would hold the frames for a minute: only the shutdown commits them.
+  ws.SendText(Hello("r", CloudSensor(), {{"commit", {{"every_frames", 1000}, {"every_s", 60}}}}));
+  ReceiveOp(ws, "welcome");
+  const core::Pose3 I = core::Pose3::Identity();
+  for (int i = 1; i <= 5; ++i) {
+    core::Points3f wall;
+    for (float y = -0.5f; y <= 0.5f; y += 0.1f) wall.emplace_back(1.05f + 0.2f * i, y, 0.05f);
+    ws.SendBinary(Frame(kCloud, i, i, 0, CloudPayload(wall), &I));
+  }
+  ws.SendText(R"({"op":"stats"})");
+  EXPECT_EQ(ReceiveOp(ws, "stats")["received"], 5);  // all five are in the session
+  ::kill(server().pid(), SIGTERM);
+  std::set<uint64_t> acked;
+  uint64_t version = 0;
+  while (auto m = ws.Receive()) {
+    json j = json::parse(m->data);
+    if (j["op"] == "ack") acked.insert(j["seq"].get<uint64_t>());
+    if (j["op"] == "bye") version = j["version"];
+  }
+  EXPECT_EQ(ws.close_code(), 1001);  // going away
+  EXPECT_EQ(acked, (std::set<uint64_t>{1, 2, 3, 4, 5}));
+  EXPECT_EQ(version, 1u);
+  EXPECT_EQ(server().Terminate(), 0);
+  server().Restart();
+  Reconnect();
+  EXPECT_EQ(Json(http().Get(MapPath(id)))["version"], 1);  // acknowledged, so stored
+  EXPECT_EQ(PostJson(MapPath(id, "/query/points"), {{"points", {{2.05, 0.05, 0.05}}}})["results"][0]["state"], "occupied");
 }
 
 // ---- malformed input ----

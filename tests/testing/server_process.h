@@ -26,6 +26,8 @@ class ServerProcess {
   ServerProcess(const ServerProcess&) = delete;
   ServerProcess& operator=(const ServerProcess&) = delete;
 
+  /// The server's process id (for tests that signal it themselves).
+  [[nodiscard]] pid_t pid() const { return pid_; }
   /// The port the server listens on now (changes on Restart()).
   [[nodiscard]] uint16_t port() const { return port_; }
   /// A new client for this server.

@@ -160,6 +160,7 @@ std::optional<WsMessage> WsClient::Receive() {
         SendClose(close_code_);
       } catch (const std::exception&) {
       }
+      ::shutdown(fd_, SHUT_WR);  // the close handshake is done: end the TCP stream too
       return std::nullopt;
     }
     if (opcode == 0x9) {

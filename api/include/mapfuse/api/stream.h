@@ -26,6 +26,9 @@ class StreamConnection {
   virtual ~StreamConnection() = default;
   virtual void OnText(std::string_view text) = 0;
   virtual void OnBinary(std::string_view bytes) = 0;
+  /// The server is stopping: the session commits what it has received, acknowledges it, and then
+  /// closes the connection with 1001. Any thread.
+  virtual void OnServerShutdown() = 0;
   /// The connection is gone (closed by either side or dropped). The session stays resumable for a
   /// grace period; no call to the sink follows.
   virtual void OnClosed() = 0;

@@ -167,18 +167,7 @@ class BatchUpdater {
     out_.push_back({{morton, static_cast<uint8_t>(depth)},
                     just_created || from_expansion ? LeafState{} : StateOf(node), {}});
 
-    if (depth == kTreeDepth) {
-      const float update = (*b & 1) ? hit_ : miss_;
-      if (!just_created && IsNoOp(node->getLogOdds(), update)) return Unchanged(entry);
-      float value = node->getLogOdds() + update;
-      if (value < min_) {
-        value = min_;
-      } else if (value > max_) {
-        value = max_;
-      }
-      node->setLogOdds(value);
-      return true;
-    }
+    if (depth == kTreeDepth) return UpdateLeaf(node, just_created, (*b & 1) ? hit_ : miss_, entry);
 
     // Every voxel below a leaf (or a new node) gets the same update: OctoMap would create them all,
     // update them to the same value and prune them back into this node. Do just that, directly.
@@ -186,18 +175,7 @@ class BatchUpdater {
       const uint64_t flag = *b & 1;
       bool uniform = true;
       for (const uint64_t* p = b; p != e && uniform; ++p) uniform = (*p & 1) == flag;
-      if (uniform) {
-        const float update = flag ? hit_ : miss_;
-        if (!just_created && IsNoOp(node->getLogOdds(), update)) return Unchanged(entry);
-        float value = node->getLogOdds() + update;
-        if (value < min_) {
-          value = min_;
-        } else if (value > max_) {
-          value = max_;
-        }
-        node->setLogOdds(value);
-        return true;
-      }
+      if (uniform) return UpdateLeaf(node, just_created, flag ? hit_ : miss_, entry);
     }
 
     bool expanded = false;
@@ -276,6 +254,18 @@ class BatchUpdater {
   }
 
  private:
+  // OctoMap's updateNodeLogOdds on a leaf, with its early abort at the clamping bounds.
+  bool UpdateLeaf(Node* node, bool just_created, float update, long entry) {
+    if (!just_created && IsNoOp(node->getLogOdds(), update)) return Unchanged(entry);
+    float value = node->getLogOdds() + update;
+    if (value < min_) {
+      value = min_;
+    } else if (value > max_) {
+      value = max_;
+    }
+    node->setLogOdds(value);
+    return true;
+  }
   bool IsNoOp(float value, float update) const {
     return (update >= 0 && value >= max_) || (update <= 0 && value <= min_);
   }

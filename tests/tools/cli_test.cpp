@@ -1,14 +1,30 @@
 // End-to-end tests of the `mapfuse` CLI against a real mapfused: REST commands and replays of the real
 // logs over the streaming protocol. The CLI runs as a child process, as a user would run it.
+//
+// IntelReplayAgreesWithThePublishedMap compares the exported grid of the Intel replay with the map
+// picture published beside the log, whose scale, origin and heading are not documented. The picture is
+// registered to the grid first: a scale per axis and a translation from robust extents (1st and 99th
+// percentiles) of the wall pixels of both, then a search over rotation and translation and a coordinate
+// descent over all five parameters that maximise a truncated chamfer score (Borgefors 1988: each picture
+// wall pixel scores how close the nearest grid wall is).
 #include <gtest/gtest.h>
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <array>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <numbers>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <string>
+#include <vector>
 
 #include "testing/data_dir.h"
 #include "testing/server_process.h"
@@ -22,6 +38,7 @@ constexpr const char* kIntelLog = "carmen-corrected/intel-corrected.log.gz";
 constexpr const char* kBreezyExp1 = "breezyslam-mines/exp1.dat";
 constexpr const char* kTumDepth = "open3d-tum-frame/TUM_depth.png";
 constexpr const char* kPairDepth1 = "slambook2-rgbd/ch7_pair/1_depth.png";
+constexpr const char* kIntelPicture = "carmen-corrected/intel-corrected.png";
 constexpr int kIntelScans = 910;
 constexpr int kBreezyFrames = 2 * 756;  // odometry + scan per line
 
@@ -157,6 +174,377 @@ TEST_F(CliTest, ReplayTumSendsDepthImagesWithGroundTruthPoses) {
   ASSERT_EQ(run.status, 0) << run.output;
   EXPECT_NE(run.output.find("frames 2, acked 2, errors 0"), std::string::npos) << run.output;
   EXPECT_EQ(Map(id)["version"].get<int64_t>(), 2);  // one version per frame with --commit-every 1
+}
+
+// ---- agreement with the published map --------------------------------------------------------------
+
+constexpr double kIntelResolutionM = 0.1;
+constexpr double kLaserHeightM = 0.3;     // passed to the CLI explicitly, so that the slab follows it
+constexpr double kSlabHalfHeightM = 0.1;  // the grid projects the slab [0.2, 0.4] m around the laser plane
+// Grey levels of the picture (an 8-bit RGB picture with R = G = B): unknown is a plateau at 226–232 (7662 of
+// its 39800 pixels are 230), free is near white, walls are dark anti-aliased lines; the levels between are
+// the lines' fringes and count as neither.
+constexpr int kPictureWallMax = 128;
+constexpr int kPictureUnknownMin = 225;
+constexpr int kPictureUnknownMax = 234;
+constexpr int kPictureFreeMin = 240;
+// The grid PGM's levels (docs/api/openapi.yaml, map_server trinary).
+constexpr int kPgmOccupied = 0;
+constexpr int kPgmFree = 254;
+// Registration: the wall percentiles that give the first scale and offset; the coarse search window; the
+// chamfer truncations (grid cells) of the coarse search and of the descent.
+constexpr double kExtentPercentile = 0.01;
+constexpr double kCoarseRotationDeg = 5.0;
+constexpr double kCoarseRotationStepDeg = 0.5;
+constexpr int kCoarseShiftCells = 8;
+constexpr double kCoarseTruncationCells = 4.0;
+constexpr double kFineTruncationCells = 3.0;
+constexpr int kDescentRounds = 6;
+// Agreement below these fails; measured with a 0.1 m grid and client poses, registration 1.452 × 1.449
+// cells per pixel and -2.79°. Wrong maps measured by the same test (the log edited, then replayed through
+// the CLI), as recall / free agreement / precision: beams turned by 3° 0.865 / 0.977 / 0.807; poses with
+// 0.1 m and 1° of noise per scan 0.922 / 0.976 / 0.825; heading drifting 0.3° per scan (random walk)
+// 0.820 / 0.956 / 0.709; ranges 5 % long 0.948 / 0.972 / 0.742; beams mirrored 0.145 / 0.880 / 0.203;
+// every scan at the first pose 0.020 / 0.617 / 0.292; `--pose-source odometry` (the ODOM lines,
+// interpolated at the scan stamps) 0.845 / 0.983 / 0.772. Rays that cleared nothing would leave no free
+// cell: free agreement 0.
+constexpr double kMinWallRecall = 0.96;     // measured 0.982 on 2026-12-12
+constexpr double kMinFreeAgreement = 0.98;  // measured 0.988 on 2026-12-12
+constexpr double kMinWallPrecision = 0.80;  // measured 0.827 on 2026-12-12
+
+enum class Cell : uint8_t { kUnknown, kFree, kWall, kFringe };
+
+// A picture or a grid as classes, row 0 at the top (the PGM export puts the highest y first, so both have
+// their y axis pointing down).
+struct Raster {
+  int width = 0;
+  int height = 0;
+  std::vector<Cell> cells;
+
+  Raster() = default;
+  Raster(int w, int h, Cell fill) : width(w), height(h), cells(static_cast<size_t>(w) * h, fill) {}
+  [[nodiscard]] bool Contains(int x, int y) const { return x >= 0 && y >= 0 && x < width && y < height; }
+  [[nodiscard]] Cell At(int x, int y) const { return cells[static_cast<size_t>(y) * width + x]; }
+  Cell& At(int x, int y) { return cells[static_cast<size_t>(y) * width + x]; }
+  // Whether `what` is at (x, y) or one of its 8 neighbours.
+  [[nodiscard]] bool Near(int x, int y, Cell what) const {
+    for (int dy = -1; dy <= 1; ++dy) {
+      for (int dx = -1; dx <= 1; ++dx) {
+        if (Contains(x + dx, y + dy) && At(x + dx, y + dy) == what) return true;
+      }
+    }
+    return false;
+  }
+};
+
+// Reads an 8-bit image with `classify(level)` per pixel; an empty raster if it cannot be read.
+template <typename Classify>
+Raster ReadClasses(const std::filesystem::path& path, Classify classify) {
+  const cv::Mat grey = cv::imread(path.string(), cv::IMREAD_GRAYSCALE);
+  if (grey.empty()) return {};
+  Raster raster(grey.cols, grey.rows, Cell::kUnknown);
+  for (int y = 0; y < grey.rows; ++y) {
+    for (int x = 0; x < grey.cols; ++x) raster.At(x, y) = classify(grey.at<uint8_t>(y, x));
+  }
+  return raster;
+}
+
+Raster ReadPicture(const std::filesystem::path& path) {
+  return ReadClasses(path, [](int level) {
+    if (level <= kPictureWallMax) return Cell::kWall;
+    if (level >= kPictureFreeMin) return Cell::kFree;
+    if (level >= kPictureUnknownMin && level <= kPictureUnknownMax) return Cell::kUnknown;
+    return Cell::kFringe;
+  });
+}
+
+Raster ReadGridPgm(const std::filesystem::path& path) {
+  return ReadClasses(path, [](int level) {
+    return level == kPgmOccupied ? Cell::kWall : level == kPgmFree ? Cell::kFree : Cell::kUnknown;
+  });
+}
+
+// Picture pixel (u right, v down) to grid cell coordinates (x right, row down), pixel and cell centres at
+// +0.5: grid = centre + R(theta) · diag(scale_x, scale_y) · (picture − the picture's centre).
+struct PictureToGrid {
+  double scale_x = 1;
+  double scale_y = 1;
+  double centre_x = 0;
+  double centre_y = 0;
+  double theta_rad = 0;
+  double picture_centre_u = 0;
+  double picture_centre_v = 0;
+
+  [[nodiscard]] std::array<double, 2> Apply(double u, double v) const {
+    const double a = scale_x * (u - picture_centre_u);
+    const double b = scale_y * (v - picture_centre_v);
+    const double c = std::cos(theta_rad);
+    const double s = std::sin(theta_rad);
+    return {centre_x + c * a - s * b, centre_y + s * a + c * b};
+  }
+  [[nodiscard]] std::array<double, 2> Invert(double x, double y) const {
+    const double c = std::cos(theta_rad);
+    const double s = std::sin(theta_rad);
+    const double dx = x - centre_x;
+    const double dy = y - centre_y;
+    return {picture_centre_u + (c * dx + s * dy) / scale_x, picture_centre_v + (-s * dx + c * dy) / scale_y};
+  }
+};
+
+std::vector<std::array<double, 2>> WallCentres(const Raster& raster) {
+  std::vector<std::array<double, 2>> walls;
+  for (int y = 0; y < raster.height; ++y) {
+    for (int x = 0; x < raster.width; ++x) {
+      if (raster.At(x, y) == Cell::kWall) walls.push_back({x + 0.5, y + 0.5});
+    }
+  }
+  return walls;
+}
+
+double Percentile(const std::vector<std::array<double, 2>>& points, int axis, double q) {
+  std::vector<double> values;
+  values.reserve(points.size());
+  for (const auto& p : points) values.push_back(p[axis]);
+  const auto k = static_cast<size_t>(q * static_cast<double>(values.size() - 1));
+  std::nth_element(values.begin(), values.begin() + static_cast<std::ptrdiff_t>(k), values.end());
+  return values[k];
+}
+
+// Distance (cells) from each grid cell to the nearest wall cell: two-pass chamfer with 1 and √2.
+std::vector<float> WallDistance(const Raster& grid) {
+  constexpr float kFar = 1e9f;
+  constexpr float kDiagonal = std::numbers::sqrt2_v<float>;
+  std::vector<float> d(grid.cells.size(), kFar);
+  const auto at = [&](int x, int y) -> float& { return d[static_cast<size_t>(y) * grid.width + x]; };
+  for (int y = 0; y < grid.height; ++y) {
+    for (int x = 0; x < grid.width; ++x) {
+      float& v = at(x, y);
+      if (grid.At(x, y) == Cell::kWall) v = 0;
+      if (x > 0) v = std::min(v, at(x - 1, y) + 1);
+      if (y > 0) {
+        v = std::min(v, at(x, y - 1) + 1);
+        if (x > 0) v = std::min(v, at(x - 1, y - 1) + kDiagonal);
+        if (x + 1 < grid.width) v = std::min(v, at(x + 1, y - 1) + kDiagonal);
+      }
+    }
+  }
+  for (int y = grid.height - 1; y >= 0; --y) {
+    for (int x = grid.width - 1; x >= 0; --x) {
+      float& v = at(x, y);
+      if (x + 1 < grid.width) v = std::min(v, at(x + 1, y) + 1);
+      if (y + 1 < grid.height) {
+        v = std::min(v, at(x, y + 1) + 1);
+        if (x + 1 < grid.width) v = std::min(v, at(x + 1, y + 1) + kDiagonal);
+        if (x > 0) v = std::min(v, at(x - 1, y + 1) + kDiagonal);
+      }
+    }
+  }
+  return d;
+}
+
+// Registers the picture to the grid by its walls (see the file's header comment).
+PictureToGrid RegisterPicture(const Raster& picture, const Raster& grid) {
+  const std::vector<std::array<double, 2>> picture_walls = WallCentres(picture);
+  const std::vector<std::array<double, 2>> grid_walls = WallCentres(grid);
+  PictureToGrid t;
+  if (picture_walls.empty() || grid_walls.empty()) return t;
+  t.picture_centre_u = picture.width / 2.0;
+  t.picture_centre_v = picture.height / 2.0;
+  // Percentiles, not bounding boxes: rays through windows reach walls outside the picture.
+  for (int axis = 0; axis < 2; ++axis) {
+    const double p0 = Percentile(picture_walls, axis, kExtentPercentile);
+    const double p1 = Percentile(picture_walls, axis, 1 - kExtentPercentile);
+    const double g0 = Percentile(grid_walls, axis, kExtentPercentile);
+    const double g1 = Percentile(grid_walls, axis, 1 - kExtentPercentile);
+    const double scale = (g1 - g0) / (p1 - p0);
+    const double centre = g0 + scale * ((axis == 0 ? t.picture_centre_u : t.picture_centre_v) - p0);
+    (axis == 0 ? t.scale_x : t.scale_y) = scale;
+    (axis == 0 ? t.centre_x : t.centre_y) = centre;
+  }
+
+  const std::vector<float> distance = WallDistance(grid);
+  const auto score = [&](const PictureToGrid& candidate, double truncation_cells) {
+    double sum = 0;
+    for (const auto& [u, v] : picture_walls) {
+      const auto [x, y] = candidate.Apply(u, v);
+      const int cx = static_cast<int>(std::floor(x));
+      const int cy = static_cast<int>(std::floor(y));
+      if (!grid.Contains(cx, cy)) continue;
+      sum += std::max(0.0, truncation_cells - distance[static_cast<size_t>(cy) * grid.width + cx]);
+    }
+    return sum;
+  };
+
+  // The picture's heading is not the log's (measured: -2.8°), and a rotation left out shifts the walls of
+  // opposite corners by several cells in opposite directions: search it with the translation.
+  PictureToGrid best = t;
+  double best_score = -1;
+  for (double deg = -kCoarseRotationDeg; deg <= kCoarseRotationDeg + 1e-9; deg += kCoarseRotationStepDeg) {
+    for (int dx = -kCoarseShiftCells; dx <= kCoarseShiftCells; ++dx) {
+      for (int dy = -kCoarseShiftCells; dy <= kCoarseShiftCells; ++dy) {
+        PictureToGrid c = t;
+        c.theta_rad = deg * std::numbers::pi / 180;
+        c.centre_x += dx;
+        c.centre_y += dy;
+        if (const double s = score(c, kCoarseTruncationCells); s > best_score) {
+          best_score = s;
+          best = c;
+        }
+      }
+    }
+  }
+
+  // Coordinate descent: relative scale steps, cells for the centre, radians for the heading; halved each
+  // round.
+  t = best;
+  best_score = score(t, kFineTruncationCells);
+  std::array<double, 5> step = {0.01, 0.01, 1.0, 1.0, 0.25 * std::numbers::pi / 180};
+  for (int round = 0; round < kDescentRounds; ++round) {
+    for (bool improved = true; improved;) {
+      improved = false;
+      for (size_t k = 0; k < step.size(); ++k) {
+        for (const double sign : {-1.0, 1.0}) {
+          PictureToGrid c = t;
+          std::array<double*, 5> parameter = {&c.scale_x, &c.scale_y, &c.centre_x, &c.centre_y, &c.theta_rad};
+          *parameter[k] += sign * step[k] * (k < 2 ? *parameter[k] : 1.0);
+          if (const double s = score(c, kFineTruncationCells); s > best_score) {
+            best_score = s;
+            t = c;
+            improved = true;
+          }
+        }
+      }
+    }
+    for (double& s : step) s /= 2;
+  }
+  return t;
+}
+
+// The grid seen in the picture's pixels: a pixel is a wall if an occupied cell's centre falls in it, free
+// if a free one and no occupied one does, unknown otherwise (the grid is finer than the picture, so every
+// pixel receives a cell).
+Raster GridInPicture(const Raster& grid, const PictureToGrid& t, int width, int height) {
+  Raster out(width, height, Cell::kUnknown);
+  for (int y = 0; y < grid.height; ++y) {
+    for (int x = 0; x < grid.width; ++x) {
+      const Cell cell = grid.At(x, y);
+      if (cell == Cell::kUnknown) continue;
+      const auto [u, v] = t.Invert(x + 0.5, y + 0.5);
+      const int pu = static_cast<int>(std::floor(u));
+      const int pv = static_cast<int>(std::floor(v));
+      if (!out.Contains(pu, pv)) continue;
+      Cell& o = out.At(pu, pv);
+      if (cell == Cell::kWall || o == Cell::kUnknown) o = cell;
+    }
+  }
+  return out;
+}
+
+struct Agreement {
+  double wall_recall = 0;     // picture walls with a grid wall within 1 pixel
+  double free_agreement = 0;  // picture free pixels the grid calls free
+  double wall_precision = 0;  // grid walls (in the picture) with a picture wall within 1 pixel
+};
+
+Agreement Measure(const Raster& picture, const Raster& grid) {
+  int walls = 0, walls_found = 0, free = 0, free_found = 0, grid_walls = 0, grid_walls_confirmed = 0;
+  for (int v = 0; v < picture.height; ++v) {
+    for (int u = 0; u < picture.width; ++u) {
+      if (picture.At(u, v) == Cell::kWall) {
+        ++walls;
+        walls_found += grid.Near(u, v, Cell::kWall) ? 1 : 0;
+      }
+      if (picture.At(u, v) == Cell::kFree) {
+        ++free;
+        free_found += grid.At(u, v) == Cell::kFree ? 1 : 0;
+      }
+      if (grid.At(u, v) == Cell::kWall) {
+        ++grid_walls;
+        grid_walls_confirmed += picture.Near(u, v, Cell::kWall) ? 1 : 0;
+      }
+    }
+  }
+  const auto share = [](int part, int whole) { return whole == 0 ? 0.0 : static_cast<double>(part) / whole; };
+  return {share(walls_found, walls), share(free_found, free), share(grid_walls_confirmed, grid_walls)};
+}
+
+// Picture | registered grid | walls of both (black both, red picture only, blue grid only), 3× enlarged.
+void SaveSideBySide(const Raster& picture, const Raster& grid, const std::filesystem::path& path) {
+  constexpr int kZoom = 3;
+  const auto colour = [](Cell c) {
+    switch (c) {
+      case Cell::kWall:
+        return cv::Vec3b(0, 0, 0);
+      case Cell::kFree:
+        return cv::Vec3b(255, 255, 255);
+      case Cell::kFringe:
+        return cv::Vec3b(120, 170, 120);
+      case Cell::kUnknown:
+        break;
+    }
+    return cv::Vec3b(180, 180, 180);
+  };
+  const int w = picture.width;
+  cv::Mat out(picture.height * kZoom, 3 * w * kZoom, CV_8UC3);
+  for (int v = 0; v < picture.height; ++v) {
+    for (int u = 0; u < w; ++u) {
+      const bool in_picture = picture.At(u, v) == Cell::kWall;
+      const bool in_grid = grid.At(u, v) == Cell::kWall;
+      const cv::Vec3b overlay = in_picture && in_grid ? cv::Vec3b(0, 0, 0)
+                                : in_picture          ? cv::Vec3b(0, 0, 255)
+                                : in_grid             ? cv::Vec3b(255, 0, 0)
+                                                      : cv::Vec3b(255, 255, 255);
+      const std::array<cv::Vec3b, 3> panels = {colour(picture.At(u, v)), colour(grid.At(u, v)), overlay};
+      for (int p = 0; p < 3; ++p) {
+        for (int dy = 0; dy < kZoom; ++dy) {
+          for (int dx = 0; dx < kZoom; ++dx) {
+            out.at<cv::Vec3b>(v * kZoom + dy, (p * w + u) * kZoom + dx) = panels[p];
+          }
+        }
+      }
+    }
+  }
+  std::filesystem::create_directories(path.parent_path());
+  cv::imwrite(path.string(), out);
+}
+
+TEST_F(CliTest, IntelReplayAgreesWithThePublishedMap) {
+  const auto start = std::chrono::steady_clock::now();
+  const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kIntelLog);
+  const std::filesystem::path picture_path = MAPFUSE_REQUIRE_DATA(kIntelPicture);
+  const int64_t id = CreateMap("intel-agreement", kIntelResolutionM);
+  const CliRun run = Cli(server_url_ + " replay carmen " + log.string() + " --map " + std::to_string(id) +
+                         " --laser-height " + std::to_string(kLaserHeightM) + " --quiet");
+  ASSERT_EQ(run.status, 0) << run.output;
+  const std::filesystem::path pgm = server_.dir() / "intel.pgm";
+  const CliRun exported = Cli(server_url_ + " export grid-pgm --map " + std::to_string(id) + " -o " +
+                              pgm.string() + " --z-min " + std::to_string(kLaserHeightM - kSlabHalfHeightM) +
+                              " --z-max " + std::to_string(kLaserHeightM + kSlabHalfHeightM));
+  ASSERT_EQ(exported.status, 0) << exported.output;
+
+  const Raster picture = ReadPicture(picture_path);
+  const Raster grid = ReadGridPgm(pgm);
+  ASSERT_FALSE(picture.cells.empty()) << "cannot read " << picture_path;
+  ASSERT_FALSE(grid.cells.empty()) << "cannot read " << pgm;
+  const PictureToGrid t = RegisterPicture(picture, grid);
+  const Raster grid_in_picture = GridInPicture(grid, t, picture.width, picture.height);
+  const Agreement a = Measure(picture, grid_in_picture);
+
+  const double elapsed_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  std::printf(
+      "intel agreement: wall recall %.3f, free agreement %.3f, wall precision %.3f; picture → grid: %.4f × "
+      "%.4f cells per pixel, %.2f°, centre (%.1f, %.1f) of a %d × %d grid; %.1f s\n",
+      a.wall_recall, a.free_agreement, a.wall_precision, t.scale_x, t.scale_y,
+      t.theta_rad * 180 / std::numbers::pi, t.centre_x, t.centre_y, grid.width, grid.height, elapsed_s);
+  RecordProperty("wall_recall", std::to_string(a.wall_recall));
+  RecordProperty("free_agreement", std::to_string(a.free_agreement));
+  RecordProperty("wall_precision", std::to_string(a.wall_precision));
+  if (const char* dir = std::getenv("MAPFUSE_TEST_ARTIFACTS"); dir != nullptr && *dir != '\0') {
+    SaveSideBySide(picture, grid_in_picture, std::filesystem::path(dir) / "intel-agreement.png");
+  }
+  EXPECT_GE(a.wall_recall, kMinWallRecall);
+  EXPECT_GE(a.free_agreement, kMinFreeAgreement);
+  EXPECT_GE(a.wall_precision, kMinWallPrecision);
 }
 
 // ---- malformed input and failures -------------------------------------------------------------------

@@ -8,7 +8,7 @@ seconds=${2:-20}
 data=${MAPFUSE_DATA_DIR:-../shared/data}
 tmp=$(mktemp -d)
 trap 'kill $pid 2>/dev/null || true; wait $pid 2>/dev/null || true; rm -rf "$tmp"' EXIT
-"$build/server/mapfused" --port 0 --port-file "$tmp/port" --db "$tmp/bench.db" --log-level warn 2>"$tmp/log" &
+"$build/server/mapfused" --port 0 --port-file "$tmp/port" --db "$tmp/bench.db" --log-level warn ${MAPFUSED_ARGS:-} 2>"$tmp/log" &
 pid=$!
 for _ in $(seq 100); do [ -s "$tmp/port" ] && break; sleep 0.1; done
 port=$(cat "$tmp/port")

@@ -43,6 +43,7 @@ using tcp = asio::ip::tcp;
 using Clock = std::chrono::steady_clock;
 
 constexpr size_t kReadChunkBytes = 64 << 10;
+constexpr size_t kQuickBodyBytes = 4 << 10;  // a few hundred points
 constexpr auto kLingerTime = std::chrono::seconds(2);
 constexpr std::string_view kContinue = "HTTP/1.1 100 Continue\r\n\r\n";
 
@@ -316,6 +317,12 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
 
     phase_ = Phase::kHandling;
     ++state_.handlers_running;
+    if (IsQuick(request)) {
+      // Small queries answer in microseconds: two thread hops would cost more than the work.
+      api::Response response = Handle(request);
+      --state_.handlers_running;
+      return WriteResponse(std::move(response));
+    }
     asio::post(state_.workers, [self = shared_from_this(), request = std::move(request)]() mutable {
       api::Response response = self->Handle(request);
       --self->state_.handlers_running;
@@ -339,6 +346,16 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     phase_ = Phase::kClosed;
     stream_.expires_never();
     StartWebSocketSession(ws, stream_.release_socket(), request, std::move(open.connection));
+  }
+
+  // Requests that are cheap by construction and run on the io thread: health, and point, ray and
+  // segment queries with small bodies (their work is bounded by the body).
+  static bool IsQuick(const api::Request& request) {
+    if (request.method == "GET" && request.path == "/healthz") return true;
+    if (request.method != "POST" || request.body.size() > kQuickBodyBytes) return false;
+    const std::string_view path = request.path;
+    return path.rfind("/v1/maps/", 0) == 0 &&
+           (path.ends_with("/query/points") || path.ends_with("/query/segments"));
   }
 
   // On a worker thread: touches only the (thread-safe) API and logger.

@@ -28,7 +28,9 @@ struct ServerOptions {
   uint16_t port = 8080;            ///< 0 picks a free port; see Server::port()
   /// Once listening, the bound port is written here (atomically, via rename). Empty: not written.
   std::string port_file;
-  int io_threads = 2;                           ///< threads running the sockets
+  /// Threads running the sockets. One loop serves thousands of connections: handlers run on the
+  /// workers (only tiny queries run inline), so more io threads mostly add contention on few cores.
+  int io_threads = 1;
   int worker_threads = DefaultWorkerThreads();  ///< threads running api::Api::Handle
   uint64_t max_body_bytes = 256ull << 20;       ///< larger request bodies get 413
   uint32_t max_header_bytes = 64u << 10;        ///< larger request headers get 431

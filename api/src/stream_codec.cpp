@@ -46,6 +46,10 @@ std::optional<FrameHeader> ReadHeader(std::string_view bytes, std::string& why) 
   h.type = static_cast<FrameType>(Read<uint8_t>(bytes, 4));
   const uint8_t flags = Read<uint8_t>(bytes, 5);
   h.has_pose = flags & 1;
+  if (h.has_pose && length < kPoseBlockBytes) {
+    why = "binary frame announces a pose block but is shorter than one";
+    return std::nullopt;
+  }
   h.sensor_id = Read<uint16_t>(bytes, 6);
   h.seq = Read<uint64_t>(bytes, 8);
   h.stamp_ns = Read<int64_t>(bytes, 16);
@@ -93,6 +97,18 @@ DepthImage DecodeDepth(std::string_view payload, const core::CameraIntrinsics& k
       break;
     }
     case 2: {
+      // Check the PNG's own size (IHDR) before decoding, so a small file cannot make us allocate a
+      // huge image.
+      if (data.size() < 24 || data.substr(0, 8) != std::string_view("\x89PNG\r\n\x1a\n", 8) || data.substr(12, 4) != "IHDR") {
+        Invalid("depth payload is not a PNG file");
+      }
+      auto be32 = [&](size_t at) {
+        return (uint32_t{static_cast<uint8_t>(data[at])} << 24) | (uint32_t{static_cast<uint8_t>(data[at + 1])} << 16) |
+               (uint32_t{static_cast<uint8_t>(data[at + 2])} << 8) | uint32_t{static_cast<uint8_t>(data[at + 3])};
+      };
+      if (be32(16) != image.width || be32(20) != image.height) {
+        core::ThrowInvalid("wrong_image_size", "depth PNG size differs from its header");
+      }
       std::vector<uchar> buffer(data.begin(), data.end());
       cv::Mat png;
       try {

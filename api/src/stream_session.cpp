@@ -66,8 +66,7 @@ bool InBounds(const core::Points3f& points, const Eigen::Vector3f& origin, doubl
 
 }  // namespace
 
-SessionConfig ParseHello(const std::string& text) {
-  const json hello = json::parse(text, nullptr, false);
+SessionConfig ParseHello(const json& hello) {
   if (!hello.is_object()) BadHello("hello must be a JSON object");
   RejectUnknownKeys(hello, {"op", "protocol", "robot", "pose_source", "T_map_odom", "sensors", "filters", "commit",
                             "queue", "resume", "pose_timeout_s"},
@@ -222,13 +221,37 @@ SessionConfig ParseHello(const std::string& text) {
 
 namespace {
 
+constexpr size_t kMaxTextBytes = 1 << 20;
+constexpr int kMaxJsonDepth = 32;
+constexpr size_t kMaxSessions = 256;
+
+// A close reason of at most 120 bytes that does not end inside a UTF-8 character.
+std::string CloseReason(const std::string& text) {
+  std::string r = text.substr(0, 120);
+  if (text.size() > 120) {
+    while (!r.empty() && (static_cast<unsigned char>(r.back()) & 0xC0) == 0x80) r.pop_back();
+    if (!r.empty() && (static_cast<unsigned char>(r.back()) & 0x80)) r.pop_back();
+  }
+  return r;
+}
+
 class Connection : public StreamConnection {
  public:
   Connection(StreamHub& hub, int64_t map_id, std::shared_ptr<StreamSink> sink)
       : hub_(hub), map_id_(map_id), sink_(std::move(sink)) {}
 
   void OnText(std::string_view text) override {
-    const json message = json::parse(text, nullptr, false);
+    if (text.size() > kMaxTextBytes) return Fail(1009, "text messages are limited to 1 MiB");
+    // Control messages are shallow; refuse deep nesting (recursion in later processing).
+    bool too_deep = false;
+    const json message = json::parse(
+        text,
+        [&](int depth, json::parse_event_t, json&) {
+          too_deep = too_deep || depth > kMaxJsonDepth;
+          return !too_deep;
+        },
+        false);
+    if (too_deep) return Fail(1002, "text message nested too deeply");
     if (!message.is_object() || !message.contains("op") || !message["op"].is_string()) {
       return Fail(1002, "text messages must be JSON objects with an op");
     }
@@ -274,7 +297,7 @@ class Connection : public StreamConnection {
   void Fail(uint16_t code, const std::string& reason) {
     sink_->SendText(json{{"op", "error"}, {"code", code == 1002 ? "protocol_error" : "invalid_hello"},
                          {"message", reason}}.dump());
-    sink_->Close(code, reason.substr(0, 120));
+    sink_->Close(code, CloseReason(reason));
   }
 
   void Hello(const json& message) {
@@ -295,7 +318,7 @@ class Connection : public StreamConnection {
         std::lock_guard lock(mutex_);
         session_ = session;
       } else {
-        auto created = hub_.Create(map_id_, ParseHello(message.dump()));
+        auto created = hub_.Create(map_id_, ParseHello(message));
         std::lock_guard lock(mutex_);
         session_ = created;
       }
@@ -306,7 +329,15 @@ class Connection : public StreamConnection {
         session_.reset();
       }
       sink_->SendText(json{{"op", "error"}, {"code", e.reason()}, {"message", e.what()}}.dump());
-      sink_->Close(e.code() == core::ErrorCode::kNotFound ? 4004 : 1008, std::string(e.what()).substr(0, 120));
+      sink_->Close(e.code() == core::ErrorCode::kNotFound ? 4004 : e.reason() == "too_many_sessions" ? 1013 : 1008,
+                   CloseReason(e.what()));
+    } catch (const std::exception& e) {  // e.g. no thread could be started for the session
+      {
+        std::lock_guard lock(mutex_);
+        session_.reset();
+      }
+      sink_->SendText(json{{"op", "error"}, {"code", "internal"}, {"message", "the session could not start"}}.dump());
+      sink_->Close(1011, "internal error");
     }
   }
 
@@ -322,9 +353,27 @@ class Connection : public StreamConnection {
 
 // ---------------------------------------------------------------- hub
 
-StreamHub::StreamHub(MapService& service, double resume_grace_s) : service_(service), resume_grace_s_(resume_grace_s) {}
+StreamHub::StreamHub(MapService& service, double resume_grace_s) : service_(service), resume_grace_s_(resume_grace_s) {
+  // Ending a session joins its worker, which may be busy for a while: never on an io thread.
+  reaper_ = std::thread([this] {
+    std::unique_lock lock(reaper_mutex_);
+    while (!reaper_stop_) {
+      reaper_wake_.wait_for(lock, std::chrono::seconds(1));
+      if (reaper_stop_) break;
+      lock.unlock();
+      Reap();
+      lock.lock();
+    }
+  });
+}
 
 StreamHub::~StreamHub() {
+  {
+    std::lock_guard lock(reaper_mutex_);
+    reaper_stop_ = true;
+  }
+  reaper_wake_.notify_all();
+  reaper_.join();
   std::map<std::string, std::shared_ptr<Session>> sessions;
   {
     std::lock_guard lock(mutex_);
@@ -334,7 +383,6 @@ StreamHub::~StreamHub() {
 }
 
 std::shared_ptr<StreamConnection> StreamHub::Connect(int64_t map_id, std::shared_ptr<StreamSink> sink) {
-  Reap();
   return std::make_shared<Connection>(*this, map_id, std::move(sink));
 }
 
@@ -343,6 +391,10 @@ std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config)
   std::shared_ptr<Session> session;
   {
     std::lock_guard lock(mutex_);
+    if (sessions_.size() >= kMaxSessions) {
+      throw core::Error(core::ErrorCode::kConflict, "too_many_sessions",
+                        "the server has " + std::to_string(kMaxSessions) + " sessions; try again later");
+    }
     std::string id = NewSessionId(next_id_++);
     session = std::make_shared<Session>(*this, id, map_id, std::move(config));
     sessions_.emplace(id, session);
@@ -450,7 +502,12 @@ void Session::OnFrame(std::string bytes) {
   std::string why;
   const FrameHeader header = *ReadHeader(bytes, why);
   std::lock_guard lock(mutex_);
-  if (finished_) return;
+  if (finished_ || shutting_down_) {
+    ++errors_;
+    return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", shutting_down_ ? "shutting_down" : "session_ended"},
+                     {"message", "the session takes no more frames; the frame was not fused"}}
+                    .dump());
+  }
   const bool resend_of_rejected = rejected_seqs_.count(header.seq) > 0;
   if (header.seq <= last_received_ && !resend_of_rejected) {
     // Already received (a resend after a resume): acknowledge again if committed, never re-fuse.
@@ -464,7 +521,10 @@ void Session::OnFrame(std::string bytes) {
                                      std::to_string(last_received_)}}
                     .dump());
   }
-  if (queue_.size() >= config_.queue_max_frames) {
+  // Frames waiting for a pose or a commit count too: the whole pipeline is bounded, in frames and
+  // in bytes.
+  if (queue_.size() + in_pipeline_.load() >= config_.queue_max_frames ||
+      queued_bytes_ + bytes.size() > kMaxQueuedBytes) {
     ++rejected_;
     // Remember it, bounded: its resend is accepted even if later frames got in meanwhile.
     rejected_seqs_.insert(header.seq);
@@ -479,6 +539,7 @@ void Session::OnFrame(std::string bytes) {
   last_received_ = std::max(last_received_, header.seq);
   in_flight_.insert(header.seq);
   ++received_;
+  queued_bytes_ += bytes.size();
   queue_.push_back({Item::kFrame, std::move(bytes), header.seq, Clock::now()});
   wake_.notify_one();
 }
@@ -489,6 +550,10 @@ void Session::OnControl(const std::string& op) {
     Send(StatsJson());
     return;
   }
+  if (finished_) return;
+  if (op == "shutdown") shutting_down_ = true;
+  // One pending flush is enough: coalesce repeats.
+  if (op == "flush" && !queue_.empty() && queue_.back().kind == Item::kFlush) return;
   queue_.push_back({op == "bye" ? Item::kBye : op == "shutdown" ? Item::kShutdown : Item::kFlush, {}, 0, Clock::now()});
   wake_.notify_one();
 }
@@ -529,8 +594,16 @@ void Session::Run() {
       }
       item = std::move(queue_.front());
       queue_.pop_front();
+      queued_bytes_ -= item.bytes.size();
     }
-    Process(item);
+    try {
+      Process(item);
+    } catch (const std::exception& e) {
+      // Not a bad frame (those are core::Errors, answered in Process): memory, a library. The frame
+      // is answered and the session goes on.
+      SendError(item.seq != 0 ? std::optional<uint64_t>(item.seq) : std::nullopt, "internal",
+                std::string("the frame could not be processed: ") + e.what());
+    }
   }
   // Stopping: whatever still waits for a pose cannot get one any more.
   for (auto& w : waiting_) SendError(w.item.seq, "no_pose", "the session ended before odometry at this stamp arrived");
@@ -582,8 +655,7 @@ void Session::Process(Item& item) {
   for (const auto& r : batch_) fusing += r.fuses;
   // Frames that change nothing (odometry, colour, intrinsics) need no commit: with no fused frame
   // ahead of them they are acknowledged at once, so they do not fill the client's window.
-  if (fusing == 0 ||
-      fusing >= config_.commit_every_frames ||
+  if (fusing == 0 || fusing >= config_.commit_every_frames || batch_.size() >= config_.queue_max_frames ||
       std::chrono::duration<double>(Clock::now() - batch_started_).count() >= config_.commit_every_s) {
     Commit();
   }

@@ -16,6 +16,8 @@
 #include <thread>
 #include <vector>
 
+#include <nlohmann/json_fwd.hpp>
+
 #include "mapfuse/api/stream.h"
 #include "mapfuse/core/filters.h"
 #include "mapfuse/core/pose.h"
@@ -52,7 +54,7 @@ struct SessionConfig {
 };
 
 /// Parses and validates a hello message (throws core::Error "invalid_hello").
-SessionConfig ParseHello(const std::string& text_json_object_dump);
+SessionConfig ParseHello(const nlohmann::json& hello);
 
 class Session;
 
@@ -80,6 +82,10 @@ class StreamHub {
   std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t next_id_ = 1;
+  std::mutex reaper_mutex_;
+  std::condition_variable reaper_wake_;
+  bool reaper_stop_ = false;
+  std::thread reaper_;
 };
 
 /// One robot's session. Frames are queued by the connection thread and processed by the worker.
@@ -147,6 +153,9 @@ class Session : public std::enable_shared_from_this<Session> {
   std::deque<Item> queue_;
   bool stopping_ = false;
   bool finished_ = false;
+  bool shutting_down_ = false;
+  size_t queued_bytes_ = 0;
+  static constexpr size_t kMaxQueuedBytes = 256u << 20;
   std::shared_ptr<StreamSink> sink_;
   std::chrono::steady_clock::time_point detached_at_;
   uint64_t last_received_ = 0;

@@ -21,7 +21,7 @@ SharedMap::Write::Write(SharedMap& owner) : owner_(owner), lock_(owner.writer_mu
     owner_.maps_[index_].Apply(owner_.pending_);
     owner_.pending_ = {};
   }
-  owner_.versions_[index_] = owner_.versions_[1 - index_];
+  owner_.versions_[index_].store(owner_.versions_[1 - index_].load());
 }
 
 void SharedMap::Write::Track(const ChangeSet& changes) {

@@ -126,7 +126,11 @@ class WebSocketSession final : public api::StreamSink,
     }
     for (auto& f : early) f();
     Read();
-    if (!writing_ && !queue_.empty()) Write();
+    if (!writing_ && !queue_.empty()) {
+      Write();
+    } else if (closing_ && !writing_) {
+      DoClose();  // a Close() that came before the handshake completed
+    }
   }
 
   void Read() {
@@ -157,12 +161,13 @@ class WebSocketSession final : public api::StreamSink,
   void Queue(std::shared_ptr<const std::string> message) {
     if (finished_ || closing_) return;
     if (queue_.size() >= kMaxQueuedMessages) {
-      state_.logger.Log(LogLevel::kWarn, remote_ + " does not read its stream; closing it");
-      close_code_ = 1008;
-      close_reason_ = "client does not read its messages";
+      // A client that sends but does not read: a close frame could not get past the stalled
+      // write, so drop the connection. The message being written stays alive until its handler.
+      state_.logger.Log(LogLevel::kWarn, remote_ + " does not read its stream; dropping it");
       closing_ = true;
-      queue_.clear();
-      if (!writing_ && accepted_) DoClose();
+      queue_.erase(queue_.begin() + (writing_ ? 1 : 0), queue_.end());
+      beast::error_code ignored;
+      beast::get_lowest_layer(*ws_).socket().close(ignored);
       return;
     }
     queue_.push_back(std::move(message));

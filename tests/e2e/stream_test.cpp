@@ -493,5 +493,84 @@ TEST_F(MapfusedTest, FullQueueRejectsFramesWithoutLosingAny) {
   EXPECT_EQ(ReceiveOp(ws, "stats")["fused"], kFrames);
 }
 
+// Regression tests for inputs that crashed or swamped the server (review of the first version).
+
+TEST_F(MapfusedTest, ShortFrameWithPoseFlagClosesWithoutKillingTheServer) {
+  const int64_t id = CreateMap("m", kResolution);
+  testing::WsClient ws(server().port(), StreamPath(id));
+  ws.SendText(Hello("r", CloudSensor()));
+  ReceiveOp(ws, "welcome");
+  std::string frame = Frame(kCloud, 1, 0, 0, "");
+  frame[5] = 1;  // says a pose block follows, but the payload is empty
+  ws.SendBinary(frame);
+  while (ws.Receive()) {
+  }
+  EXPECT_EQ(ws.close_code(), 1002);
+  EXPECT_EQ(http().Get("/healthz").status, 200);
+}
+
+TEST_F(MapfusedTest, DeeplyNestedHelloIsRefused) {
+  const int64_t id = CreateMap("m", kResolution);
+  testing::WsClient ws(server().port(), StreamPath(id));
+  std::string deep = R"({"op":"hello","sensors":)" + std::string(100000, '[') + std::string(100000, ']') + "}";
+  ws.SendText(deep);
+  while (ws.Receive()) {
+  }
+  EXPECT_EQ(ws.close_code(), 1002);
+  EXPECT_EQ(http().Get("/healthz").status, 200);
+}
+
+TEST_F(MapfusedTest, ClientThatNeverReadsIsDropped) {
+  const int64_t id = CreateMap("m", kResolution);
+  {
+    testing::WsClient ws(server().port(), StreamPath(id));
+    ws.SendText(Hello("r", CloudSensor()));
+    try {
+      for (int i = 0; i < 200000; ++i) ws.SendText(R"({"op":"stats"})");
+    } catch (const std::runtime_error&) {
+      // dropped by the server while we were still sending: what we want
+    }
+    try {
+      while (ws.Receive()) {
+      }
+    } catch (const std::runtime_error&) {
+    }
+  }
+  EXPECT_EQ(http().Get("/healthz").status, 200);
+}
+
+TEST_F(MapfusedTest, DepthPngLargerThanItsHeaderIsRefusedBeforeDecoding) {
+  const core::CameraIntrinsics k = SmallCamera();
+  const int64_t id = CreateMap("m", kResolution);
+  testing::WsClient ws(server().port(), StreamPath(id));
+  ws.SendText(Hello("r", DepthSensor(k)));
+  ReceiveOp(ws, "welcome");
+  // A PNG signature and IHDR that claim 16000 x 16000 pixels.
+  std::string png("\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR\0\0\x3e\x80\0\0\x3e\x80\x10\0\0\0\0", 29);
+  std::string payload;
+  Put<uint16_t>(payload, static_cast<uint16_t>(k.width));
+  Put<uint16_t>(payload, static_cast<uint16_t>(k.height));
+  Put<uint8_t>(payload, 2);
+  payload.append(3, '\0');
+  Put<float>(payload, 5000.0f);
+  const core::Pose3 I = core::Pose3::Identity();
+  ws.SendBinary(Frame(kDepth, 1, 0, 0, payload + png, &I));
+  EXPECT_EQ(ReceiveOp(ws, "error")["code"], "wrong_image_size");
+}
+
+TEST_F(MapfusedTest, FramesWaitingForOdometryCountAgainstTheQueue) {
+  const int64_t id = CreateMap("m", kResolution);
+  testing::WsClient ws(server().port(), StreamPath(id));
+  ws.SendText(Hello("r", CloudSensor(), {{"pose_source", "odometry"}, {"queue", {{"max_frames", 2}}}, {"pose_timeout_s", 30}}));
+  ReceiveOp(ws, "welcome");
+  for (int i = 1; i <= 5; ++i) ws.SendBinary(Frame(kCloud, i, 1000 + i, 0, CloudPayload({{1, 0, 0}})));
+  int rejected = 0;
+  for (int i = 0; i < 3; ++i) {
+    json e = ReceiveOp(ws, "error");
+    rejected += e["code"] == "queue_full";
+  }
+  EXPECT_EQ(rejected, 3);  // two frames wait for odometry that never comes; the rest are refused
+}
+
 }  // namespace
 }  // namespace mapfuse::e2e

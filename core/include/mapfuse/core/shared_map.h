@@ -36,11 +36,11 @@ class SharedMap {
       std::atomic<int64_t>& count;
       ~Leave() { count.fetch_sub(1); }
     } leave{readers_[index]};
-    return f(static_cast<const OccupancyMap&>(maps_[index]), versions_[index]);
+    return f(static_cast<const OccupancyMap&>(maps_[index]), versions_[index].load());
   }
 
   /// Latest published version. Thread safe.
-  [[nodiscard]] uint64_t version() const { return versions_[active_.load()]; }
+  [[nodiscard]] uint64_t version() const { return versions_[active_.load()].load(); }
 
   /// A write in progress. Holds the writer lock; only one exists at a time (others wait in Begin).
   class Write {
@@ -49,7 +49,7 @@ class SharedMap {
     ~Write();  ///< Rolls back changes recorded with Track() unless Publish() ran.
     /// The unpublished copy, at the published version plus what this write did so far.
     [[nodiscard]] OccupancyMap& map() { return owner_.maps_[index_]; }
-    [[nodiscard]] uint64_t base_version() const { return owner_.versions_[1 - index_]; }
+    [[nodiscard]] uint64_t base_version() const { return owner_.versions_[1 - index_].load(); }
     /// Records a change made to map() so it can be replayed on the other copy (or rolled back).
     void Track(const ChangeSet& changes);
     /// All changes tracked so far, composed.
@@ -72,7 +72,7 @@ class SharedMap {
 
  private:
   OccupancyMap maps_[2];
-  uint64_t versions_[2];
+  std::atomic<uint64_t> versions_[2];
   mutable std::atomic<int64_t> readers_[2];
   std::atomic<int> active_{0};
   std::mutex writer_mutex_;

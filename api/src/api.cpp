@@ -302,6 +302,7 @@ struct Api::Impl {
     });
     Add("DELETE", "/v1/maps/{id}", "maps:write", [this](const Request&, int64_t id) {
       service.Delete(id);
+      streams.CloseMap(id);
       Response r;
       r.status = 204;
       r.content_type.clear();

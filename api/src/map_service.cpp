@@ -101,7 +101,14 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
     if (!maps_.count(id)) MapNotFound(id);  // deleted while we waited
   }
   auto write = live->shared->BeginWrite();
-  core::ChangeSet changes = mutate(write->map());
+  core::ChangeSet changes;
+  try {
+    changes = mutate(write->map());
+  } catch (...) {
+    // mutate may have changed the copy before it threw (a batch of insertions): rebuild it.
+    write->Discard();
+    throw;
+  }
   write->Track(changes);
   CommitResult result;
   result.version = write->base_version();

@@ -308,7 +308,11 @@ class Connection : public StreamConnection {
           BadHello("resume must be {\"session\": \"...\", \"last_acked_seq\": N}");
         }
         auto session = hub_.Find((*resume)["session"].get<std::string>());
-        if (!session || session->map_id() != map_id_) BadHello("no session to resume with that id on this map");
+        const json* token = Member(*resume, "token");
+        if (!session || session->map_id() != map_id_ || token == nullptr || !token->is_string() ||
+            !session->TokenMatches(token->get<std::string>())) {
+          BadHello("no session to resume with that id and token on this map");
+        }
         if (const json* la = Member(*resume, "last_acked_seq")) {
           if (!la->is_number_unsigned()) BadHello("resume.last_acked_seq must be a non-negative integer");
           last_acked = la->get<uint64_t>();
@@ -426,6 +430,16 @@ void StreamHub::Reap() {
   for (auto& session : ended) session->Stop();
 }
 
+void StreamHub::CloseMap(int64_t map_id) {
+  std::vector<std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard lock(mutex_);
+    for (const auto& [id, session] : sessions_)
+      if (session->map_id() == map_id) sessions.push_back(session);
+  }
+  for (auto& session : sessions) session->OnMapDeleted();
+}
+
 size_t StreamHub::LiveSessions(int64_t map_id) {
   std::lock_guard lock(mutex_);
   size_t n = 0;
@@ -436,7 +450,11 @@ size_t StreamHub::LiveSessions(int64_t map_id) {
 // ---------------------------------------------------------------- session
 
 Session::Session(StreamHub& hub, std::string id, int64_t map_id, SessionConfig config)
-    : hub_(hub), id_(std::move(id)), map_id_(map_id), config_(std::move(config)) {}
+    : hub_(hub), id_(std::move(id)), map_id_(map_id), config_(std::move(config)) {
+  std::random_device device;
+  static constexpr char kHex[] = "0123456789abcdef";
+  for (int i = 0; i < 32; ++i) token_.push_back(kHex[device() & 15]);
+}
 
 Session::~Session() { Stop(); }
 
@@ -458,21 +476,54 @@ void Session::Stop() {
 
 void Session::Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked) {
   std::lock_guard lock(mutex_);
+  if (sink_ && sink_ != sink) sink_->Close(4000, "the session was resumed on another connection");
   sink_ = std::move(sink);
   sink_->SendText(json{{"op", "welcome"},
                        {"protocol", 1},
                        {"session", id_},
+                       {"token", token_},
                        {"map_id", map_id_},
                        {"version", version_},
                        {"next_seq", last_received_ + 1},
                        {"resume_grace_s", hub_.resume_grace_s()}}
                       .dump());
-  // After the welcome, the acks the client missed while it was away.
+  // After the welcome, what the client missed while it was away: acks and frame errors (a
+  // queue_full among them means "send that one again").
   if (last_acked) {
     for (const auto& [seq, version] : recent_acks_) {
       if (seq > *last_acked) sink_->SendText(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
     }
+    for (const auto& [seq, text] : recent_errors_) {
+      if (seq > *last_acked) sink_->SendText(text);
+    }
   }
+}
+
+void Session::SendFrameError(uint64_t seq, const std::string& code, const std::string& message) {
+  // mutex_ held
+  ++errors_;
+  in_flight_.erase(seq);
+  std::string text = json{{"op", "error"}, {"seq", seq}, {"code", code}, {"message", message}}.dump();
+  recent_errors_.emplace_back(seq, text);
+  if (recent_errors_.size() > 8192) recent_errors_.pop_front();
+  Send(std::move(text));
+}
+
+bool Session::TokenMatches(const std::string& token) {
+  std::lock_guard lock(mutex_);
+  return token.size() == token_.size() && token == token_;
+}
+
+void Session::OnMapDeleted() {
+  std::lock_guard lock(mutex_);
+  Send(json{{"op", "error"}, {"code", "map_not_found"}, {"message", "the map was deleted"}}.dump());
+  if (sink_) sink_->Close(4004, "the map was deleted");
+  sink_.reset();
+  shutting_down_ = true;
+  stopping_ = true;
+  queue_.clear();
+  queued_bytes_ = 0;
+  wake_.notify_all();
 }
 
 void Session::Detach(const StreamSink* sink) {
@@ -503,10 +554,8 @@ void Session::OnFrame(std::string bytes) {
   const FrameHeader header = *ReadHeader(bytes, why);
   std::lock_guard lock(mutex_);
   if (finished_ || shutting_down_) {
-    ++errors_;
-    return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", shutting_down_ ? "shutting_down" : "session_ended"},
-                     {"message", "the session takes no more frames; the frame was not fused"}}
-                    .dump());
+    return SendFrameError(header.seq, shutting_down_ ? "shutting_down" : "session_ended",
+                          "the session takes no more frames; the frame was not fused");
   }
   const bool resend_of_rejected = rejected_seqs_.count(header.seq) > 0;
   if (header.seq <= last_received_ && !resend_of_rejected) {
@@ -515,11 +564,9 @@ void Session::OnFrame(std::string bytes) {
       if (seq == header.seq) return Send(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
     }
     if (in_flight_.count(header.seq)) return;  // still in the pipeline: its ack will come
-    ++errors_;
-    return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", "out_of_order"},
-                     {"message", "sequence number " + std::to_string(header.seq) + " is not above " +
-                                     std::to_string(last_received_)}}
-                    .dump());
+    return SendFrameError(header.seq, "out_of_order",
+                          "sequence number " + std::to_string(header.seq) + " is not above " +
+                              std::to_string(last_received_));
   }
   // Frames waiting for a pose or a commit count too: the whole pipeline is bounded, in frames and
   // in bytes.
@@ -531,9 +578,7 @@ void Session::OnFrame(std::string bytes) {
     if (rejected_seqs_.size() > 4 * static_cast<size_t>(config_.queue_max_frames) + 1024) {
       rejected_seqs_.erase(rejected_seqs_.begin());
     }
-    return Send(json{{"op", "error"}, {"seq", header.seq}, {"code", "queue_full"},
-                     {"message", "the session's queue is full; send the frame again later"}}
-                    .dump());
+    return SendFrameError(header.seq, "queue_full", "the session's queue is full; send the frame again later");
   }
   rejected_seqs_.erase(header.seq);
   last_received_ = std::max(last_received_, header.seq);
@@ -849,13 +894,9 @@ void Session::SendAck(uint64_t seq, uint64_t version, Clock::time_point arrived)
 
 void Session::SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message) {
   std::lock_guard lock(mutex_);
+  if (seq) return SendFrameError(*seq, code, message);
   ++errors_;
-  json e = {{"op", "error"}, {"code", code}, {"message", message}};
-  if (seq) {
-    e["seq"] = *seq;
-    in_flight_.erase(*seq);
-  }
-  Send(e.dump());
+  Send(json{{"op", "error"}, {"code", code}, {"message", message}}.dump());
 }
 
 }  // namespace mapfuse::api

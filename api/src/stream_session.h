@@ -73,6 +73,8 @@ class StreamHub {
   std::shared_ptr<Session> Find(const std::string& id);
   /// Ends sessions whose connection has been gone longer than the grace period.
   void Reap();
+  /// Ends the sessions of a deleted map (error map_not_found, close 4004).
+  void CloseMap(int64_t map_id);
   /// Number of live sessions of a map (for the viewer / map listing).
   size_t LiveSessions(int64_t map_id);
 
@@ -110,6 +112,10 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Connection thread: a binary frame (already header-checked) / a control op.
   void OnFrame(std::string bytes);
   void OnControl(const std::string& op);
+  /// The resume token handed out in welcome (constant-length comparison).
+  bool TokenMatches(const std::string& token);
+  /// The map is gone: tell the client, close, stop taking frames.
+  void OnMapDeleted();
 
  private:
   struct Item {
@@ -139,6 +145,7 @@ class Session : public std::enable_shared_from_this<Session> {
   void Commit();
   void SendAck(uint64_t seq, uint64_t version, std::chrono::steady_clock::time_point arrived);
   void SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message);
+  void SendFrameError(uint64_t seq, const std::string& code, const std::string& message);  // mutex_ held
   void Send(std::string text);
   std::string StatsJson();
 
@@ -161,7 +168,9 @@ class Session : public std::enable_shared_from_this<Session> {
   uint64_t last_received_ = 0;
   std::set<uint64_t> in_flight_;      // received, neither acked nor rejected yet
   std::set<uint64_t> rejected_seqs_;  // refused with queue_full, may come again
-  std::deque<std::pair<uint64_t, uint64_t>> recent_acks_;  // (seq, version), for resume
+  std::deque<std::pair<uint64_t, uint64_t>> recent_acks_;       // (seq, version), for resume
+  std::deque<std::pair<uint64_t, std::string>> recent_errors_;  // (seq, message), for resume
+  std::string token_;                                           // secret for resume
   uint64_t received_ = 0, fused_ = 0, acked_ = 0, rejected_ = 0, errors_ = 0;
   std::deque<double> latencies_ms_;
   uint64_t version_ = 0;

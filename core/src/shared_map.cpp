@@ -36,6 +36,12 @@ void SharedMap::Write::Publish(uint64_t version) {
   published_ = true;
 }
 
+void SharedMap::Write::Discard() {
+  // No reader uses the unpublished copy (BeginWrite waited for them), and the writer lock is ours.
+  owner_.maps_[index_] = owner_.maps_[1 - index_].Clone();
+  changes_ = {};
+}
+
 SharedMap::Write::~Write() {
   if (!published_ && !changes_.empty()) owner_.maps_[index_].Apply(Inverse(changes_));
 }

@@ -71,5 +71,21 @@ TEST(SharedMapTest, UnpublishedWriteRollsBack) {
   EXPECT_EQ(shared.version(), 0u);
 }
 
+TEST(SharedMapTest, DiscardRestoresThePublishedCopyAfterAnUntrackedChange) {
+  SharedMap shared(OccupancyMap(Options()), 0);
+  {
+    auto write = shared.BeginWrite();
+    write->Track(write->map().InsertPointCloud(Line(1.0f), Eigen::Vector3f::Zero()));
+    write->Publish(1);
+  }
+  {
+    auto write = shared.BeginWrite();
+    (void)write->map().InsertPointCloud(Line(2.0f), Eigen::Vector3f::Zero());  // not tracked
+    write->Discard();
+  }
+  auto write = shared.BeginWrite();
+  shared.Read([&](const OccupancyMap& map, uint64_t) { EXPECT_TRUE(write->map().DiffTo(map).empty()); });
+}
+
 }  // namespace
 }  // namespace mapfuse::core

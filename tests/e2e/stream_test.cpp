@@ -164,7 +164,7 @@ TEST_F(MapfusedTest, FourRobotsStreamIntoOneMapWhileQueriesGoOn) {
 
 TEST_F(MapfusedTest, StreamResumesAfterADroppedConnection) {
   const int64_t id = CreateMap("resume", kResolution);
-  std::string session;
+  std::string session, token;
   core::OccupancyMap expected([] {
     core::OccupancyMap::Options o;
     o.resolution_m = kResolution;
@@ -181,13 +181,21 @@ TEST_F(MapfusedTest, StreamResumesAfterADroppedConnection) {
   {
     testing::WsClient ws(server().port(), StreamPath(id));
     ws.SendText(Hello("r", CloudSensor(), {{"commit", {{"every_frames", 1}}}}));
-    session = ReceiveOp(ws, "welcome")["session"];
+    const json welcome = ReceiveOp(ws, "welcome");
+    session = welcome["session"];
+    token = welcome["token"];
     for (int i = 1; i <= 6; ++i) ws.SendBinary(Frame(kCloud, i, i, 0, CloudPayload(wall(i)), &T));
     last_acked = ReceiveOp(ws, "ack")["seq"];  // read one ack, then lose the link
     ws.Drop();
   }
   testing::WsClient ws(server().port(), StreamPath(id));
-  ws.SendText(json{{"op", "hello"}, {"resume", {{"session", session}, {"last_acked_seq", last_acked}}}}.dump());
+  {
+    // Without the token (as anyone reading the version history could try) there is no resume.
+    testing::WsClient intruder(server().port(), StreamPath(id));
+    intruder.SendText(json{{"op", "hello"}, {"resume", {{"session", session}, {"last_acked_seq", 0}}}}.dump());
+    EXPECT_EQ(ReceiveOp(intruder, "error")["code"], "invalid_hello");
+  }
+  ws.SendText(json{{"op", "hello"}, {"resume", {{"session", session}, {"token", token}, {"last_acked_seq", last_acked}}}}.dump());
   json welcome = ReceiveOp(ws, "welcome");
   EXPECT_EQ(welcome["session"], session);
   EXPECT_EQ(welcome["next_seq"], 7);  // all six frames had arrived
@@ -491,6 +499,18 @@ TEST_F(MapfusedTest, FullQueueRejectsFramesWithoutLosingAny) {
   }
   ws.SendText(R"({"op":"stats"})");
   EXPECT_EQ(ReceiveOp(ws, "stats")["fused"], kFrames);
+}
+
+TEST_F(MapfusedTest, DeletingAMapEndsItsSessions) {
+  const int64_t id = CreateMap("gone", kResolution);
+  testing::WsClient ws(server().port(), StreamPath(id));
+  ws.SendText(Hello("r", CloudSensor()));
+  ReceiveOp(ws, "welcome");
+  EXPECT_EQ(http().Delete(MapPath(id)).status, 204);
+  bool told = false;
+  while (auto m = ws.Receive()) told = told || json::parse(m->data).value("code", "") == "map_not_found";
+  EXPECT_TRUE(told);
+  EXPECT_EQ(ws.close_code(), 4004);
 }
 
 // Regression tests for inputs that crashed or swamped the server (review of the first version).

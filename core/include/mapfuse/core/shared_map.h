@@ -54,6 +54,9 @@ class SharedMap {
     void Track(const ChangeSet& changes);
     /// All changes tracked so far, composed.
     [[nodiscard]] const ChangeSet& changes() const { return changes_; }
+    /// Throws away whatever was done to map(), tracked or not (after a failure half-way through
+    /// an untracked change): map() becomes a copy of the published version.
+    void Discard();
     /// Makes map() the published version. The old copy catches up at the next write.
     void Publish(uint64_t version);
 

@@ -797,6 +797,8 @@ Api::~Api() = default;
 
 Response Api::Handle(const Request& request) { return impl_->Handle(request); }
 
+void Api::DetachStreams() { impl_->streams.DetachAll(); }
+
 bool Api::IsStreamRequest(const Request& request) {
   const auto segments = Split(request.path);
   return request.method == "GET" && segments.size() == 4 && segments[0] == "v1" && segments[1] == "maps" &&

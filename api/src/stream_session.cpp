@@ -430,6 +430,15 @@ void StreamHub::Reap() {
   for (auto& session : ended) session->Stop();
 }
 
+void StreamHub::DetachAll() {
+  std::vector<std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard lock(mutex_);
+    for (const auto& [id, session] : sessions_) sessions.push_back(session);
+  }
+  for (auto& session : sessions) session->DetachSink();
+}
+
 void StreamHub::CloseMap(int64_t map_id) {
   std::vector<std::shared_ptr<Session>> sessions;
   {
@@ -524,6 +533,12 @@ void Session::OnMapDeleted() {
   queue_.clear();
   queued_bytes_ = 0;
   wake_.notify_all();
+}
+
+void Session::DetachSink() {
+  std::lock_guard lock(mutex_);
+  sink_.reset();
+  shutting_down_ = true;
 }
 
 void Session::Detach(const StreamSink* sink) {

@@ -73,6 +73,8 @@ class StreamHub {
   std::shared_ptr<Session> Find(const std::string& id);
   /// Ends sessions whose connection has been gone longer than the grace period.
   void Reap();
+  /// Every session drops its sink (the server's transport is stopping).
+  void DetachAll();
   /// Ends the sessions of a deleted map (error map_not_found, close 4004).
   void CloseMap(int64_t map_id);
   /// Number of live sessions of a map (for the viewer / map listing).
@@ -106,6 +108,8 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Attaches a (new) connection: sends the welcome, then re-sends the acks after `last_acked`.
   void Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked);
   void Detach(const StreamSink* sink);
+  /// Drops the sink whatever it is, and takes no more frames.
+  void DetachSink();
   bool Expired(std::chrono::steady_clock::time_point now, double grace_s);
   bool finished();
 

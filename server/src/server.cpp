@@ -1,5 +1,7 @@
 #include "mapfuse/server/server.h"
 
+#include "mapfuse/api/api.h"
+
 #include <unistd.h>
 
 #include <boost/asio/executor_work_guard.hpp>
@@ -166,6 +168,9 @@ void Server::Impl::ShutDown() {
     // A moment for the closes to run on the io threads before they stop.
     (void)connections.WaitUntilEmpty(std::chrono::steady_clock::now() + std::chrono::milliseconds(200));
   }
+  // Streaming sessions outlive their sockets (they commit what they hold when the Api goes):
+  // cut them off from the connections before the io_context, which their sinks post to, stops.
+  state.api.DetachStreams();
   ioc.stop();
   for (auto& thread : io_threads) thread.join();
   io_threads.clear();
@@ -188,6 +193,7 @@ Server::~Server() {
   if (!impl_) return;
   // Run() was never called or has returned; make sure no thread is left.
   Stop();
+  impl_->state.api.DetachStreams();
   impl_->ioc.stop();
   for (auto& thread : impl_->io_threads) thread.join();
   impl_->workers.join();

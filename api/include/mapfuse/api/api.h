@@ -74,6 +74,10 @@ class Api {
   /// accepts the upgrade (answering with kStreamSubprotocol) and then feeds `connection`.
   [[nodiscard]] StreamOpen OpenStream(const Request& upgrade, std::shared_ptr<StreamSink> sink);
 
+  /// Thread safe. Makes every streaming session drop its sink (the transport is going away);
+  /// sessions keep running and commit what they hold when the Api is destroyed.
+  void DetachStreams();
+
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;

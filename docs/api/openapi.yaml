@@ -1257,6 +1257,44 @@ paths:
         "500":
           $ref: "#/components/responses/ServerError"
 
+  /v1/maps/{id}/stream:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [streaming]
+      operationId: openStream
+      summary: Open a WebSocket streaming session (protocol mapfuse.v1)
+      description: |
+        Upgrades to a WebSocket with subprotocol `mapfuse.v1`; the messages are specified in
+        docs/protocol.md (hello/welcome, binary sensor frames, acks with map versions, stats,
+        flush, bye, resume). Scope `maps:write`. Before the upgrade the server answers plain HTTP
+        errors: 404 `map_not_found` for an unknown map, 400 `unsupported_protocol` when the
+        `Sec-WebSocket-Protocol` header does not offer `mapfuse.v1`. Deleting the map ends its
+        sessions (close 4004).
+      parameters:
+        - name: Upgrade
+          in: header
+          required: true
+          schema: {type: string, enum: [websocket]}
+        - name: Sec-WebSocket-Protocol
+          in: header
+          required: true
+          schema: {type: string, example: mapfuse.v1}
+      responses:
+        "101":
+          description: Switching protocols; the WebSocket session begins.
+        "400":
+          description: The subprotocol is missing or unknown.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+              example: {"error": {"code": "unsupported_protocol", "message": "the WebSocket subprotocol must be mapfuse.v1"}}
+        "404":
+          description: Unknown map.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+              example: {"error": {"code": "map_not_found", "message": "map 42 not found"}}
   /v1/maps/{id}/diff:
     parameters:
       - $ref: "#/components/parameters/MapId"

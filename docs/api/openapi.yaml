@@ -125,6 +125,8 @@ tags:
     description: Replacing a map's content from an OctoMap file.
   - name: history
     description: Version history and diffs.
+  - name: streaming
+    description: WebSocket sessions for robots (docs/protocol.md).
   - name: viewer
     description: The static web viewer (only with a web root).
 

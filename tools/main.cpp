@@ -48,6 +48,7 @@ constexpr const char* kUsage =
   replay tum DIR --map ID [--fx F --fy F --cx C --cy C] [--depth-scale 5000] [--stride K]
          [--max-frames N] [--color] [--min-range M] [--max-range M] [--max-pose-gap S]
   replay carmen LOG --map ID [--pose-source client|odometry] [--max-range 30] [--laser-height 0.3]
+         [--misses free|no-return]
          [--timestamps auto|log|synthetic] [--max-frames N]
   replay breezy FILE --map ID [--max-frames N] [--laser-height 0] [--zeros miss|no-return]
          [--detection-margin 70]
@@ -450,6 +451,10 @@ int ReplayCarmen(const ServerAddress& server, const Args& args) {
   options.max_range_m = args.Number("max-range", options.max_range_m);
   if (options.max_range_m <= 0) throw UsageError("--max-range must be > 0");
   options.laser_height_m = args.Number("laser-height", options.laser_height_m);
+  if (const auto misses = args.Value("misses")) {
+    if (*misses != "free" && *misses != "no-return") throw UsageError("--misses must be free or no-return");
+    options.misses_are_free = *misses == "free";
+  }
   if (const auto stamps = args.Value("timestamps")) {
     if (*stamps == "auto") {
       options.stamps = StampMode::kAuto;
@@ -553,7 +558,7 @@ int Main(std::vector<std::string> tokens) {
   }
   if (group == "replay" && command == "carmen") {
     const Args args =
-        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps"}), kReplayFlags);
+        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses"}), kReplayFlags);
     return ReplayCarmen(ParseServerUrl(server_url), args);
   }
   if (group == "replay" && command == "breezy") {

@@ -387,6 +387,31 @@ TEST(CarmenTest, ClientFramesCarryTheScanPose) {
   EXPECT_EQ(Le<float>(bytes, p + 20), first->ranges_m[0]);
 }
 
+TEST(CarmenTest, MissesBecomeNoReturnWhenAsked) {
+  const std::filesystem::path path = MAPFUSE_REQUIRE_DATA(kIntelLog);
+  const CarmenLog log = ReadCarmenLog(path);
+  CarmenReplayOptions options;
+  options.misses_are_free = false;
+  const CarmenFrames free_misses = BuildCarmenFrames(log, CarmenReplayOptions{});
+  const CarmenFrames no_return = BuildCarmenFrames(log, options);
+  ASSERT_EQ(free_misses.frames.size(), no_return.frames.size());
+  const size_t p = kFrameHeaderBytes + kPoseBlockBytes + 20;
+  size_t misses = 0;
+  for (size_t f = 0; f < free_misses.frames.size(); ++f) {
+    for (size_t b = 0; b < kIntelBeams; ++b) {
+      const float a = Le<float>(free_misses.frames[f].bytes, p + 4 * b);
+      const float c = Le<float>(no_return.frames[f].bytes, p + 4 * b);
+      if (a >= 30.0f) {
+        ++misses;
+        ASSERT_EQ(c, 0.0f);  // below range_min: no return
+      } else {
+        ASSERT_EQ(c, a);
+      }
+    }
+  }
+  EXPECT_GT(misses, 100u);  // the log has max-range readings to begin with
+}
+
 TEST(CarmenTest, OdometryFramesNeverGoBackAndCoverEveryScan) {
   const std::filesystem::path path = MAPFUSE_REQUIRE_DATA(kIntelLog);
   CarmenReplayOptions options;

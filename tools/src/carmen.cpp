@@ -177,6 +177,11 @@ CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& 
     scan.range_min_m = static_cast<float>(options.min_range_m);
     scan.range_max_m = static_cast<float>(options.max_range_m);
     scan.ranges_m = l.ranges_m;
+    if (!options.misses_are_free) {
+      for (float& r : scan.ranges_m) {
+        if (r >= options.max_range_m) r = 0.0f;  // below range_min: no return
+      }
+    }
     FrameMeta meta;
     meta.sensor_id = 0;
     meta.stamp_ns = *stamp;

@@ -90,7 +90,11 @@ enum class StampMode {
 /// Options of `mapfuse replay carmen`.
 struct CarmenReplayOptions {
   PoseSource pose_source = PoseSource::kClient;
-  double max_range_m = 30;      ///< ranges >= this are free rays of this length (misses)
+  double max_range_m = 30;      ///< ranges >= this are misses
+  /// Misses clear a free ray of max_range_m (OctoMap's maxrange, GMapping's maxUrange) when true;
+  /// when false they are no return at all (what the published CARMEN map pictures show: nothing
+  /// seen through windows).
+  bool misses_are_free = true;
   double min_range_m = 0.01;    ///< ranges below are no return
   double laser_height_m = 0.3;  ///< T_base_sensor z
   StampMode stamps = StampMode::kAuto;

@@ -11,6 +11,8 @@ add_library(mapfuse_core
   src/pose.cpp
   src/sensor.cpp
   src/filters.cpp
+  src/mesh.cpp
+  src/map_metrics.cpp
 )
 target_include_directories(mapfuse_core PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})

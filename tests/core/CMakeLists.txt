@@ -8,5 +8,8 @@ mapfuse_test(core_test
   pose_test.cpp
   sensor_test.cpp
   filters_test.cpp
+  mesh_test.cpp
+  map_metrics_test.cpp
+  ../testing/room_sim.cpp
 )
 target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap opencv_core opencv_imgcodecs)

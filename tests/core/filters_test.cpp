@@ -13,6 +13,7 @@
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/sensor.h"
 #include "testing/data_dir.h"
+#include "testing/expect_error.h"
 
 namespace mapfuse::core {
 namespace {
@@ -21,15 +22,7 @@ constexpr uint32_t kSeed = 42;
 constexpr float kTumDepthScale = 5000.0f;
 constexpr const char* kTumDepth = "open3d-tum-frame/TUM_depth.png";
 
-void ExpectReason(const auto& f, const char* reason) {
-  try {
-    f();
-    FAIL() << "expected " << reason;
-  } catch (const Error& e) {
-    EXPECT_EQ(e.reason(), reason);
-    EXPECT_EQ(e.code(), ErrorCode::kInvalidArgument);
-  }
-}
+using testing::ExpectReason;
 
 // A square grid in the z = 0 plane, `side` points a side, with Gaussian noise on z.
 Points3f NoisyPlane(std::mt19937& rng, int side, float spacing_m, float noise_m) {

@@ -6,6 +6,7 @@
 #include <limits>
 
 #include "mapfuse/core/error.h"
+#include "testing/expect_error.h"
 
 namespace mapfuse::core {
 namespace {
@@ -14,15 +15,7 @@ constexpr double kTol = 1e-9;
 constexpr double kPi = 3.14159265358979323846;
 constexpr int64_t kSecondNs = 1'000'000'000;
 
-void ExpectReason(const auto& f, const char* reason) {
-  try {
-    f();
-    FAIL() << "expected " << reason;
-  } catch (const Error& e) {
-    EXPECT_EQ(e.reason(), reason);
-    EXPECT_EQ(e.code(), ErrorCode::kInvalidArgument);
-  }
-}
+using testing::ExpectReason;
 
 double Yaw(const Pose3& pose) { return std::atan2(pose.linear()(1, 0), pose.linear()(0, 0)); }
 

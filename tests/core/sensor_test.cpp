@@ -11,6 +11,7 @@
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "testing/data_dir.h"
+#include "testing/expect_error.h"
 
 namespace mapfuse::core {
 namespace {
@@ -23,15 +24,7 @@ constexpr double kTumMinZ = 7320.0 / 5000.0;
 constexpr double kTumMedianZ = 12075.0 / 5000.0;
 constexpr float kPi = 3.14159265f;
 
-void ExpectReason(const auto& f, const char* reason) {
-  try {
-    f();
-    FAIL() << "expected " << reason;
-  } catch (const Error& e) {
-    EXPECT_EQ(e.reason(), reason);
-    EXPECT_EQ(e.code(), ErrorCode::kInvalidArgument);
-  }
-}
+using testing::ExpectReason;
 
 cv::Mat ReadDepth(const std::filesystem::path& path) {
   cv::Mat depth = cv::imread(path.string(), cv::IMREAD_UNCHANGED);

@@ -277,6 +277,7 @@ struct Api::Impl {
       const auto stats = service.StatsOf(record.id);
       j["stats"] = {{"leaves", stats.leaves}, {"nodes", stats.nodes}, {"memory_bytes", stats.memory_bytes}};
       j["version"] = stats.version;  // the published version: what queries answer
+      j["live_sessions"] = streams.LiveSessions(record.id);
     } catch (const Error&) {
       // deleted concurrently: report the record as read
     }

@@ -1814,6 +1814,10 @@ components:
           type: string
           format: date-time
           description: Last rename or new version, UTC, millisecond precision.
+        live_sessions:
+          type: integer
+          minimum: 0
+          description: Streaming sessions currently open on this map (docs/protocol.md).
         stats:
           $ref: "#/components/schemas/MapStats"
       example:

@@ -74,6 +74,13 @@ TEST_F(MapfusedTest, StreamHandshakeChecksMapAndSubprotocol) {
   EXPECT_EQ(welcome["map_id"], id);
   EXPECT_EQ(welcome["next_seq"], 1);
   EXPECT_FALSE(welcome["session"].get<std::string>().empty());
+  EXPECT_EQ(Json(http().Get(MapPath(id)))["live_sessions"], 1);  // shown with the map
+  ws.SendText(R"({"op":"bye"})");
+  ReceiveOp(ws, "bye");
+  for (int i = 0; i < 100 && Json(http().Get(MapPath(id)))["live_sessions"] != 0; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  EXPECT_EQ(Json(http().Get(MapPath(id)))["live_sessions"], 0);
 }
 
 TEST_F(MapfusedTest, StreamedDepthFramesGiveTheSameMapAsRestClouds) {

@@ -494,6 +494,7 @@ void Session::Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> l
                        {"map_id", map_id_},
                        {"version", version_},
                        {"next_seq", last_received_ + 1},
+                       {"resend", json(rejected_seqs_)},
                        {"resume_grace_s", hub_.resume_grace_s()}}
                       .dump());
   // After the welcome, what the client missed while it was away: acks and frame errors (a

@@ -206,6 +206,7 @@ TEST_F(MapfusedTest, StreamResumesAfterADroppedConnection) {
   json welcome = ReceiveOp(ws, "welcome");
   EXPECT_EQ(welcome["session"], session);
   EXPECT_EQ(welcome["next_seq"], 7);  // all six frames had arrived
+  EXPECT_EQ(welcome["resend"], json::array());  // and none was refused
   // Resending an already received frame never fuses it twice.
   ws.SendBinary(Frame(kCloud, 6, 6, 0, CloudPayload(wall(6)), &T));
   for (int i = 7; i <= 9; ++i) ws.SendBinary(Frame(kCloud, i, i, 0, CloudPayload(wall(i)), &T));

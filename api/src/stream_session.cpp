@@ -656,7 +656,13 @@ void Session::Run() {
       item = std::move(queue_.front());
       queue_.pop_front();
       queued_bytes_ -= item.bytes.size();
+      // The frame in hand still counts against the queue limit until it is in the batch or waiting.
+      if (item.kind == Item::kFrame) in_pipeline_.fetch_add(1);
     }
+    struct Recount {  // whatever Process did: the pipeline holds the batch and the waiting frames
+      Session& s;
+      ~Recount() { s.in_pipeline_ = s.batch_.size() + s.waiting_.size(); }
+    } recount{*this};
     try {
       Process(item);
     } catch (const std::exception& e) {

@@ -350,10 +350,7 @@ struct Api::Impl {
     const std::string name = ValidName(Member(body, "name"));
     const json* res = Member(body, "resolution_m");
     if (res == nullptr) ThrowInvalid("invalid_resolution", "resolution_m is required");
-    const double resolution = FiniteNumber(*res, "resolution_m");
-    if (!(resolution >= 0.001 && resolution <= 10.0)) {
-      ThrowInvalid("invalid_resolution", "resolution_m must be in [0.001, 10]");
-    }
+    const double resolution = FiniteNumber(*res, "resolution_m");  // range: OccupancyMap checks it
     core::SensorModel model;
     if (const json* m = Member(body, "sensor_model")) model = SensorModelFromJson(*m);
     const storage::MapRecord record = service.Create(name, resolution, model);
@@ -526,17 +523,17 @@ struct Api::Impl {
       queries.push_back(q);
     }
     json out = json::array();
-    // A ray walks up to max_range / resolution voxels: bound the work of one request.
-    double walk = 0;
-    const double resolution = service.Get(id).resolution_m;
-    for (const auto& q : queries) walk += q.max_range_m / resolution;
-    if (walk > static_cast<double>(options.limits.max_ray_voxels_per_request)) {
-      TooLarge("query_too_expensive", "the rays would walk more than " +
-                                          std::to_string(options.limits.max_ray_voxels_per_request) +
-                                          " voxels; lower max_range_m or send fewer rays");
-    }
     const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
-      const double bound = map.options().resolution_m * 32767.0;
+      // A ray walks up to max_range / resolution voxels: bound the work of one request first.
+      const double resolution = map.options().resolution_m;
+      double walk = 0;
+      for (const auto& q : queries) walk += q.max_range_m / resolution;
+      if (walk > static_cast<double>(options.limits.max_ray_voxels_per_request)) {
+        TooLarge("query_too_expensive", "the rays would walk more than " +
+                                            std::to_string(options.limits.max_ray_voxels_per_request) +
+                                            " voxels; lower max_range_m or send fewer rays");
+      }
+      const double bound = resolution * 32767.0;
       for (const auto& q : queries) {
         if (q.origin_map.cwiseAbs().maxCoeff() >= bound) ThrowInvalid("out_of_bounds", "ray origin outside the map volume");
         const core::RayResult res = map.CastRay(q, ignore_unknown);
@@ -619,8 +616,10 @@ struct Api::Impl {
     std::vector<core::LeafInfo> leaves;
     bool complete = true;
     double resolution = 0;
+    float threshold = 0;
     const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
       resolution = map.options().resolution_m;
+      threshold = core::LogOdds(map.options().sensor_model.occupancy_threshold);
       core::Box3d b = box;
       if (!has_box) {
         const double bound = resolution * 32768.0;
@@ -630,10 +629,9 @@ struct Api::Impl {
       complete = map.LeavesInBox(b, state, limit, leaves);
       return v;
     });
-    const auto model = service.Get(id).sensor_model;
     json list = json::array();
     for (const auto& leaf : leaves) {
-      const bool occupied = core::IsOccupied(model, leaf.log_odds);
+      const bool occupied = leaf.log_odds >= threshold;  // OctoMap's isNodeOccupied
       list.push_back({{"center", {leaf.center_map.x(), leaf.center_map.y(), leaf.center_map.z()}},
                       {"size_m", leaf.size_m},
                       {"probability", core::Probability(leaf.log_odds)},

@@ -271,8 +271,9 @@ class Connection : public StreamConnection {
   void OnBinary(std::string_view bytes) override {
     if (!session_) return Fail(1002, "the first message must be hello");
     std::string why;
-    if (!ReadHeader(bytes, why)) return Fail(1002, why);
-    session_->OnFrame(std::string(bytes));
+    const std::optional<FrameHeader> header = ReadHeader(bytes, why);
+    if (!header) return Fail(1002, why);
+    session_->OnFrame(*header, std::string(bytes));
   }
 
   void OnServerShutdown() override {
@@ -565,9 +566,7 @@ void Session::Send(std::string text) {
   if (sink_) sink_->SendText(std::move(text));
 }
 
-void Session::OnFrame(std::string bytes) {
-  std::string why;
-  const FrameHeader header = *ReadHeader(bytes, why);
+void Session::OnFrame(const FrameHeader& header, std::string bytes) {
   std::lock_guard lock(mutex_);
   if (finished_ || shutting_down_) {
     return SendFrameError(header.seq, shutting_down_ ? "shutting_down" : "session_ended",
@@ -601,7 +600,7 @@ void Session::OnFrame(std::string bytes) {
   in_flight_.insert(header.seq);
   ++received_;
   queued_bytes_ += bytes.size();
-  queue_.push_back({Item::kFrame, std::move(bytes), header.seq, Clock::now()});
+  queue_.push_back({Item::kFrame, std::move(bytes), header.seq, Clock::now(), header});
   wake_.notify_one();
 }
 
@@ -615,7 +614,7 @@ void Session::OnControl(const std::string& op) {
   if (op == "shutdown") shutting_down_ = true;
   // One pending flush is enough: coalesce repeats.
   if (op == "flush" && !queue_.empty() && queue_.back().kind == Item::kFlush) return;
-  queue_.push_back({op == "bye" ? Item::kBye : op == "shutdown" ? Item::kShutdown : Item::kFlush, {}, 0, Clock::now()});
+  queue_.push_back({op == "bye" ? Item::kBye : op == "shutdown" ? Item::kShutdown : Item::kFlush, {}, 0, Clock::now(), {}});
   wake_.notify_one();
 }
 
@@ -729,8 +728,7 @@ void Session::Process(Item& item) {
 }
 
 bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wait_for) {
-  std::string why;
-  const FrameHeader header = *ReadHeader(item.bytes, why);
+  const FrameHeader& header = item.header;
   ready.seq = item.seq;
   ready.arrived = item.arrived;
   const std::string_view payload = Payload(header, item.bytes);

@@ -23,6 +23,7 @@
 #include "mapfuse/core/pose.h"
 #include "mapfuse/core/sensor.h"
 #include "map_service.h"
+#include "stream_codec.h"
 
 namespace mapfuse::api {
 
@@ -113,8 +114,8 @@ class Session : public std::enable_shared_from_this<Session> {
   bool Expired(std::chrono::steady_clock::time_point now, double grace_s);
   bool finished();
 
-  /// Connection thread: a binary frame (already header-checked) / a control op.
-  void OnFrame(std::string bytes);
+  /// Connection thread: a binary frame with its header (read by the connection) / a control op.
+  void OnFrame(const FrameHeader& header, std::string bytes);
   void OnControl(const std::string& op);
   /// The resume token handed out in welcome (constant-length comparison).
   bool TokenMatches(const std::string& token);
@@ -127,6 +128,7 @@ class Session : public std::enable_shared_from_this<Session> {
     std::string bytes;
     uint64_t seq = 0;
     std::chrono::steady_clock::time_point arrived;
+    FrameHeader header;  // kFrame only
   };
   struct Ready {  // a frame turned into points in the map frame, waiting for the next commit
     uint64_t seq = 0;

@@ -97,8 +97,6 @@ const char* ToString(VoxelState state) {
   return "unknown";
 }
 
-bool IsOccupied(const SensorModel& model, float log_odds) { return log_odds >= LogOdds(model.occupancy_threshold); }
-
 OccupancyMap::OccupancyMap(const Options& options)
     : options_(options), tree_(std::make_unique<Tree>(options.resolution_m)) {
   if (!(options.resolution_m >= 0.001 && options.resolution_m <= 10.0)) {

@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 
 #include <cstring>
+#include <filesystem>
+#include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -105,6 +107,12 @@ class MapfusedTest : public ::testing::Test {
   std::unique_ptr<testing::ServerProcess> server_;
   std::unique_ptr<testing::HttpClient> client_;
 };
+
+/// The bytes of a file (datasets sent as request bodies).
+inline std::string ReadFile(const std::filesystem::path& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
 
 /// A deterministic synthetic scan of a 6 x 5 x 3 m room seen from `origin`.
 core::Points3f RoomScan(int seed, const Eigen::Vector3f& origin, int n);

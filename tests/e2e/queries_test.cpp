@@ -13,11 +13,6 @@
 namespace mapfuse::e2e {
 namespace {
 
-std::string ReadFile(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
-
 struct BinaryAnswer {
   uint64_t version = 0;
   std::vector<uint8_t> states;

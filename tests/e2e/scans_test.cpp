@@ -11,11 +11,6 @@
 namespace mapfuse::e2e {
 namespace {
 
-std::string ReadFile(const std::filesystem::path& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
-
 octomap::OcTree StockTree(double resolution) {
   octomap::OcTree tree(resolution);  // OctoMap's default sensor model, as the maps here
   return tree;

@@ -272,10 +272,6 @@ TEST_F(MapfusedTest, RealRgbdFramesAreFused) {
   const auto pair1 = MAPFUSE_REQUIRE_DATA("slambook2-rgbd/ch7_pair/1_depth.png");
   const auto pair2 = MAPFUSE_REQUIRE_DATA("slambook2-rgbd/ch7_pair/2_depth.png");
   const auto office = MAPFUSE_REQUIRE_DATA("pcl-office/office1.pcd");
-  auto read = [](const std::filesystem::path& p) {
-    std::ifstream in(p, std::ios::binary);
-    return std::string(std::istreambuf_iterator<char>(in), {});
-  };
   const int64_t id = CreateMap("rgbd", 0.05);
   testing::WsClient ws(server().port(), StreamPath(id));
   core::CameraIntrinsics k;  // TUM ROS default, 640 x 480
@@ -293,7 +289,7 @@ TEST_F(MapfusedTest, RealRgbdFramesAreFused) {
     Put<uint8_t>(payload, 2);  // PNG, sent as read
     payload.append(3, '\0');
     Put<float>(payload, 5000.0f);
-    payload += read(path);
+    payload += ReadFile(path);
     ++seq;
     ws.SendBinary(Frame(kDepth, seq, static_cast<int64_t>(seq), 0, payload, &I));
     json ack = ReceiveOp(ws, "ack");

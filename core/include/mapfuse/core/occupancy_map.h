@@ -140,7 +140,4 @@ class OccupancyMap {
   std::unique_ptr<Tree> tree_;
 };
 
-/// True if the occupancy probability of `log_odds` is above the model's threshold.
-[[nodiscard]] bool IsOccupied(const SensorModel& model, float log_odds);
-
 }  // namespace mapfuse::core

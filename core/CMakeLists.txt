@@ -6,6 +6,7 @@ add_library(mapfuse_core
   src/change_set.cpp
   src/occupancy_map.cpp
   src/fusion.cpp
+  src/recorded_scan.cpp
   src/queries.cpp
   src/shared_map.cpp
   src/pose.cpp
@@ -13,6 +14,7 @@ add_library(mapfuse_core
   src/filters.cpp
   src/mesh.cpp
   src/map_metrics.cpp
+  src/merge.cpp
 )
 target_include_directories(mapfuse_core PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})

@@ -423,9 +423,11 @@ struct Api::Impl {
     }
     source["points"] = points.size();
     source["origin"] = {origin.x(), origin.y(), origin.z()};
-    const auto result = service.Modify(id, source.dump(), [&](core::OccupancyMap& map) {
-      return map.InsertPointCloud(points, origin, max_range);
-    });
+    std::vector<core::RecordedScan> measured(1);
+    const auto result = service.Modify(
+        id, source.dump(),
+        [&](core::OccupancyMap& map) { return map.InsertPointCloud(points, origin, max_range, &measured[0]); },
+        &measured);
     return JsonResponse(200, {{"version", result.version},
                               {"changed_leaves", result.changed_leaves},
                               {"points", points.size()},

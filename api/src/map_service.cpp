@@ -93,7 +93,8 @@ std::shared_ptr<MapService::LiveMap> MapService::Find(int64_t id) {
 }
 
 MapService::CommitResult MapService::Modify(int64_t id, const std::string& source_json,
-                                            const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate) {
+                                            const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate,
+                                            const std::vector<core::RecordedScan>* measurements) {
   auto live = Find(id);
   std::lock_guard commit(live->commit_mutex);
   {
@@ -112,7 +113,11 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   write->Track(changes);
   CommitResult result;
   result.version = write->base_version();
-  if (changes.empty()) return result;
+  if (changes.empty()) {
+    // A scan that changed nothing (a saturated map) is still evidence for a later re-fusion.
+    if (measurements != nullptr && !measurements->empty()) store_.AppendMeasurements(id, result.version, *measurements);
+    return result;
+  }
   result.version += 1;
   result.changed_leaves = changes.size();
   result.created_version = true;
@@ -120,7 +125,8 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   core::ChangeSet snapshot;
   if (snapshot_due) snapshot = write->map().Snapshot();
   // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
-  store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr);
+  store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr,
+                      measurements);
   write->Publish(result.version);
   live->changed_since_snapshot = snapshot_due ? 0 : live->changed_since_snapshot + changes.size();
   return result;

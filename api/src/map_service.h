@@ -47,8 +47,11 @@ class MapService {
   };
   /// Runs `mutate` on the map's writable copy; if it changed anything, commits a new version with
   /// `source_json` and publishes it. `mutate` must validate before it modifies (throw first).
+  /// `measurements` (filled by `mutate`, read after it returns) go to the map's measurement log with
+  /// the version, or with the current version if nothing changed.
   CommitResult Modify(int64_t id, const std::string& source_json,
-                      const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate);
+                      const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate,
+                      const std::vector<core::RecordedScan>* measurements = nullptr);
 
   /// Runs f(map, version) at `version` (latest if nullopt). Latest never waits for writers; a past
   /// version is materialised (and cached). Throws kNotFound "version_not_found".

@@ -863,16 +863,22 @@ void Session::Commit() {
                          {"seq_to", batch.back().seq},
                          {"frames", batch.size()}};
     try {
-      const auto result = hub_.service().Modify(map_id_, source.dump(), [&](core::OccupancyMap& map) {
-        core::ChangeSet all;
-        for (const auto& r : batch) {
-          if (!r.fuses) continue;
-          // Bounds and values were checked in Prepare, so this cannot throw half-way.
-          core::ChangeSet changes = map.InsertPointCloud(r.points_map, r.origin_map, r.max_range_m);
-          all = all.empty() ? std::move(changes) : core::Compose(all, changes);
-        }
-        return all;
-      });
+      std::vector<core::RecordedScan> measured;
+      const auto result = hub_.service().Modify(
+          map_id_, source.dump(),
+          [&](core::OccupancyMap& map) {
+            core::ChangeSet all;
+            measured.clear();  // (a retry after a throw starts afresh)
+            for (const auto& r : batch) {
+              if (!r.fuses) continue;
+              // Bounds and values were checked in Prepare, so this cannot throw half-way.
+              core::ChangeSet changes =
+                  map.InsertPointCloud(r.points_map, r.origin_map, r.max_range_m, &measured.emplace_back());
+              all = all.empty() ? std::move(changes) : core::Compose(all, changes);
+            }
+            return all;
+          },
+          &measured);
       version = result.version;
     } catch (const core::Error& e) {
       for (const auto& r : batch) {

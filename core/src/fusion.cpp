@@ -136,6 +136,7 @@ bool TraceRay(const octomap::OcTree& tree, const octomap::point3d& origin, const
 
 // LSD radix sort of 49-bit codes (Morton << 1 | hit), 7 passes of 7 bits.
 void RadixSort(std::vector<uint64_t>& v) {
+  if (v.size() < 2) return;
   std::vector<uint64_t> tmp(v.size());
   for (int pass = 0; pass < 7; ++pass) {
     const int shift = pass * 7;
@@ -149,11 +150,11 @@ void RadixSort(std::vector<uint64_t>& v) {
 
 class BatchUpdater {
  public:
-  BatchUpdater(detail::Tree& tree, std::vector<LeafChange>& out)
+  BatchUpdater(detail::Tree& tree, std::vector<LeafChange>& out, float hit, float miss)
       : tree_(tree),
         out_(out),
-        hit_(tree.getProbHitLog()),
-        miss_(tree.getProbMissLog()),
+        hit_(hit),
+        miss_(miss),
         min_(tree.getClampingThresMinLog()),
         max_(tree.getClampingThresMaxLog()) {}
 
@@ -280,19 +281,20 @@ class BatchUpdater {
   const float hit_, miss_, min_, max_;
 };
 
-}  // namespace
-
-ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
-                                         double max_range_m) {
-  Tree& tree = *tree_;
-  if (!origin_map.allFinite()) ThrowInvalid("invalid_origin", "sensor origin must be finite");
-  const octomap::point3d origin(origin_map.x(), origin_map.y(), origin_map.z());
-  octomap::OcTreeKey origin_key;
-  if (!tree.coordToKeyChecked(origin, origin_key)) {
-    ThrowInvalid("out_of_bounds", "sensor origin is outside the map's representable volume");
+// Sorts flagged codes (Morton << 1 | hit) and keeps one per voxel; occupied (flag 1) sorts after free
+// and wins ("prefer occupied cells", as computeUpdate removes end points from the free set).
+void SortUniqueOccupiedWins(std::vector<uint64_t>& codes) {
+  RadixSort(codes);
+  size_t n = 0;
+  for (size_t i = 0; i < codes.size(); ++i) {
+    if (i + 1 < codes.size() && (codes[i + 1] >> 1) == (codes[i] >> 1)) continue;
+    codes[n++] = codes[i];
   }
+  codes.resize(n);
+}
 
-  // 1. Discretise end points to unique voxel keys (computeDiscreteUpdate).
+// Discretises end points to unique voxel keys (computeDiscreteUpdate): sorted unique Morton codes.
+std::vector<uint64_t> EndpointCodes(const octomap::OcTree& tree, const Points3f& points_map) {
   std::vector<uint64_t> endpoints;
   endpoints.reserve(points_map.size());
   for (const auto& p : points_map) {
@@ -305,8 +307,33 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
   }
   RadixSort(endpoints);
   endpoints.erase(std::unique(endpoints.begin(), endpoints.end()), endpoints.end());
+  return endpoints;
+}
 
-  // 2. Ray cast (computeUpdate). The bitmap box: origin and every ray end, one voxel of margin.
+octomap::point3d CheckedOrigin(const octomap::OcTree& tree, const Eigen::Vector3f& origin_map) {
+  if (!origin_map.allFinite()) ThrowInvalid("invalid_origin", "sensor origin must be finite");
+  const octomap::point3d origin(origin_map.x(), origin_map.y(), origin_map.z());
+  octomap::OcTreeKey origin_key;
+  if (!tree.coordToKeyChecked(origin, origin_key)) {
+    ThrowInvalid("out_of_bounds", "sensor origin is outside the map's representable volume");
+  }
+  return origin;
+}
+
+// Ray casting (computeUpdate) from `origin` to the centres of the end point voxels: the flagged
+// codes of the scan's free and occupied voxels, sorted, one per voxel. With cast_rays false only the
+// end points (an update without free space).
+std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::point3d& origin,
+                                const std::vector<uint64_t>& endpoints, double max_range_m, bool cast_rays = true) {
+  if (!cast_rays) {
+    std::vector<uint64_t> codes;
+    codes.reserve(endpoints.size());
+    for (uint64_t code : endpoints) codes.push_back((code << 1) | 1);
+    return codes;  // already sorted and unique
+  }
+  octomap::OcTreeKey origin_key;
+  tree.coordToKeyChecked(origin, origin_key);
+  // The bitmap box: origin and every ray end, one voxel of margin.
   struct Ray {
     octomap::point3d end;
     bool occupied;
@@ -382,16 +409,12 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
     for (auto& c : codes) c <<= 1;
   }
   for (Part& part : parts) codes.insert(codes.end(), part.occupied.begin(), part.occupied.end());
-  RadixSort(codes);
-  // Unique by Morton; occupied (flag 1) sorts after free and wins ("prefer occupied cells").
-  size_t n = 0;
-  for (size_t i = 0; i < codes.size(); ++i) {
-    if (i + 1 < codes.size() && (codes[i + 1] >> 1) == (codes[i] >> 1)) continue;
-    codes[n++] = codes[i];
-  }
-  codes.resize(n);
+  SortUniqueOccupiedWins(codes);
+  return codes;
+}
 
-  // 3. One ordered descent.
+// One ordered descent applying `codes` (sorted, one per voxel) with the given log-odds updates.
+ChangeSet ApplyCodes(detail::Tree& tree, const std::vector<uint64_t>& codes, float hit, float miss) {
   ChangeSet result;
   if (codes.empty()) return result;
   result.changes.reserve(codes.size() + codes.size() / 4);
@@ -401,13 +424,91 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
     tree.AddToSize(1);
     created = true;
   }
-  BatchUpdater updater(tree, result.changes);
+  BatchUpdater updater(tree, result.changes, hit, miss);
   long root_entry = -1;
   if (updater.Update(tree.root_node(), created, false, 0, 0, codes.data(), codes.data() + codes.size(), root_entry)) {
     result.changes[root_entry].after = StateOf(tree.root_node());
   }
   updater.Finish();
   return result;
+}
+
+UpdateWeights DefaultWeights(const octomap::OcTree& tree) { return {tree.getProbHitLog(), tree.getProbMissLog()}; }
+
+void CheckWeights(const UpdateWeights& w) {
+  if (!std::isfinite(w.hit) || !std::isfinite(w.miss)) ThrowInvalid("invalid_parameter", "update weights must be finite");
+}
+
+}  // namespace
+
+ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
+                                         double max_range_m, RecordedScan* record) {
+  Tree& tree = *tree_;
+  const octomap::point3d origin = CheckedOrigin(tree, origin_map);
+  std::vector<uint64_t> endpoints = EndpointCodes(tree, points_map);
+  const std::vector<uint64_t> codes = ScanCodes(tree, origin, endpoints, max_range_m);
+  const UpdateWeights w = DefaultWeights(tree);
+  ChangeSet result = ApplyCodes(tree, codes, w.hit, w.miss);
+  if (record != nullptr) {
+    record->origin_map = origin_map;
+    record->max_range_m = max_range_m;
+    record->endpoints = std::move(endpoints);
+  }
+  return result;
+}
+
+ChangeSet OccupancyMap::Replay(const RecordedScan& scan, std::optional<UpdateWeights> weights) {
+  Tree& tree = *tree_;
+  const octomap::point3d origin = CheckedOrigin(tree, scan.origin_map);
+  const UpdateWeights w = weights.value_or(DefaultWeights(tree));
+  CheckWeights(w);
+  return ApplyCodes(tree, ScanCodes(tree, origin, scan.endpoints, scan.max_range_m), w.hit, w.miss);
+}
+
+RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,
+                                  double max_range_m) const {
+  CheckedOrigin(*tree_, origin_map);
+  return {origin_map, max_range_m, EndpointCodes(*tree_, points_map)};
+}
+
+ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights,
+                                         bool cast_rays) {
+  Tree& tree = *tree_;
+  const UpdateWeights w = weights.value_or(DefaultWeights(tree));
+  CheckWeights(w);
+  std::vector<uint64_t> all;
+  for (const RecordedScan& scan : scans) {
+    const octomap::point3d origin = CheckedOrigin(tree, scan.origin_map);
+    const std::vector<uint64_t> codes = ScanCodes(tree, origin, scan.endpoints, scan.max_range_m, cast_rays);
+    all.insert(all.end(), codes.begin(), codes.end());
+    // Keep the union compact: most voxels are seen by many scans.
+    if (all.size() > (size_t{1} << 24)) SortUniqueOccupiedWins(all);
+  }
+  SortUniqueOccupiedWins(all);
+  return ApplyCodes(tree, all, w.hit, w.miss);
+}
+
+ChangeSet OccupancyMap::UpdateVoxels(const Points3f& occupied_map, float occupied_log_odds, const Points3f& free_map,
+                                     float free_log_odds) {
+  Tree& tree = *tree_;
+  CheckWeights({occupied_log_odds, free_log_odds});
+  std::vector<uint64_t> codes;
+  codes.reserve(occupied_map.size() + free_map.size());
+  for (uint64_t c : EndpointCodes(tree, occupied_map)) codes.push_back((c << 1) | 1);
+  for (uint64_t c : EndpointCodes(tree, free_map)) codes.push_back(c << 1);
+  SortUniqueOccupiedWins(codes);
+  return ApplyCodes(tree, codes, occupied_log_odds, free_log_odds);
+}
+
+std::vector<uint64_t> OccupancyMap::VoxelCodes(const Points3f& points_map) const {
+  return EndpointCodes(*tree_, points_map);
+}
+
+Eigen::Vector3f OccupancyMap::VoxelCentre(uint64_t morton) const {
+  uint16_t k[3];
+  MortonDecode(morton, k[0], k[1], k[2]);
+  const octomap::point3d p = tree_->keyToCoord(octomap::OcTreeKey(k[0], k[1], k[2]));
+  return {p.x(), p.y(), p.z()};
 }
 
 }  // namespace mapfuse::core

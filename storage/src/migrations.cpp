@@ -52,6 +52,37 @@ CREATE TABLE snapshots (
   FOREIGN KEY (map_id, version) REFERENCES versions (map_id, version) ON DELETE CASCADE
 );
 )sql",
+    // 2: what maps are made of, for merging (issue 4) and re-fusion.
+    //  - measurements: every scan fused into a map, in order (seq), as zstd(core::EncodeRecordedScan):
+    //    its unique end-point voxels and origin, enough to fuse it again exactly. Written in the
+    //    transaction of the version that fused it, so a version and its measurements are durable
+    //    together; deleted with the map (or the version).
+    //  - initial_guesses: uploaded models (meshes or clouds) of a map with their placement
+    //    (T_map_model, units) and the original file, zstd-compressed; several per map.
+    R"sql(
+CREATE TABLE measurements (
+  map_id    INTEGER NOT NULL,
+  seq       INTEGER NOT NULL CHECK (seq >= 1),
+  version   INTEGER NOT NULL,
+  endpoints INTEGER NOT NULL CHECK (endpoints >= 0),
+  data      BLOB    NOT NULL,
+  PRIMARY KEY (map_id, seq),
+  FOREIGN KEY (map_id, version) REFERENCES versions (map_id, version) ON DELETE CASCADE
+);
+CREATE TABLE initial_guesses (
+  id         INTEGER PRIMARY KEY AUTOINCREMENT,
+  map_id     INTEGER NOT NULL REFERENCES maps (id) ON DELETE CASCADE,
+  name       TEXT    NOT NULL,
+  kind       TEXT    NOT NULL CHECK (kind IN ('mesh', 'cloud')),
+  format     TEXT    NOT NULL,
+  scale_to_m REAL    NOT NULL CHECK (scale_to_m > 0),
+  transform  TEXT    NOT NULL,
+  info       TEXT    NOT NULL,
+  created_ms INTEGER NOT NULL,
+  data       BLOB    NOT NULL
+);
+CREATE INDEX initial_guesses_by_map ON initial_guesses (map_id);
+)sql",
 };
 
 }  // namespace

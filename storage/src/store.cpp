@@ -150,6 +150,23 @@ struct Store::Impl {
         .Run();
   }
 
+  void InsertMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& scans,
+                          const std::vector<std::string>& data) {
+    if (data.empty()) return;
+    auto last = db.Prepare("SELECT COALESCE(MAX(seq), 0) FROM measurements WHERE map_id = ?");
+    last.BindInt64(1, map_id);
+    int64_t seq = last.Step() ? last.ColumnInt64(0) : 0;
+    for (size_t i = 0; i < data.size(); ++i) {
+      db.Prepare("INSERT INTO measurements (map_id, seq, version, endpoints, data) VALUES (?, ?, ?, ?, ?)")
+          .BindInt64(1, map_id)
+          .BindInt64(2, ++seq)
+          .BindInt64(3, ToSql(version))
+          .BindInt64(4, ToSql(scans[i].endpoints.size()))
+          .BindBlob(5, data[i])
+          .Run();
+    }
+  }
+
   const StoreOptions options;
   std::mutex mutex;  ///< guards db and every transaction on it
   Connection db;
@@ -238,13 +255,19 @@ void Store::DeleteMap(int64_t id) {
 }
 
 void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, const std::string& source_json,
-                          const core::ChangeSet& changes, const core::ChangeSet* snapshot) {
+                          const core::ChangeSet& changes, const core::ChangeSet* snapshot,
+                          const std::vector<core::RecordedScan>* measurements) {
   // The history is only replayable if every stored set keeps ChangeSet's ordering invariant.
   assert(IsNormalized(changes) && "CommitVersion: changes must be sorted by address and unique");
   assert((snapshot == nullptr || IsNormalized(*snapshot)) && "CommitVersion: snapshot must be normalized");
   const int level = impl_->options.zstd_level;
   const std::string diff = Compress(core::Encode(changes), level);
   const std::string snapshot_data = snapshot != nullptr ? Compress(core::Encode(*snapshot), level) : std::string();
+  std::vector<std::string> measurement_data;
+  if (measurements != nullptr) {
+    measurement_data.reserve(measurements->size());
+    for (const core::RecordedScan& m : *measurements) measurement_data.push_back(Compress(core::EncodeRecordedScan(m), level));
+  }
 
   std::lock_guard lock(impl_->mutex);
   Transaction transaction(impl_->db, TransactionMode::kImmediate);
@@ -263,6 +286,7 @@ void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, con
         .BindBlob(4, snapshot_data)
         .Run();
   }
+  if (measurements != nullptr) impl_->InsertMeasurements(map_id, version, *measurements, measurement_data);
   impl_->db.Prepare("UPDATE maps SET head_version = ?, updated_ms = ? WHERE id = ?")
       .BindInt64(1, ToSql(version))
       .BindInt64(2, NowMs())
@@ -415,6 +439,174 @@ std::string Store::Decompress(const std::string& compressed, uint64_t max_bytes)
   }
   out.resize(produced);
   return out;
+}
+
+void Store::AppendMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& measurements) {
+  std::vector<std::string> data;
+  for (const core::RecordedScan& m : measurements) data.push_back(Compress(core::EncodeRecordedScan(m), impl_->options.zstd_level));
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  const uint64_t head = impl_->HeadLocked(map_id);
+  if (version > head) {
+    throw core::Error(core::ErrorCode::kConflict, "version_conflict", "cannot append measurements to a future version");
+  }
+  impl_->InsertMeasurements(map_id, version, measurements, data);
+  transaction.Commit();
+}
+
+void Store::ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
+                               const std::function<void(const core::RecordedScan&)>& f) {
+  constexpr int64_t kChunk = 64;
+  int64_t after = 0;
+  for (;;) {
+    std::vector<std::string> chunk;
+    {
+      std::lock_guard lock(impl_->mutex);
+      Transaction transaction(impl_->db, TransactionMode::kDeferred);
+      (void)impl_->HeadLocked(map_id);
+      auto statement = impl_->db.Prepare(
+          "SELECT seq, data FROM measurements WHERE map_id = ? AND seq > ? AND version <= ? ORDER BY seq LIMIT ?");
+      statement.BindInt64(1, map_id).BindInt64(2, after).BindInt64(3, ToSql(up_to_version)).BindInt64(4, kChunk);
+      while (statement.Step()) {
+        after = statement.ColumnInt64(0);
+        chunk.push_back(statement.ColumnBlob(1));
+      }
+    }
+    // Decoded outside the lock: other requests use the store meanwhile.
+    for (const std::string& data : chunk) f(core::DecodeRecordedScan(Decompress(data)));
+    if (static_cast<int64_t>(chunk.size()) < kChunk) return;
+  }
+}
+
+Store::MeasurementCount Store::CountMeasurements(int64_t map_id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  (void)impl_->HeadLocked(map_id);
+  auto statement = impl_->db.Prepare(
+      "SELECT COUNT(*), COALESCE(SUM(endpoints), 0), COALESCE(SUM(length(data)), 0) FROM measurements WHERE map_id = ?");
+  statement.BindInt64(1, map_id);
+  MeasurementCount count;
+  if (statement.Step()) {
+    count.scans = static_cast<uint64_t>(statement.ColumnInt64(0));
+    count.endpoints = static_cast<uint64_t>(statement.ColumnInt64(1));
+    count.bytes = static_cast<uint64_t>(statement.ColumnInt64(2));
+  }
+  return count;
+}
+
+namespace {
+
+constexpr std::string_view kGuessColumns =
+    "id, map_id, name, kind, format, scale_to_m, transform, info, created_ms, length(data)";
+
+InitialGuessRecord ReadGuess(const Statement& statement) {
+  InitialGuessRecord r;
+  r.id = statement.ColumnInt64(0);
+  r.map_id = statement.ColumnInt64(1);
+  r.name = statement.ColumnText(2);
+  r.kind = statement.ColumnText(3);
+  r.format = statement.ColumnText(4);
+  r.scale_to_m = statement.ColumnDouble(5);
+  r.transform_json = statement.ColumnText(6);
+  r.info_json = statement.ColumnText(7);
+  r.created_ms = statement.ColumnInt64(8);
+  r.data_bytes = static_cast<uint64_t>(statement.ColumnInt64(9));
+  return r;
+}
+
+[[noreturn]] void ThrowGuessNotFound(int64_t map_id, int64_t id) {
+  throw core::Error(core::ErrorCode::kNotFound, "initial_guess_not_found",
+                    "map " + std::to_string(map_id) + " has no initial guess " + std::to_string(id));
+}
+
+}  // namespace
+
+InitialGuessRecord Store::AddInitialGuess(const InitialGuessRecord& record, const std::string& file_bytes) {
+  const std::string data = Compress(file_bytes, impl_->options.zstd_level);
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  (void)impl_->HeadLocked(record.map_id);
+  const int64_t now = NowMs();
+  impl_->db
+      .Prepare(
+          "INSERT INTO initial_guesses (map_id, name, kind, format, scale_to_m, transform, info, created_ms, data) "
+          "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)")
+      .BindInt64(1, record.map_id)
+      .BindText(2, record.name)
+      .BindText(3, record.kind)
+      .BindText(4, record.format)
+      .BindDouble(5, record.scale_to_m)
+      .BindText(6, record.transform_json)
+      .BindText(7, record.info_json)
+      .BindInt64(8, now)
+      .BindBlob(9, data)
+      .Run();
+  InitialGuessRecord stored = record;
+  stored.id = sqlite3_last_insert_rowid(impl_->db.handle());
+  stored.created_ms = now;
+  stored.data_bytes = data.size();
+  transaction.Commit();
+  return stored;
+}
+
+std::vector<InitialGuessRecord> Store::ListInitialGuesses(int64_t map_id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  (void)impl_->HeadLocked(map_id);
+  auto statement =
+      impl_->db.Prepare("SELECT " + std::string(kGuessColumns) + " FROM initial_guesses WHERE map_id = ? ORDER BY id");
+  statement.BindInt64(1, map_id);
+  std::vector<InitialGuessRecord> out;
+  while (statement.Step()) out.push_back(ReadGuess(statement));
+  return out;
+}
+
+InitialGuessRecord Store::GetInitialGuess(int64_t map_id, int64_t id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  (void)impl_->HeadLocked(map_id);
+  auto statement = impl_->db.Prepare("SELECT " + std::string(kGuessColumns) +
+                                     " FROM initial_guesses WHERE map_id = ? AND id = ?");
+  statement.BindInt64(1, map_id).BindInt64(2, id);
+  if (!statement.Step()) ThrowGuessNotFound(map_id, id);
+  return ReadGuess(statement);
+}
+
+std::string Store::LoadInitialGuessFile(int64_t map_id, int64_t id) {
+  std::string data;
+  {
+    std::lock_guard lock(impl_->mutex);
+    Transaction transaction(impl_->db, TransactionMode::kDeferred);
+    (void)impl_->HeadLocked(map_id);
+    auto statement = impl_->db.Prepare("SELECT data FROM initial_guesses WHERE map_id = ? AND id = ?");
+    statement.BindInt64(1, map_id).BindInt64(2, id);
+    if (!statement.Step()) ThrowGuessNotFound(map_id, id);
+    data = statement.ColumnBlob(0);
+  }
+  return Decompress(data);
+}
+
+InitialGuessRecord Store::UpdateInitialGuessPlacement(int64_t map_id, int64_t id, const std::string& transform_json,
+                                                      const std::string& info_json) {
+  {
+    std::lock_guard lock(impl_->mutex);
+    Transaction transaction(impl_->db, TransactionMode::kImmediate);
+    (void)impl_->HeadLocked(map_id);
+    auto update = impl_->db.Prepare("UPDATE initial_guesses SET transform = ?, info = ? WHERE map_id = ? AND id = ?");
+    update.BindText(1, transform_json).BindText(2, info_json).BindInt64(3, map_id).BindInt64(4, id).Run();
+    if (sqlite3_changes(impl_->db.handle()) == 0) ThrowGuessNotFound(map_id, id);
+    transaction.Commit();
+  }
+  return GetInitialGuess(map_id, id);
+}
+
+void Store::DeleteInitialGuess(int64_t map_id, int64_t id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kImmediate);
+  (void)impl_->HeadLocked(map_id);
+  impl_->db.Prepare("DELETE FROM initial_guesses WHERE map_id = ? AND id = ?").BindInt64(1, map_id).BindInt64(2, id).Run();
+  if (sqlite3_changes(impl_->db.handle()) == 0) ThrowGuessNotFound(map_id, id);
+  transaction.Commit();
 }
 
 int Store::SchemaVersion() {

@@ -10,6 +10,7 @@ mapfuse_test(core_test
   filters_test.cpp
   mesh_test.cpp
   map_metrics_test.cpp
+  merge_test.cpp
   ../testing/room_sim.cpp
 )
 target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap opencv_core opencv_imgcodecs)

@@ -236,8 +236,21 @@ core::OccupancyMap GroundTruth(const RoomSpec& room, const GroundTruthOptions& t
     }
   }
   std::vector<std::array<int, 3>> hidden;  // solid voxels left unknown (surfaces_only)
-  if (truth.surfaces_only) {
+  std::vector<Box3d> furniture = room.furniture;
+  for (Box3d& b : furniture) {
+    b.min += room.origin_m;
+    b.max += room.origin_m;
+  }
+  auto in_furniture = [&](const std::array<int, 3>& k) {
+    const Eigen::Vector3d c = resolution_m * (Eigen::Vector3d(k[0], k[1], k[2]) + Eigen::Vector3d::Constant(0.5));
+    for (const Box3d& b : furniture) {
+      if (Contains(b, c)) return true;
+    }
+    return false;
+  };
+  if (truth.surfaces_only || truth.furniture_interior_unknown) {
     for (const auto& [k, is_occupied] : voxels) {
+      if (!truth.surfaces_only && !in_furniture(k)) continue;
       bool exposed = false;
       for (int a = 0; a < 3 && !exposed; ++a) {
         for (int d : {-1, 1}) {

@@ -93,6 +93,10 @@ struct GroundTruthOptions {
   /// Only the solid voxels with a face on a non-solid voxel (what sensors and a surface-sampled
   /// mesh can reach); off = the whole volume of walls and furniture.
   bool surfaces_only = false;
+  /// Only the furniture's surface voxels (its inside left unknown): what is inside a cabinet or
+  /// under a sofa's cover no sensor and no room model can know. Walls, floor and ceiling keep their
+  /// whole volume.
+  bool furniture_interior_unknown = false;
 };
 
 /// Ground truth: occupied = every voxel a (closed) solid box reaches, i.e. the voxels a perfect

@@ -7,6 +7,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "mapfuse/core/change_set.h"
@@ -68,6 +69,27 @@ struct Grid2d {
   std::vector<int8_t> cells;  ///< row-major, -1 unknown, 0 free, 100 occupied (nav_msgs convention)
 };
 
+/// One scan as the map records it for re-fusion (merge strategies, and later pose changes): the
+/// Morton codes of its unique end-point voxels, the sensor origin and the range limit. Fusion
+/// discretises end points to voxel centres before ray casting, so replaying a record on the same map
+/// state gives exactly the update of the original scan.
+struct RecordedScan {
+  Eigen::Vector3f origin_map = Eigen::Vector3f::Zero();
+  double max_range_m = -1.0;
+  std::vector<uint64_t> endpoints;  ///< sorted, unique Morton codes of full-depth keys
+};
+
+/// The stored form of a record (documented in core/src/recorded_scan.cpp); Decode throws
+/// Error(kInvalidArgument, "invalid_measurement") on corrupt bytes.
+[[nodiscard]] std::string EncodeRecordedScan(const RecordedScan& scan);
+[[nodiscard]] RecordedScan DecodeRecordedScan(std::string_view bytes);
+
+/// Log-odds added to a voxel by one update: `hit` where an end point falls, `miss` along a ray.
+struct UpdateWeights {
+  float hit = 0.0f;
+  float miss = 0.0f;
+};
+
 /// Not thread safe: one writer or any number of concurrent const readers, synchronised by the owner
 /// (SharedMap). Copy is explicit (Clone) because a map can hold millions of nodes.
 class OccupancyMap {
@@ -92,8 +114,34 @@ class OccupancyMap {
   /// Ray-casting insertion of one scan: free space along every ray, end points occupied. Gives
   /// exactly the tree of octomap's insertPointCloud(points, origin, max_range, lazy_eval=false,
   /// discretize=true). Points must be finite; max_range_m < 0 means unlimited. Returns what changed.
+  /// If `record` is given it receives the scan as the map recorded it (see RecordedScan).
   ChangeSet InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
-                             double max_range_m = -1.0);
+                             double max_range_m = -1.0, RecordedScan* record = nullptr);
+
+  /// The record InsertPointCloud would produce, without inserting. Same validation.
+  [[nodiscard]] RecordedScan Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,
+                                    double max_range_m = -1.0) const;
+
+  /// Inserts a recorded scan again: the same update as the original InsertPointCloud, with the map's
+  /// sensor model or the given weights.
+  ChangeSet Replay(const RecordedScan& scan, std::optional<UpdateWeights> weights = std::nullopt);
+
+  /// Inserts several scans as one cloud, as when the accumulated cloud of a whole SLAM run is
+  /// inserted at once: every voxel is updated at most once, occupied if any scan ends in it, else
+  /// free if any ray crosses it. cast_rays false: end points only (no free space).
+  ChangeSet InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights = std::nullopt,
+                             bool cast_rays = true);
+
+  /// Adds occupied_log_odds once to every voxel containing a point of occupied_map, and free_log_odds
+  /// once to every other voxel containing a point of free_map (clamped like any update). On an
+  /// empty map this sets those voxels to exactly these values: a prior.
+  ChangeSet UpdateVoxels(const Points3f& occupied_map, float occupied_log_odds, const Points3f& free_map,
+                         float free_log_odds);
+
+  /// Morton codes of the voxels containing the points (sorted, unique). Throws like InsertPointCloud.
+  [[nodiscard]] std::vector<uint64_t> VoxelCodes(const Points3f& points_map) const;
+  /// Centre of the full-depth voxel with this Morton code.
+  [[nodiscard]] Eigen::Vector3f VoxelCentre(uint64_t morton) const;
 
   /// Applies a change set whose `before` states match this map. Inner nodes are recomputed.
   void Apply(const ChangeSet& changes);

@@ -4,12 +4,14 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
 #include <vector>
 
 #include "mapfuse/core/change_set.h"
+#include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/core/sensor_model.h"
 
 namespace mapfuse::storage {
@@ -49,6 +51,21 @@ struct Snapshot {
   core::ChangeSet leaves;
 };
 
+/// An uploaded initial-guess model (issue 4). transform_json: the 4 x 4 T_map_model, row-major, as
+/// a JSON array of 16 numbers; info_json: what the API derived from the file (counts, bounds...).
+struct InitialGuessRecord {
+  int64_t id = 0;
+  int64_t map_id = 0;
+  std::string name;
+  std::string kind;    ///< "mesh" or "cloud"
+  std::string format;  ///< "stl", "obj", "off", "ply", "pcd", "xyz"
+  double scale_to_m = 1.0;
+  std::string transform_json;
+  std::string info_json;
+  int64_t created_ms = 0;
+  uint64_t data_bytes = 0;  ///< stored (zstd) size of the original file
+};
+
 /// Thread safe: every public method may be called from any thread; writes are serialised inside.
 /// Throws core::Error: kNotFound ("map_not_found", "version_not_found"), kConflict
 /// ("version_conflict") and kStorage ("storage_error", detail carries SQLite's extended code).
@@ -73,8 +90,36 @@ class Store {
   /// Appends `version` (must be the map's latest + 1, else kConflict) in one transaction: the
   /// compressed change set, the version row, the map's head, and `snapshot` if given (the full map at
   /// this version). Durable when it returns.
+  /// `measurements`, if given, are the scans this version fused, appended to the map's measurement
+  /// log in the same transaction.
   void CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, const std::string& source_json,
-                     const core::ChangeSet& changes, const core::ChangeSet* snapshot);
+                     const core::ChangeSet& changes, const core::ChangeSet* snapshot,
+                     const std::vector<core::RecordedScan>* measurements = nullptr);
+
+  /// Appends measurements to the log under an existing version (scans that changed nothing).
+  void AppendMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& measurements);
+
+  /// Calls f for every recorded scan of the map fused in versions <= up_to_version, in fusion order.
+  /// Reads in chunks (memory is one chunk, not the log). kNotFound for an unknown map.
+  void ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
+                          const std::function<void(const core::RecordedScan&)>& f);
+  /// Number of recorded scans and their end points.
+  struct MeasurementCount {
+    uint64_t scans = 0;
+    uint64_t endpoints = 0;
+    uint64_t bytes = 0;  ///< stored (compressed)
+  };
+  [[nodiscard]] MeasurementCount CountMeasurements(int64_t map_id);
+
+  /// Initial guesses. Throw kNotFound "map_not_found", or "initial_guess_not_found" when the id is
+  /// unknown or belongs to another map.
+  InitialGuessRecord AddInitialGuess(const InitialGuessRecord& record, const std::string& file_bytes);
+  [[nodiscard]] std::vector<InitialGuessRecord> ListInitialGuesses(int64_t map_id);
+  [[nodiscard]] InitialGuessRecord GetInitialGuess(int64_t map_id, int64_t id);
+  [[nodiscard]] std::string LoadInitialGuessFile(int64_t map_id, int64_t id);
+  InitialGuessRecord UpdateInitialGuessPlacement(int64_t map_id, int64_t id, const std::string& transform_json,
+                                                 const std::string& info_json);
+  void DeleteInitialGuess(int64_t map_id, int64_t id);
 
   /// Version metadata, ascending, in [from, to] (inclusive); kNotFound for an unknown map.
   [[nodiscard]] std::vector<VersionRecord> ListVersions(int64_t map_id, uint64_t from = 0,

@@ -12,6 +12,7 @@
 
 #include "cloud_io.h"
 #include "grid_io.h"
+#include "initial_guess.h"
 #include "json_io.h"
 #include "map_service.h"
 #include "stream_session.h"
@@ -166,13 +167,15 @@ struct Api::Impl {
   Impl(storage::Store& store, ApiOptions opts)
       : options(std::move(opts)),
         service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}),
-        streams(service) {
+        streams(service),
+        guesses(service, options.limits) {
     AddRoutes();
   }
 
   ApiOptions options;
   MapService service;
   StreamHub streams;  // after service: sessions commit through it, so they end first
+  InitialGuessRoutes guesses;
   std::vector<Route> routes;
 
   void Add(const std::string& method, const std::string& pattern, const std::string& scope,
@@ -212,7 +215,9 @@ struct Api::Impl {
       bool match = true;
       const std::string* bad_id = nullptr;
       for (size_t i = 0; i < segments.size() && match; ++i) {
-        if (route.segments[i] == "{id}") {
+        if (route.segments[i] == "{ig}") {
+          continue;  // the handler parses it (initial_guess_not_found)
+        } else if (route.segments[i] == "{id}") {
           char* end = nullptr;
           errno = 0;
           const long long v = std::strtoll(segments[i].c_str(), &end, 10);
@@ -326,6 +331,19 @@ struct Api::Impl {
         [this](const Request& r, int64_t id) { return ImportOctomap(r, id); });
     Add("GET", "/v1/maps/{id}/versions", "maps:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
     Add("GET", "/v1/maps/{id}/diff", "maps:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
+    // Initial guesses and merging (initial_guess.cpp, docs/merging.md).
+    Add("POST", "/v1/maps/{id}/initial-guess", "maps:write",
+        [this](const Request& r, int64_t id) { return guesses.Upload(r, id); });
+    Add("GET", "/v1/maps/{id}/initial-guess", "maps:read",
+        [this](const Request& r, int64_t id) { return guesses.List(r, id); });
+    Add("GET", "/v1/maps/{id}/initial-guess/{ig}", "maps:read",
+        [this](const Request& r, int64_t id) { return guesses.Get(r, id); });
+    Add("DELETE", "/v1/maps/{id}/initial-guess/{ig}", "maps:write",
+        [this](const Request& r, int64_t id) { return guesses.Delete(r, id); });
+    Add("POST", "/v1/maps/{id}/initial-guess/{ig}/align", "maps:write",
+        [this](const Request& r, int64_t id) { return guesses.Align(r, id); });
+    Add("PUT", "/v1/maps/{id}/merge", "maps:write", [this](const Request& r, int64_t id) { return guesses.Merge(r, id); });
+    Add("GET", "/v1/maps/{id}/compare", "maps:read", [this](const Request& r, int64_t id) { return guesses.Compare(r, id); });
   }
 
   Response Info() {

@@ -48,7 +48,8 @@ class MapService {
   /// Runs `mutate` on the map's writable copy; if it changed anything, commits a new version with
   /// `source_json` and publishes it. `mutate` must validate before it modifies (throw first).
   /// `measurements` (filled by `mutate`, read after it returns) go to the map's measurement log with
-  /// the version, or with the current version if nothing changed.
+  /// the version, or with the current version if nothing changed. `source_json` is read after
+  /// `mutate` returns, so `mutate` may complete it.
   CommitResult Modify(int64_t id, const std::string& source_json,
                       const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate,
                       const std::vector<core::RecordedScan>* measurements = nullptr);

@@ -13,6 +13,7 @@ add_library(mapfuse_core
   src/sensor.cpp
   src/filters.cpp
   src/mesh.cpp
+  src/mesh_volume.cpp
   src/map_metrics.cpp
   src/merge.cpp
 )

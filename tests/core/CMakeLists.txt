@@ -9,6 +9,7 @@ mapfuse_test(core_test
   sensor_test.cpp
   filters_test.cpp
   mesh_test.cpp
+  mesh_volume_test.cpp
   map_metrics_test.cpp
   merge_test.cpp
   ../testing/room_sim.cpp

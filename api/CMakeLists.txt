@@ -8,6 +8,7 @@ add_library(mapfuse_api
   src/json_io.cpp
   src/cloud_io.cpp
   src/grid_io.cpp
+  src/initial_guess.cpp
   src/stream_codec.cpp
   src/stream_session.cpp
 )

@@ -387,7 +387,7 @@ Response InitialGuessRoutes::Align(const Request& r, int64_t map_id) {
   if (const json* v = Member(body, "max_correspondence_m")) options.max_correspondence_m = FiniteNumber(*v, "max_correspondence_m");
   if (const json* v = Member(body, "max_iterations")) {
     if (!v->is_number_integer()) ThrowInvalid("invalid_field", "max_iterations must be an integer");
-    options.max_iterations = std::clamp<int64_t>(v->get<int64_t>(), -1, 100000);
+    options.max_iterations = static_cast<int>(std::clamp<int64_t>(v->get<int64_t>(), -1, 1 << 20));  // AlignCloud checks the range
   }
   if (const json* v = Member(body, "downsample_m")) options.downsample_m = FiniteNumber(*v, "downsample_m");
   bool apply = false;

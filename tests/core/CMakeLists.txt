@@ -1,4 +1,6 @@
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgcodecs)
+# PCL io only to read the real office scan in align_test.cpp.
+find_package(PCL 1.10 REQUIRED COMPONENTS common io)
 
 mapfuse_test(core_test
   change_set_test.cpp
@@ -10,8 +12,10 @@ mapfuse_test(core_test
   filters_test.cpp
   mesh_test.cpp
   mesh_volume_test.cpp
+  align_test.cpp
   map_metrics_test.cpp
   merge_test.cpp
   ../testing/room_sim.cpp
 )
-target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap opencv_core opencv_imgcodecs)
+target_include_directories(core_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap opencv_core opencv_imgcodecs ${PCL_LIBRARIES})

@@ -17,7 +17,6 @@ add_library(mapfuse_core
   src/align.cpp
   src/map_metrics.cpp
   src/merge.cpp
-  src/align.cpp
 )
 target_include_directories(mapfuse_core PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_core SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})

@@ -127,6 +127,8 @@ tags:
     description: Version history and diffs.
   - name: streaming
     description: WebSocket sessions for robots (docs/protocol.md).
+  - name: merging
+    description: Initial-guess models, merge strategies and map comparison (docs/merging.md).
   - name: viewer
     description: The static web viewer (only with a web root).
 
@@ -1378,6 +1380,280 @@ paths:
         "500":
           $ref: "#/components/responses/ServerError"
 
+  /v1/maps/{id}/initial-guess:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    post:
+      tags: [merging]
+      operationId: uploadInitialGuess
+      summary: Upload an initial-guess model (mesh or cloud)
+      description: |
+        The body is the model file: a mesh (STL binary or ASCII, OBJ, OFF, PLY with faces) or a
+        cloud (PCD, PLY without faces, XYZ text). The format comes from `format`, else the
+        Content-Type (`model/stl`, `model/obj`, `application/x-ply`, `application/x-pcd`…), else
+        the bytes. The model is placed by `T_map_model` after scaling its units to metres; meshes
+        are sampled on their surfaces with spacing resolution/2 (every surface voxel gets a sample;
+        `docs/merging.md`) and, when closed, the voxels they enclose are counted. The file is stored
+        (zstd) with its own id; several per map. Uploading does not change the map.
+      parameters:
+        - {name: format, in: query, schema: {type: string, enum: [stl, obj, off, ply, pcd, xyz]}}
+        - {name: name, in: query, schema: {type: string, maxLength: 200}}
+        - {name: units, in: query, description: "Model units (default m).", schema: {type: string, enum: [m, cm, mm, in, ft]}}
+        - {name: scale, in: query, description: "Metres per model unit (instead of units), > 0.", schema: {type: number}}
+        - name: T_map_model
+          in: query
+          description: "The model's pose in the map: 16 (or 12) comma-separated numbers, row-major; rotation orthonormal."
+          schema: {type: string}
+          example: "1,0,0,2.5,0,1,0,0,0,0,1,0,0,0,0,1"
+        - {name: translation, in: query, description: "x,y,z (instead of T_map_model).", schema: {type: string}}
+        - {name: rpy_deg, in: query, description: "roll,pitch,yaw in degrees, R = Rz(yaw) Ry(pitch) Rx(roll).", schema: {type: string}}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+      responses:
+        "201":
+          description: Stored.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/InitialGuess"}
+        "400":
+          description: "`invalid_mesh` (unreadable, empty, only degenerate triangles, non-finite), `invalid_cloud`, `unknown_format`, `invalid_transform`, `invalid_parameter`, `out_of_bounds` (beyond the map's representable volume)."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "404": {$ref: "#/components/responses/MapNotFound"}
+        "413":
+          description: "`initial_guess_too_large`: more surface samples or enclosed voxels than the point limit (usually wrong units)."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+    get:
+      tags: [merging]
+      operationId: listInitialGuesses
+      summary: The map's initial guesses
+      responses:
+        "200":
+          description: Ascending by id.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  initial_guesses:
+                    type: array
+                    items: {$ref: "#/components/schemas/InitialGuess"}
+        "404": {$ref: "#/components/responses/MapNotFound"}
+  /v1/maps/{id}/initial-guess/{ig}:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+      - {name: ig, in: path, required: true, schema: {type: integer, format: int64, minimum: 1}}
+    get:
+      tags: [merging]
+      operationId: getInitialGuess
+      summary: One initial guess
+      responses:
+        "200":
+          description: The model's record.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/InitialGuess"}
+        "404":
+          description: "`map_not_found`, `initial_guess_not_found` (unknown, or another map's)."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+    delete:
+      tags: [merging]
+      operationId: deleteInitialGuess
+      summary: Delete an initial guess (merged versions stay)
+      responses:
+        "204": {description: Deleted.}
+        "404":
+          description: "`map_not_found`, `initial_guess_not_found`."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+  /v1/maps/{id}/initial-guess/{ig}/align:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+      - {name: ig, in: path, required: true, schema: {type: integer, format: int64, minimum: 1}}
+    post:
+      tags: [merging]
+      operationId: alignInitialGuess
+      summary: Align the model to the measured cloud (PCL ICP / GICP)
+      description: |
+        Registers the placed model (its surface samples, or its points) to the map's measured
+        cloud (the centre of every recorded end-point voxel), starting from the stored
+        `T_map_model`. Returns the correction and the transform it gives; stores it only with
+        `apply: true` (and only if it converged).
+      requestBody:
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              properties:
+                method: {type: string, enum: [icp, gicp], default: icp}
+                max_correspondence_m: {type: number, default: 0.25}
+                max_iterations: {type: integer, default: 50, minimum: 1, maximum: 1000}
+                downsample_m: {type: number, description: "Voxel grid of both clouds first; default the map's resolution; 0 none."}
+                apply: {type: boolean, default: false}
+      responses:
+        "200":
+          description: The alignment.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  method: {type: string}
+                  converged: {type: boolean}
+                  fitness_m2: {type: number, description: "Mean squared distance of aligned points to their nearest measured point (within max_correspondence_m)."}
+                  inlier_ratio: {type: number}
+                  source_points: {type: integer}
+                  target_points: {type: integer}
+                  correction: {$ref: "#/components/schemas/Transform"}
+                  T_map_model_before: {$ref: "#/components/schemas/Transform"}
+                  T_map_model: {$ref: "#/components/schemas/Transform"}
+                  applied: {type: boolean}
+        "400":
+          description: "`invalid_json`, `unknown_field`, `invalid_field`, `invalid_parameter`, `alignment_failed` (fewer than 10 points)."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "404":
+          description: "`map_not_found`, `initial_guess_not_found`."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "409":
+          description: "`no_measurements` (nothing to align to), `alignment_failed` (apply asked, not converged)."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+  /v1/maps/{id}/merge:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    put:
+      tags: [merging]
+      operationId: mergeInitialGuess
+      summary: Merge an initial guess with the measurements by a strategy (a new version)
+      description: |
+        Rebuilds the map from empty with the chosen strategy over the initial guess and the map's
+        recorded measurements (every scan and streamed frame, in order), inside the map's commit,
+        and commits the difference as a new version whose `source` says how it was made
+        (`kind: merge`, the strategy and its parameters, `measurements`, `based_on_version`).
+        Strategies (`docs/merging.md`): `iterative` (the IG and the SLAM cloud as one cloud each,
+        in `sequence` order), `online` (IG once, then every scan), `prior` (the IG sets prior
+        log-odds of its surface and, for closed meshes, of the volume it encloses; then every
+        scan). Later scans refine the merged map as they arrive. Nothing changes on an error.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              additionalProperties: false
+              required: [strategy, initial_guess]
+              properties:
+                strategy: {type: string, enum: [iterative, online, prior]}
+                initial_guess: {type: integer, format: int64, description: "Id of one of this map's initial guesses."}
+                sequence:
+                  type: array
+                  minItems: 1
+                  maxItems: 32
+                  items: {type: string, enum: [ig, sl]}
+                  description: iterative only.
+                ig_probability: {type: number, default: 0.7, description: "iterative, online: occupancy probability of the IG's end points, in (0.5, 1)."}
+                ig_origin:
+                  description: "iterative, online: rays are cast from here to the IG's points (free space); null: end points only. Default: the centre of the model's bounds."
+                  type: array
+                  nullable: true
+                  items: {type: number}
+                  minItems: 3
+                  maxItems: 3
+                prior_probability: {type: number, default: 0.7, description: "prior: prior occupancy probability of the IG's surface voxels, in (0.5, clamp_max]."}
+                enclosed: {type: string, enum: [none, occupied, free], description: "prior: the volume a closed mesh encloses: a solid model's walls (occupied, the default for closed meshes) or a hollow box's air (free); none for clouds and open meshes."}
+                enclosed_probability: {type: number, description: "prior: default prior_probability for occupied, 0.3 for free."}
+      responses:
+        "200":
+          description: The merge.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  version: {type: integer, format: int64}
+                  changed_leaves: {type: integer}
+                  created_version: {type: boolean, description: "false when the merge gives the map as it is."}
+                  measurements: {type: integer}
+                  ig_surface_voxels: {type: integer}
+                  ig_enclosed_voxels: {type: integer}
+                  source: {type: object, additionalProperties: true}
+        "400":
+          description: "`invalid_json`, `unknown_field`, `invalid_field`, `invalid_strategy`, `invalid_sequence` (unknown token, empty, too long, or given to another strategy), `invalid_merge` (a probability out of range), `mesh_not_closed`."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "404":
+          description: "`map_not_found`, `initial_guess_not_found` (unknown, or another map's)."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "409":
+          description: "`no_measurements`: an iterative sequence with `sl` on a map without recorded scans."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+  /v1/maps/{id}/compare:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [merging]
+      operationId: compareMaps
+      summary: Quality of the map against a reference map
+      description: |
+        Completeness (share of the reference's occupied voxels the map calls occupied), precision
+        (share of the map's occupied voxels the reference calls occupied), openings preserved
+        (share of the reference's free voxels with their centre in an opening box that the map
+        calls free) and the share of unknown voxels in the interior box. Pruned leaves count as
+        all their voxels. Both maps must have the same resolution.
+      parameters:
+        - {name: reference, in: query, required: true, schema: {type: integer, format: int64}}
+        - $ref: "#/components/parameters/Version"
+        - {name: reference_version, in: query, schema: {type: integer, format: int64, minimum: 0}}
+        - {name: openings, in: query, description: "Boxes x0,y0,z0,x1,y1,z1 separated by ';' (at most 64).", schema: {type: string}}
+        - {name: interior, in: query, description: "One box x0,y0,z0,x1,y1,z1.", schema: {type: string}}
+      responses:
+        "200":
+          description: The metrics.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  map: {type: integer}
+                  version: {type: integer}
+                  reference: {type: integer}
+                  reference_version: {type: integer}
+                  completeness: {type: number}
+                  precision: {type: number}
+                  openings_preserved: {type: number, nullable: true, description: "null without openings."}
+                  unknown_inside: {type: number, nullable: true, description: "null without an interior box."}
+                  counts: {type: object, additionalProperties: {type: integer}}
+        "400":
+          description: "`invalid_parameter`, `resolution_mismatch`."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "404": {$ref: "#/components/responses/MapOrVersionNotFound"}
+        "413":
+          description: "`too_large`: the boxes hold too many voxels."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
   /:
     get:
       tags: [viewer]
@@ -2205,3 +2481,40 @@ components:
           type: array
           items:
             $ref: "#/components/schemas/VersionInfo"
+
+    Transform:
+      type: array
+      description: A 4 x 4 rigid transform, row-major (16 numbers).
+      minItems: 16
+      maxItems: 16
+      items: {type: number}
+
+    InitialGuess:
+      type: object
+      properties:
+        id: {type: integer, format: int64}
+        map_id: {type: integer, format: int64}
+        name: {type: string}
+        kind: {type: string, enum: [mesh, cloud]}
+        format: {type: string}
+        scale_to_m: {type: number}
+        T_map_model: {$ref: "#/components/schemas/Transform"}
+        created: {type: string, format: date-time}
+        stored_bytes: {type: integer, description: "zstd size of the stored file."}
+        file_bytes: {type: integer}
+        points: {type: integer, description: "Surface samples (meshes) or points (clouds) in the map frame."}
+        triangles: {type: integer}
+        polygons: {type: integer}
+        degenerate_triangles: {type: integer, description: "Zero-area triangles dropped."}
+        area_m2: {type: number}
+        sample_spacing_m: {type: number}
+        closed: {type: boolean, description: "Every vertical line crosses the mesh an even number of times."}
+        enclosed_voxels: {type: integer}
+        open_columns: {type: integer}
+        skipped_points: {type: integer}
+        bounds_m:
+          type: object
+          properties:
+            min: {type: array, items: {type: number}}
+            max: {type: array, items: {type: number}}
+        alignment: {type: object, additionalProperties: true, description: "The last applied alignment."}

@@ -16,3 +16,8 @@ if(TARGET mapfuse_testing)
   add_executable(stream_bench stream_bench.cpp)
   target_link_libraries(stream_bench PRIVATE mapfuse_testing mapfuse_core nlohmann_json::nlohmann_json)
 endif()
+
+add_executable(initial_guess_bench initial_guess_bench.cpp)
+target_include_directories(initial_guess_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(initial_guess_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
+target_link_libraries(initial_guess_bench PRIVATE mapfuse_core ${PCL_LIBRARIES})

@@ -21,3 +21,8 @@ add_executable(initial_guess_bench initial_guess_bench.cpp)
 target_include_directories(initial_guess_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_compile_definitions(initial_guess_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
 target_link_libraries(initial_guess_bench PRIVATE mapfuse_core ${PCL_LIBRARIES})
+
+# The merge strategies on the simulated room (docs/merging.md); the simulator lives in the test tree.
+add_executable(merge_report merge_report.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp)
+target_include_directories(merge_report PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+target_link_libraries(merge_report PRIVATE mapfuse_core mapfuse_octomap)

@@ -450,7 +450,7 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   const json body = ParseJsonObject(r);
   RejectUnknownKeys(body,
                     {"strategy", "initial_guess", "sequence", "ig_probability", "ig_origin", "prior_probability",
-                     "enclosed", "enclosed_probability"},
+                     "enclosed", "enclosed_probability", "free_probability"},
                     "merge");
   const storage::MapRecord map = service_.Get(map_id);
   core::MergeOptions options;
@@ -508,16 +508,18 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   } else if (enclosed || Member(body, "enclosed_probability") || Member(body, "prior_probability")) {
     ThrowInvalid("invalid_field", "enclosed, enclosed_probability and prior_probability apply to the prior strategy only");
   }
-  if (options.strategy != core::MergeStrategy::kPrior) {
-    if (const json* o = Member(body, "ig_origin")) {
-      if (!o->is_null()) options.ig_origin_map = Vec3(*o, "ig_origin").cast<float>();
-    } else {
-      // The paper inserts the IG cloud from a sensor origin; the model's centre sees all of a room.
-      const json& b = placed.info["bounds_m"];
-      options.ig_origin_map = ((Vec3(b["min"], "min") + Vec3(b["max"], "max")) / 2).cast<float>();
-    }
-  } else if (Member(body, "ig_origin") || Member(body, "ig_probability")) {
-    ThrowInvalid("invalid_field", "ig_origin and ig_probability apply to the iterative and online strategies");
+  if (const json* o = Member(body, "ig_origin")) {
+    if (!o->is_null()) options.ig_origin_map = Vec3(*o, "ig_origin").cast<float>();
+  } else {
+    // The paper inserts the IG cloud from a sensor origin; the model's centre sees all of a room.
+    const json& b = placed.info["bounds_m"];
+    options.ig_origin_map = ((Vec3(b["min"], "min") + Vec3(b["max"], "max")) / 2).cast<float>();
+  }
+  if (options.strategy == core::MergeStrategy::kPrior) {
+    options.free_probability = Probability(body, "free_probability", options.free_probability);
+    if (Member(body, "ig_probability")) ThrowInvalid("invalid_field", "ig_probability applies to the iterative and online strategies");
+  } else if (Member(body, "free_probability")) {
+    ThrowInvalid("invalid_field", "free_probability applies to the prior strategy only");
   }
   core::Validate(options, map.sensor_model);
 
@@ -530,13 +532,14 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
     for (auto s : options.sequence) steps.push_back(core::ToString(s));
     source["sequence"] = steps;
   }
+  source["ig_origin"] = options.ig_origin_map ? json(Vec(options.ig_origin_map->cast<double>())) : json(nullptr);
   if (options.strategy == core::MergeStrategy::kPrior) {
     source["prior_probability"] = options.prior_probability;
     source["enclosed"] = core::ToString(options.enclosed);
     if (options.enclosed != core::EnclosedPrior::kNone) source["enclosed_probability"] = options.enclosed_probability;
+    if (options.ig_origin_map) source["free_probability"] = options.free_probability;
   } else {
     source["ig_probability"] = options.ig_probability;
-    source["ig_origin"] = options.ig_origin_map ? json(Vec(options.ig_origin_map->cast<double>())) : json(nullptr);
   }
 
   core::MergeReport report;
@@ -574,6 +577,7 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
                             {"measurements", report.measurements},
                             {"ig_surface_voxels", report.ig_surface_voxels},
                             {"ig_enclosed_voxels", report.ig_enclosed_voxels},
+                            {"ig_free_voxels", report.ig_free_voxels},
                             {"source", source}});
 }
 

@@ -1,6 +1,8 @@
 #include "mapfuse/core/merge.h"
 
+#include <algorithm>
 #include <cmath>
+#include <limits>
 
 #include "mapfuse/core/error.h"
 
@@ -35,6 +37,10 @@ void Validate(const MergeOptions& o, const SensorModel& model) {
         Bad("enclosed_probability must be in [clamp_min = " + std::to_string(model.clamp_min) +
             ", 0.5) for a free enclosed volume");
       }
+      if (!(InOpen(o.free_probability, 0.0, 0.5) && o.free_probability >= model.clamp_min)) {
+        Bad("free_probability must be in [clamp_min, 0.5)");
+      }
+      if (o.ig_origin_map && !o.ig_origin_map->allFinite()) Bad("ig_origin must be finite");
       break;
   }
 }
@@ -81,22 +87,55 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
     case MergeStrategy::kPrior: {
       const float surface_prior = LogOdds(options.prior_probability);
       const float enclosed_prior = LogOdds(options.enclosed_probability);
+      std::vector<uint64_t> enclosed = options.enclosed != EnclosedPrior::kNone ? map.VoxelCodes(ig.enclosed_map)
+                                                                               : std::vector<uint64_t>{};
+      // The free space the model implies: what rays from ig_origin to its surface cross, less what
+      // the model itself occupies (surface, and a solid's volume, which rays to outer faces cross).
+      Points3f free_space;
+      if (options.ig_origin_map) {
+        OccupancyMap rays(map_options);
+        rays.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface}, UpdateWeights{1.0f, -1.0f});
+        std::vector<LeafInfo> leaves;
+        const Box3d all{Eigen::Vector3d::Constant(-1e9), Eigen::Vector3d::Constant(1e9)};
+        rays.LeavesInBox(all, VoxelState::kFree, std::numeric_limits<size_t>::max(), leaves);
+        const double res = map_options.resolution_m;
+        for (const LeafInfo& leaf : leaves) {
+          const auto n = std::max<int64_t>(1, std::llround(leaf.size_m / res));
+          const Eigen::Vector3d first = leaf.center_map - Eigen::Vector3d::Constant(leaf.size_m / 2 - res / 2);
+          for (int64_t i = 0; i < n; ++i) {
+            for (int64_t j = 0; j < n; ++j) {
+              for (int64_t k = 0; k < n; ++k) free_space.push_back((first + res * Eigen::Vector3d(i, j, k)).cast<float>());
+            }
+          }
+        }
+        if (options.enclosed == EnclosedPrior::kOccupied && !enclosed.empty()) {
+          const std::vector<uint64_t> codes = map.VoxelCodes(free_space);
+          Points3f kept;
+          for (uint64_t c : codes) {
+            if (!std::binary_search(enclosed.begin(), enclosed.end(), c)) kept.push_back(map.VoxelCentre(c));
+          }
+          free_space.swap(kept);
+        }
+      }
+      if (options.enclosed == EnclosedPrior::kFree) {
+        for (uint64_t c : enclosed) free_space.push_back(map.VoxelCentre(c));
+      }
+      // Surface first, with the free space (occupied wins where both apply).
+      const float free_prior =
+          options.enclosed == EnclosedPrior::kFree ? enclosed_prior : LogOdds(options.free_probability);
+      map.UpdateVoxels(ig.surface_map, surface_prior, free_space, free_prior);
+      r.ig_free_voxels = map.VoxelCodes(free_space).size();
       if (options.enclosed == EnclosedPrior::kOccupied) {
-        // Surface first: where both apply, the surface prior is the one a voxel gets (one update each).
-        map.UpdateVoxels(ig.surface_map, surface_prior, {}, 0.0f);
         Points3f inside_only;
         const OccupancyMap& view = map;
-        for (const Eigen::Vector3f& c : ig.enclosed_map) {
-          if (view.QueryPoint(c.cast<double>()).state == VoxelState::kUnknown) inside_only.push_back(c);
+        for (uint64_t c : enclosed) {
+          const Eigen::Vector3f centre = map.VoxelCentre(c);
+          if (view.QueryPoint(centre.cast<double>()).state == VoxelState::kUnknown) inside_only.push_back(centre);
         }
         r.ig_enclosed_voxels = inside_only.size();
         map.UpdateVoxels(inside_only, enclosed_prior, {}, 0.0f);
       } else if (options.enclosed == EnclosedPrior::kFree) {
-        // Surface voxels win over the free volume inside them (occupied wins in one update).
-        map.UpdateVoxels(ig.surface_map, surface_prior, ig.enclosed_map, enclosed_prior);
-        r.ig_enclosed_voxels = map.VoxelCodes(ig.enclosed_map).size();
-      } else {
-        map.UpdateVoxels(ig.surface_map, surface_prior, {}, 0.0f);
+        r.ig_enclosed_voxels = enclosed.size();
       }
       replay_all();
       break;

@@ -1568,7 +1568,7 @@ paths:
                   description: iterative only.
                 ig_probability: {type: number, default: 0.7, description: "iterative, online: occupancy probability of the IG's end points, in (0.5, 1)."}
                 ig_origin:
-                  description: "iterative, online: rays are cast from here to the IG's points (free space); null: end points only. Default: the centre of the model's bounds."
+                  description: "Rays are cast from here to the IG's points (iterative, online: free space as a measurement; prior: the free prior); null: none. Default: the centre of the model's bounds."
                   type: array
                   nullable: true
                   items: {type: number}
@@ -1577,6 +1577,7 @@ paths:
                 prior_probability: {type: number, default: 0.7, description: "prior: prior occupancy probability of the IG's surface voxels, in (0.5, clamp_max]."}
                 enclosed: {type: string, enum: [none, occupied, free], description: "prior: the volume a closed mesh encloses: a solid model's walls (occupied, the default for closed meshes) or a hollow box's air (free); none for clouds and open meshes."}
                 enclosed_probability: {type: number, description: "prior: default prior_probability for occupied, 0.3 for free."}
+                free_probability: {type: number, default: 0.4, description: "prior: prior occupancy probability of the free space between ig_origin and the model, in [clamp_min, 0.5)."}
       responses:
         "200":
           description: The merge.
@@ -1591,6 +1592,7 @@ paths:
                   measurements: {type: integer}
                   ig_surface_voxels: {type: integer}
                   ig_enclosed_voxels: {type: integer}
+                  ig_free_voxels: {type: integer}
                   source: {type: object, additionalProperties: true}
         "400":
           description: "`invalid_json`, `unknown_field`, `invalid_field`, `invalid_strategy`, `invalid_sequence` (unknown token, empty, too long, or given to another strategy), `invalid_merge` (a probability out of range), `mesh_not_closed`."

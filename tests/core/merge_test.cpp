@@ -4,7 +4,6 @@
 
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
 #include <sstream>
 
 #include "mapfuse/core/error.h"
@@ -194,9 +193,9 @@ class MergeRoomTest : public ::testing::Test {
     const testing::RoomSpec room;
     OccupancyMap scratch(Res(kRes));
     testing::DepthCameraSpec camera;
-    camera.width_px = std::getenv("W") ? std::atoi(std::getenv("W")) : 128;
-    camera.height_px = camera.width_px * 3 / 4;
-    const int loop = std::getenv("L") ? std::atoi(std::getenv("L")) : 48;
+    camera.width_px = 128;
+    camera.height_px = 96;
+    const int loop = 48;
     const auto frames = testing::RenderDepth(room, testing::RoomTrajectory(room, loop, loop / 2), camera);
     measurements_ = new std::vector<RecordedScan>;
     for (const auto& f : frames) measurements_->push_back(scratch.Record(f.points_map, f.origin_map));
@@ -288,6 +287,10 @@ TEST_F(MergeRoomTest, PriorCompletesTheShellAndKeepsTheOpenings) {
     EXPECT_LE(row.volume.precision, pr.volume.precision + 0.01) << row.name;
   }
   EXPECT_LT(on.shell.completeness, 0.9);
+  // The free prior from the model's centre leaves nothing of the room unknown, like the IG rays of
+  // the iterative merges, and keeps the openings as well as they do.
+  EXPECT_LT(pr.volume.unknown_inside, 0.01);
+  EXPECT_GE(pr.volume.openings_preserved, iterative[1].volume.openings_preserved - 0.005);
   // The IG fills what SLAM missed of the shell's surface.
   EXPECT_GT(iterative[1].shell.completeness, 2 * slam.shell.completeness);
 }

@@ -168,6 +168,8 @@ TEST_F(MergeTest, SimulatedRoomPriorMeetsTheTargetOverRest) {
   EXPECT_GE(pr_shell["completeness"].get<double>(), 0.99);
   EXPECT_GE(pr_room["openings_preserved"].get<double>(), 0.95);
   EXPECT_GE(pr_room["precision"].get<double>(), it_room["precision"].get<double>() - 0.01);
+  EXPECT_LT(pr_room["unknown_inside"].get<double>(), 0.01);  // the free prior from the model's centre
+  EXPECT_GT(prior["ig_free_voxels"].get<uint64_t>(), 10000u);
 
   // The versions say how they were made, and the streamed state is still there to compare with.
   json versions = Versions(map)["versions"];

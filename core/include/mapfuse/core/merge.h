@@ -38,7 +38,11 @@ struct MergeOptions {
   double ig_probability = 0.7;
   /// kIterative, kOnline: rays are cast from here to every IG point (free space, the map's miss
   /// probability), as when the paper inserts the IG cloud with a sensor origin; nullopt: end points only.
+  /// kPrior: the voxels those rays cross (and the model does not occupy) get the free prior.
   std::optional<Eigen::Vector3f> ig_origin_map;
+  /// kPrior: prior occupancy probability of the free space the model implies (see ig_origin_map), in
+  /// [clamp_min, 0.5).
+  double free_probability = 0.4;
   /// kPrior: prior occupancy probability of the IG's surface voxels, in (0.5, clamp_max].
   double prior_probability = 0.7;
   EnclosedPrior enclosed = EnclosedPrior::kOccupied;
@@ -54,6 +58,7 @@ void Validate(const MergeOptions& options, const SensorModel& model);
 struct MergeReport {
   size_t ig_surface_voxels = 0;   ///< distinct voxels of the IG surface
   size_t ig_enclosed_voxels = 0;  ///< distinct enclosed voxels given a prior (kPrior)
+  size_t ig_free_voxels = 0;      ///< voxels given the free prior (kPrior)
   size_t measurements = 0;        ///< recorded scans used
   size_t ig_insertions = 0;
   size_t slam_insertions = 0;     ///< kIterative: one-cloud insertions; kOnline/kPrior: 1 (scan by scan)
@@ -66,7 +71,7 @@ struct MergeReport {
 ///  - kOnline: the IG once, then every measurement scan by scan, as if the IG had been the map's
 ///    first version and the robots had streamed onto it.
 ///  - kPrior: the IG's voxels start at the prior log-odds (surface and, per `enclosed`, the volume
-///    inside), then every measurement scan by scan. The IG is not evidence: it is counted once as a
+///    inside; the space between ig_origin_map and the model free), then every measurement scan by scan. The IG is not evidence: it is counted once as a
 ///    prior, never added to itself.
 [[nodiscard]] OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const InitialGuessPoints& ig,
                                        const std::vector<RecordedScan>& measurements, const MergeOptions& options,

@@ -1,7 +1,8 @@
-# mapfuse_tools: log parsers (TUM, CARMEN, BreezySLAM), the mapfuse.v1 frame encoder and the replay
-# logic, all network-free and unit-tested. The `mapfuse` CLI adds the Beast client (src/client.cpp, the
+# mapfuse_tools: log parsers (TUM, CARMEN, BreezySLAM), the mapfuse.v1 frame encoder, the replay
+# logic and the voxel renderer of `mapfuse render` (src/render.h, private: it exposes cv::Mat), all
+# network-free and unit-tested. The `mapfuse` CLI adds the Beast client (src/client.cpp, the
 # only tools file that includes Beast).
-find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs imgproc)
 find_package(ZLIB REQUIRED)
 
 add_library(mapfuse_tools STATIC
@@ -13,6 +14,7 @@ add_library(mapfuse_tools STATIC
   src/carmen.cpp
   src/breezy.cpp
   src/tum.cpp
+  src/render.cpp
 )
 target_include_directories(mapfuse_tools PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_tools SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
@@ -21,4 +23,6 @@ target_link_libraries(mapfuse_tools
 
 add_executable(mapfuse main.cpp src/client.cpp)
 target_include_directories(mapfuse PRIVATE src)
-target_link_libraries(mapfuse PRIVATE mapfuse_tools nlohmann_json::nlohmann_json Boost::boost Threads::Threads)
+target_include_directories(mapfuse SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(mapfuse PRIVATE mapfuse_tools nlohmann_json::nlohmann_json Boost::boost Threads::Threads
+  ${OpenCV_LIBS})

@@ -23,6 +23,7 @@
 #include "mapfuse/tools/replay.h"
 #include "mapfuse/tools/text.h"
 #include "mapfuse/tools/tum.h"
+#include "render.h"
 
 namespace mapfuse::tools {
 namespace {
@@ -44,6 +45,8 @@ constexpr const char* kUsage =
   query points --map ID [--version V] x,y,z [x,y,z ...]
   query segment --map ID [--version V] x0,y0,z0 x1,y1,z1
   export bt|ot|pcd|grid-pgm|grid-png|grid-yaml --map ID -o FILE [--version V] [--z-min Z] [--z-max Z]
+  render --map ID -o FILE.png [--version V] [--z-min Z] [--z-max Z] [--width 1200] [--height 900]
+         [--view iso|top|front] [--azimuth DEG] [--elevation DEG] [--perspective] [--no-legend]
 
   replay tum DIR --map ID [--fx F --fy F --cx C --cy C] [--depth-scale 5000] [--stride K]
          [--max-frames N] [--color] [--min-range M] [--max-range M] [--max-pose-gap S]
@@ -335,6 +338,81 @@ int Export(const ServerAddress& server, const std::string& format, const Args& a
   return kExitOk;
 }
 
+// ---- render -----------------------------------------------------------------------------------------
+
+// Writes `bytes` beside `output`, then renames: a failed command never leaves half a file under its name.
+void WriteWhole(const std::filesystem::path& output, const std::string& bytes) {
+  const std::filesystem::path partial = output.string() + ".part";
+  {
+    std::ofstream out(partial, std::ios::binary | std::ios::trunc);
+    if (!out) throw InputError("cannot write " + partial.string());
+    out.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+    out.close();
+    if (!out) {
+      std::filesystem::remove(partial);
+      throw InputError("writing " + partial.string() + " failed");
+    }
+  }
+  std::filesystem::rename(partial, output);
+}
+
+RenderView ParseView(const std::string& text) {
+  if (text == "iso") return RenderView::kIso;
+  if (text == "top") return RenderView::kTop;
+  if (text == "front") return RenderView::kFront;
+  throw UsageError("--view must be iso, top or front");
+}
+
+// Fetches the occupied leaves and draws them: --z-min / --z-max keep the leaves whose centre lies in
+// the range (e.g. below the ceiling) and fix the colour scale to it.
+int Render(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(0, "no argument: mapfuse render --map ID -o FILE.png");
+  const int64_t map = args.MapId();
+  const std::filesystem::path output = args.Required("output");
+  RenderOptions options;
+  options.width_px = static_cast<int>(args.Integer("width", 16, 8192).value_or(options.width_px));
+  options.height_px = static_cast<int>(args.Integer("height", 16, 8192).value_or(options.height_px));
+  if (const auto view = args.Value("view")) options.view = ParseView(*view);
+  options.azimuth_deg = args.Number("azimuth");
+  options.elevation_deg = args.Number("elevation");
+  if (options.elevation_deg && !(*options.elevation_deg >= -90 && *options.elevation_deg <= 90))
+    throw UsageError("--elevation must be in -90..90");
+  options.perspective = args.Flag("perspective");
+  options.legend = !args.Flag("no-legend");
+  options.z_min_m = args.Number("z-min");
+  options.z_max_m = args.Number("z-max");
+  if (options.z_min_m && options.z_max_m && *options.z_max_m < *options.z_min_m)
+    throw UsageError("--z-max must be >= --z-min");
+
+  const HttpAnswer answer = HttpRequest(
+      server, "GET", "/v1/maps/" + std::to_string(map) + "/voxels?state=occupied" + VersionQuery(args, '&'));
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json body = ParseJsonBody(answer);
+  std::vector<RenderVoxel> voxels;
+  for (const json& v : body.value("voxels", json::array())) {
+    const json& c = v.at("center");
+    const RenderVoxel voxel{{c.at(0).get<double>(), c.at(1).get<double>(), c.at(2).get<double>()},
+                            v.at("size_m").get<double>()};
+    if (options.z_min_m && voxel.center_m[2] < *options.z_min_m) continue;
+    if (options.z_max_m && voxel.center_m[2] > *options.z_max_m) continue;
+    voxels.push_back(voxel);
+  }
+  const int64_t version = body.value("version", int64_t{-1});
+  if (body.value("truncated", false)) {
+    std::cerr << "mapfuse: warning: the server listed only " << body.value("count", int64_t{0})
+              << " occupied voxels (its max_voxels_per_response); the picture is incomplete\n";
+  }
+  if (voxels.empty()) {
+    throw InputError("map " + std::to_string(map) + " version " + std::to_string(version) +
+                     " has no occupied voxels" +
+                     (options.z_min_m || options.z_max_m ? " in the z range" : ""));
+  }
+  WriteWhole(output, EncodePng(RenderVoxels(voxels, options)));
+  std::cerr << "wrote " << output.string() << ": " << options.width_px << "x" << options.height_px << ", "
+            << voxels.size() << " voxels, version " << version << "\n";
+  return kExitOk;
+}
+
 // ---- replays ----------------------------------------------------------------------------------------
 
 const std::set<std::string> kReplayValues = {"server",     "map",          "robot",
@@ -550,6 +628,16 @@ int Main(std::vector<std::string> tokens) {
     const Args args = parse({"map", "output", "version", "z-min", "z-max"}, {});
     return Export(ParseServerUrl(server_url), command, args);
   }
+  if (group == "render") {
+    // No subcommand: put the first word back among the options.
+    std::vector<std::string> all(tokens.begin() + 1, tokens.end());
+    Args args(all,
+              {"server", "map", "output", "version", "z-min", "z-max", "width", "height", "view", "azimuth",
+               "elevation"},
+              {"perspective", "no-legend"});
+    if (const auto url = args.Value("server")) server_url = *url;
+    return Render(ParseServerUrl(server_url), args);
+  }
   if (group == "replay" && command == "tum") {
     const Args args = parse(With(kReplayValues, {"fx", "fy", "cx", "cy", "depth-scale", "stride", "min-range",
                                                  "max-range", "max-pose-gap"}),
@@ -558,7 +646,8 @@ int Main(std::vector<std::string> tokens) {
   }
   if (group == "replay" && command == "carmen") {
     const Args args =
-        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses"}), kReplayFlags);
+        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses"}),
+              kReplayFlags);
     return ReplayCarmen(ParseServerUrl(server_url), args);
   }
   if (group == "replay" && command == "breezy") {

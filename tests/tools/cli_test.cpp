@@ -547,6 +547,69 @@ TEST_F(CliTest, IntelReplayAgreesWithThePublishedMap) {
   EXPECT_GE(a.wall_precision, kMinWallPrecision);
 }
 
+// ---- render ----------------------------------------------------------------------------------------
+
+TEST_F(CliTest, RenderDrawsTheOccupiedVoxelsColouredByHeight) {
+  const int64_t id = CreateMap("render", 0.1);
+  // A floor strip at z = 0 and a post up to z = 2, seen from a sensor in the middle.
+  json points = json::array();
+  for (int i = 0; i < 20; ++i) points.push_back({1.0 + 0.1 * i, 0.0, 0.0});
+  for (int k = 0; k <= 20; ++k) points.push_back({3.0, 0.0, 0.1 * k});
+  const json scan = {{"origin", {2.0, -1.0, 1.0}}, {"points", points}};
+  ASSERT_EQ(server_.Client().Post("/v1/maps/" + std::to_string(id) + "/scans", scan.dump()).status, 200);
+
+  for (const std::string view : {"iso", "top", "front"}) {
+    const std::filesystem::path png = server_.dir() / ("render-" + view + ".png");
+    const CliRun run = Cli(server_url_ + " render --map " + std::to_string(id) + " -o " + png.string() +
+                           " --view " + view + " --width 400 --height 300");
+    ASSERT_EQ(run.status, 0) << run.output;
+    EXPECT_NE(run.output.find("version 1"), std::string::npos) << run.output;
+    const cv::Mat image = cv::imread(png.string(), cv::IMREAD_COLOR);
+    ASSERT_FALSE(image.empty()) << png;
+    EXPECT_EQ(image.cols, 400);
+    EXPECT_EQ(image.rows, 300);
+    int blue = 0, red = 0;
+    for (int y = 0; y < image.rows; ++y) {
+      for (int x = 0; x < image.cols * 2 / 3; ++x) {  // the scene, left of the legend
+        const cv::Vec3b p = image.at<cv::Vec3b>(y, x);  // BGR
+        blue += p[0] > 120 && p[2] < 40 ? 1 : 0;
+        red += p[2] > 120 && p[0] < 40 ? 1 : 0;
+      }
+    }
+    // The floor is blue and the top of the post red (from above, only the post's top shows red).
+    EXPECT_GT(blue, 100) << view;
+    EXPECT_GT(red, 20) << view;
+    EXPECT_FALSE(std::filesystem::exists(png.string() + ".part"));
+  }
+
+  // A perspective picture of the floor alone (cut below 0.5 m), without legend, at version 1.
+  const std::filesystem::path floor = server_.dir() / "floor.png";
+  const CliRun cut = Cli(server_url_ + " render --map " + std::to_string(id) + " -o " + floor.string() +
+                         " --z-max 0.5 --perspective --no-legend --azimuth 10 --elevation 50 --version 1");
+  ASSERT_EQ(cut.status, 0) << cut.output;
+  const cv::Mat image = cv::imread(floor.string(), cv::IMREAD_COLOR);
+  ASSERT_FALSE(image.empty());
+  EXPECT_EQ(image.cols, 1200);
+  EXPECT_EQ(image.rows, 900);
+}
+
+TEST_F(CliTest, RenderFailsCleanly) {
+  const int64_t id = CreateMap("empty");
+  const std::filesystem::path png = server_.dir() / "empty.png";
+  const CliRun empty = Cli(server_url_ + " render --map " + std::to_string(id) + " -o " + png.string());
+  EXPECT_EQ(empty.status, 1) << empty.output;
+  EXPECT_NE(empty.output.find("no occupied voxels"), std::string::npos) << empty.output;
+  EXPECT_FALSE(std::filesystem::exists(png));
+  const CliRun unknown = Cli(server_url_ + " render --map 999 -o " + png.string());
+  EXPECT_EQ(unknown.status, 1) << unknown.output;
+  EXPECT_NE(unknown.output.find("HTTP 404 map_not_found"), std::string::npos) << unknown.output;
+  EXPECT_EQ(Cli(server_url_ + " render --map 1 -o x.png --view side").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " render --map 1 -o x.png --width 5").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " render --map 1 -o x.png --elevation 100").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " render --map 1 -o x.png --z-min 2 --z-max 1").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " render --map 1").status, 2);
+}
+
 // ---- malformed input and failures -------------------------------------------------------------------
 
 TEST_F(CliTest, UnknownMapFailsBeforeStreaming) {

@@ -25,7 +25,8 @@ using Int128 = __int128;
 
 constexpr int64_t kSteps = int64_t{1} << 20;  ///< lattice steps per voxel edge
 constexpr int64_t kHalf = kSteps / 2;         ///< column centres sit at ix * kSteps + kHalf
-/// |coordinate| / resolution must stay below this so that lattice differences fit in int64.
+/// |coordinate| / resolution (x, y and z) must stay below this: lattice differences fit in int64 and
+/// voxel indices along z in int64.
 constexpr double kMaxCells = 1099511627776.0;  // 2^40
 /// Column tests allowed per voxel the caller accepts: bounds the work a mesh of many large, stacked
 /// triangles could cause before it produced a single voxel.
@@ -162,8 +163,6 @@ EnclosedVoxels VoxelsInside(const TriangleMesh& mesh_map, double resolution_m, s
       ++out.open_columns;
     } else {
       for (size_t k = i; k < j; k += 2) {
-        if (std::abs(crossings[k + 1].z) / res >= kMaxCells)
-          TooLarge("mesh coordinates too far from the origin");
         const auto [k_lo, k_hi] = Span(crossings[k].z, crossings[k + 1].z, res);
         total += static_cast<double>(std::max<int64_t>(0, k_hi - k_lo));
       }

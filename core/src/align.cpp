@@ -128,6 +128,10 @@ AlignResult AlignCloud(const Points3f& source_map, const Points3f& target_map, c
     // GICP sets converged_ on the iteration limit too; a step below its epsilons stops it earlier.
     result.converged = gicp.hasConverged() && gicp.iterations() < options.max_iterations;
   }
+  if (!transform.allFinite()) {  // a degenerate solve: report no correction rather than NaNs
+    transform = Eigen::Matrix4f::Identity();
+    result.converged = false;
+  }
   result.correction = ToIsometry(transform);
 
   // Fitness and inliers of the returned (double, orthonormal) transform.

@@ -146,6 +146,7 @@ TEST_P(AlignRoomTest, FarCloudHasNoInliers) {
   options.method = GetParam();
   const AlignResult r = AlignCloud(Moved(target, far), target, options);
   EXPECT_FALSE(r.converged);
+  EXPECT_TRUE(r.correction.matrix().allFinite());
   EXPECT_EQ(r.inlier_ratio, 0.0);
   EXPECT_DOUBLE_EQ(r.fitness_m2, options.max_correspondence_m * options.max_correspondence_m);
 }

@@ -379,6 +379,8 @@ Response InitialGuessRoutes::Align(const Request& r, int64_t map_id) {
   RejectUnknownKeys(body, {"method", "max_correspondence_m", "max_iterations", "downsample_m", "apply"}, "align");
   const storage::MapRecord map = service_.Get(map_id);
   core::AlignOptions options;
+  // GICP by default: point-to-point ICP stalls within about a quarter of the sample spacing.
+  options.method = core::AlignMethod::kGicp;
   options.downsample_m = map.resolution_m;
   if (const json* m = Member(body, "method")) {
     if (!m->is_string() || (*m != "icp" && *m != "gicp")) ThrowInvalid("invalid_field", "method must be icp or gicp");

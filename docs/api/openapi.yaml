@@ -1495,7 +1495,7 @@ paths:
               type: object
               additionalProperties: false
               properties:
-                method: {type: string, enum: [icp, gicp], default: icp}
+                method: {type: string, enum: [icp, gicp], default: gicp, description: "gicp (plane to plane) by default: point-to-point ICP stalls within about a quarter of the sample spacing."}
                 max_correspondence_m: {type: number, default: 0.25}
                 max_iterations: {type: integer, default: 50, minimum: 1, maximum: 1000}
                 downsample_m: {type: number, description: "Voxel grid of both clouds first; default the map's resolution; 0 none."}

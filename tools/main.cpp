@@ -5,6 +5,7 @@
 #include <charconv>
 #include <cstdio>
 #include <filesystem>
+#include <cctype>
 #include <fstream>
 #include <iostream>
 #include <limits>
@@ -45,6 +46,15 @@ constexpr const char* kUsage =
   query points --map ID [--version V] x,y,z [x,y,z ...]
   query segment --map ID [--version V] x0,y0,z0 x1,y1,z1
   export bt|ot|pcd|grid-pgm|grid-png|grid-yaml --map ID -o FILE [--version V] [--z-min Z] [--z-max Z]
+  initial-guess upload FILE --map ID [--format stl|obj|off|ply|pcd|xyz] [--name N] [--units m|cm|mm|in|ft]
+         [--scale S] [--T-map-model 16,numbers,row-major | --translation x,y,z --rpy-deg r,p,y]
+  initial-guess list --map ID
+  initial-guess align --map ID --ig IG [--method gicp|icp] [--max-correspondence M] [--apply]
+  merge --map ID --ig IG --strategy iterative|online|prior [--sequence ig,sl,...] [--ig-probability P]
+         [--prior-probability P] [--enclosed none|occupied|free] [--enclosed-probability P]
+         [--free-probability P]
+  compare --map ID --reference ID [--version V] [--reference-version V]
+         [--openings x0,y0,z0,x1,y1,z1;...] [--interior x0,y0,z0,x1,y1,z1] [--json]
   render --map ID -o FILE.png [--version V] [--z-min Z] [--z-max Z] [--width 1200] [--height 900]
          [--view iso|top|front] [--azimuth DEG] [--elevation DEG] [--perspective] [--no-legend]
 
@@ -576,6 +586,153 @@ int ReplayBreezy(const ServerAddress& server, const Args& args) {
   return RunSession(server, args, BreezySession(model), VectorSource(std::move(frames)), kLargeQueue);
 }
 
+// ---- initial guesses, merging, comparison (docs/merging.md) ---------------------------------------
+
+// Query parameter value, percent-encoded.
+std::string UrlValue(const std::string& text) {
+  std::string out;
+  for (unsigned char c : text) {
+    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == ',') {
+      out.push_back(static_cast<char>(c));
+    } else {
+      char hex[4];
+      std::snprintf(hex, sizeof hex, "%%%02X", c);
+      out += hex;
+    }
+  }
+  return out;
+}
+
+int InitialGuessUpload(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(1, "a model file: mapfuse initial-guess upload FILE --map ID");
+  const int64_t map = args.MapId();
+  const std::filesystem::path file = args.positional()[0];
+  std::ifstream in(file, std::ios::binary);
+  if (!in) throw UsageError("cannot read " + file.string());
+  const std::string bytes((std::istreambuf_iterator<char>(in)), {});
+  std::string query;
+  auto add = [&](const char* option, const char* param) {
+    if (const auto v = args.Value(option)) query += std::string(query.empty() ? "?" : "&") + param + "=" + UrlValue(*v);
+  };
+  add("format", "format");
+  add("name", "name");
+  add("units", "units");
+  add("scale", "scale");
+  add("T-map-model", "T_map_model");
+  add("translation", "translation");
+  add("rpy-deg", "rpy_deg");
+  if (!args.Value("name")) query += std::string(query.empty() ? "?" : "&") + "name=" + UrlValue(file.filename().string());
+  const HttpAnswer answer = HttpRequest(server, "POST", "/v1/maps/" + std::to_string(map) + "/initial-guess" + query,
+                                        bytes, "application/octet-stream");
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json g = ParseJsonBody(answer);
+  std::cerr << "initial guess " << g.value("id", int64_t{0}) << " '" << g.value("name", std::string()) << "': "
+            << g.value("kind", std::string()) << ", " << g.value("points", uint64_t{0}) << " points";
+  if (g.value("kind", std::string()) == "mesh") {
+    std::cerr << ", " << g.value("triangles", uint64_t{0}) << " triangles, "
+              << (g.value("closed", false) ? "closed, " + std::to_string(g.value("enclosed_voxels", uint64_t{0})) +
+                                                 " enclosed voxels"
+                                           : std::string("open"));
+  }
+  std::cerr << "\n";
+  std::printf("%lld\n", static_cast<long long>(g.value("id", int64_t{0})));
+  return kExitOk;
+}
+
+int InitialGuessList(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(0, "no argument: mapfuse initial-guess list --map ID");
+  const HttpAnswer answer =
+      HttpRequest(server, "GET", "/v1/maps/" + std::to_string(args.MapId()) + "/initial-guess");
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json body = ParseJsonBody(answer);  // (a range-for over a member of a temporary would dangle)
+  for (const json& g : body["initial_guesses"]) {
+    std::printf("%lld\t%s\t%s\t%s\t%llu points\n", static_cast<long long>(g.value("id", int64_t{0})),
+                g.value("name", std::string()).c_str(), g.value("kind", std::string()).c_str(),
+                g.value("format", std::string()).c_str(),
+                static_cast<unsigned long long>(g.value("points", uint64_t{0})));
+  }
+  return kExitOk;
+}
+
+int InitialGuessAlign(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(0, "no argument: mapfuse initial-guess align --map ID --ig IG");
+  const std::optional<int64_t> ig = args.Integer("ig", 1, std::numeric_limits<int64_t>::max());
+  if (!ig) throw UsageError("--ig IG is required");
+  json request = json::object();
+  if (const auto m = args.Value("method")) request["method"] = *m;
+  if (const auto c = args.Number("max-correspondence")) request["max_correspondence_m"] = *c;
+  if (args.Flag("apply")) request["apply"] = true;
+  const HttpAnswer answer = HttpRequest(
+      server, "POST", "/v1/maps/" + std::to_string(args.MapId()) + "/initial-guess/" + std::to_string(*ig) + "/align",
+      request.dump());
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json a = ParseJsonBody(answer);
+  std::printf("%s\n", a.dump(2).c_str());
+  return kExitOk;
+}
+
+int Merge(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(0, "no argument: mapfuse merge --map ID --ig IG --strategy S");
+  const std::optional<int64_t> ig = args.Integer("ig", 1, std::numeric_limits<int64_t>::max());
+  if (!ig) throw UsageError("--ig IG is required");
+  json request = {{"strategy", args.Required("strategy")}, {"initial_guess", *ig}};
+  if (const auto seq = args.Value("sequence")) {
+    json steps = json::array();
+    size_t start = 0;
+    while (start <= seq->size()) {
+      const size_t comma = seq->find(',', start);
+      steps.push_back(seq->substr(start, comma == std::string::npos ? std::string::npos : comma - start));
+      if (comma == std::string::npos) break;
+      start = comma + 1;
+    }
+    request["sequence"] = steps;
+  }
+  auto number = [&](const char* option, const char* field) {
+    if (const auto v = args.Number(option)) request[field] = *v;
+  };
+  number("ig-probability", "ig_probability");
+  number("prior-probability", "prior_probability");
+  number("enclosed-probability", "enclosed_probability");
+  number("free-probability", "free_probability");
+  if (const auto e = args.Value("enclosed")) request["enclosed"] = *e;
+  const HttpAnswer answer =
+      HttpRequest(server, "PUT", "/v1/maps/" + std::to_string(args.MapId()) + "/merge", request.dump());
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json m = ParseJsonBody(answer);
+  std::cerr << (m.value("created_version", false) ? "merged into version " : "no change: still version ")
+            << m.value("version", uint64_t{0}) << " (" << m.value("changed_leaves", uint64_t{0})
+            << " leaves changed, " << m.value("measurements", uint64_t{0}) << " recorded scans)\n";
+  std::printf("%llu\n", static_cast<unsigned long long>(m.value("version", uint64_t{0})));
+  return kExitOk;
+}
+
+int Compare(const ServerAddress& server, const Args& args) {
+  args.ExpectPositional(0, "no argument: mapfuse compare --map ID --reference ID");
+  const std::optional<int64_t> reference = args.Integer("reference", 1, std::numeric_limits<int64_t>::max());
+  if (!reference) throw UsageError("--reference ID is required");
+  std::string query = "?reference=" + std::to_string(*reference);
+  if (const auto v = args.Value("version")) query += "&version=" + UrlValue(*v);
+  if (const auto v = args.Value("reference-version")) query += "&reference_version=" + UrlValue(*v);
+  if (const auto v = args.Value("openings")) query += "&openings=" + UrlValue(*v);
+  if (const auto v = args.Value("interior")) query += "&interior=" + UrlValue(*v);
+  const HttpAnswer answer = HttpRequest(server, "GET", "/v1/maps/" + std::to_string(args.MapId()) + "/compare" + query);
+  if (!Ok(answer)) return ReportHttpError(answer);
+  const json c = ParseJsonBody(answer);
+  if (args.Flag("json")) {
+    std::printf("%s\n", c.dump().c_str());
+    return kExitOk;
+  }
+  auto share = [&](const char* key) {
+    return c[key].is_number() ? FormatNumber(c[key].get<double>()) : std::string("-");
+  };
+  std::printf("completeness\t%s\nprecision\t%s\nopenings_preserved\t%s\nunknown_inside\t%s\n",
+              share("completeness").c_str(), share("precision").c_str(), share("openings_preserved").c_str(),
+              share("unknown_inside").c_str());
+  std::cerr << "map " << c.value("map", int64_t{0}) << " v" << c.value("version", uint64_t{0}) << " against "
+            << c.value("reference", int64_t{0}) << " v" << c.value("reference_version", uint64_t{0}) << "\n";
+  return kExitOk;
+}
+
 // ---- dispatch ---------------------------------------------------------------------------------------
 
 int Main(std::vector<std::string> tokens) {
@@ -627,6 +784,30 @@ int Main(std::vector<std::string> tokens) {
   if (group == "export") {
     const Args args = parse({"map", "output", "version", "z-min", "z-max"}, {});
     return Export(ParseServerUrl(server_url), command, args);
+  }
+  if (group == "initial-guess" && command == "upload") {
+    const Args args =
+        parse({"map", "format", "name", "units", "scale", "T-map-model", "translation", "rpy-deg"}, {});
+    return InitialGuessUpload(ParseServerUrl(server_url), args);
+  }
+  if (group == "initial-guess" && command == "list") {
+    return InitialGuessList(ParseServerUrl(server_url), parse({"map"}, {}));
+  }
+  if (group == "initial-guess" && command == "align") {
+    return InitialGuessAlign(ParseServerUrl(server_url), parse({"map", "ig", "method", "max-correspondence"}, {"apply"}));
+  }
+  if (group == "merge" || group == "compare") {
+    // No subcommand: the first word is an option.
+    std::vector<std::string> all(tokens.begin() + 1, tokens.end());
+    const bool merge = group == "merge";
+    Args args(all,
+              merge ? std::set<std::string>{"server", "map", "ig", "strategy", "sequence", "ig-probability",
+                                            "prior-probability", "enclosed", "enclosed-probability", "free-probability"}
+                    : std::set<std::string>{"server", "map", "reference", "version", "reference-version", "openings",
+                                            "interior"},
+              merge ? std::set<std::string>{} : std::set<std::string>{"json"});
+    if (const auto url = args.Value("server")) server_url = *url;
+    return merge ? Merge(ParseServerUrl(server_url), args) : Compare(ParseServerUrl(server_url), args);
   }
   if (group == "render") {
     // No subcommand: put the first word back among the options.

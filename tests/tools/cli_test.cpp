@@ -612,6 +612,61 @@ TEST_F(CliTest, RenderFailsCleanly) {
 
 // ---- malformed input and failures -------------------------------------------------------------------
 
+TEST_F(CliTest, InitialGuessMergeAndCompare) {
+  const auto cube = MAPFUSE_REQUIRE_DATA("meshes-box/cube_cgal.off");
+  const int64_t id = CreateMap("room", 0.1);
+  const std::string map = " --map " + std::to_string(id);
+  // A wall seen from the room's centre, so that the map has a recorded scan.
+  json points = json::array();
+  for (int i = 0; i < 20; ++i) points.push_back({0.05, 0.05 + 0.1 * i, 1.25});
+  ASSERT_EQ(server_.Client().Post("/v1/maps/" + std::to_string(id) + "/scans",
+                                  json{{"origin", {1.25, 1.25, 1.25}}, {"points", points}}.dump()).status, 200);
+
+  const CliRun upload = Cli(server_url_ + " initial-guess upload " + cube.string() + map +
+                                " --scale 1.25 --translation 1.263,1.277,1.261 --name 'cube room'",
+                            /*stdout_only=*/true);
+  ASSERT_EQ(upload.status, 0) << upload.output;
+  const std::string ig = std::to_string(std::stoll(upload.output));
+  const CliRun list = Cli(server_url_ + " initial-guess list" + map, true);
+  EXPECT_EQ(list.status, 0);
+  EXPECT_NE(list.output.find(ig + "\tcube room\tmesh\toff"), std::string::npos) << list.output;
+
+  const CliRun merge =
+      Cli(server_url_ + " merge" + map + " --ig " + ig + " --strategy prior --enclosed free", /*stdout_only=*/true);
+  ASSERT_EQ(merge.status, 0) << merge.output;
+  EXPECT_EQ(std::stoll(merge.output), 2);  // the scan was version 1
+  const json source = json::parse(server_.Client().Get("/v1/maps/" + std::to_string(id) + "/versions").body)["versions"][2]["source"];
+  EXPECT_EQ(source["strategy"], "prior");
+  EXPECT_EQ(source["enclosed"], "free");
+  EXPECT_EQ(source["measurements"], 1);
+
+  // Against itself a map is perfect; an empty map against it finds nothing.
+  const CliRun self = Cli(server_url_ + " compare" + map + " --reference " + std::to_string(id) + " --json", true);
+  ASSERT_EQ(self.status, 0) << self.output;
+  const json q = json::parse(self.output);
+  EXPECT_EQ(q["completeness"], 1.0);
+  EXPECT_EQ(q["precision"], 1.0);
+  EXPECT_TRUE(q["openings_preserved"].is_null());
+  const int64_t empty = CreateMap("empty", 0.1);
+  const CliRun none = Cli(server_url_ + " compare --map " + std::to_string(empty) + " --reference " +
+                              std::to_string(id) + " --interior 0.5,0.5,0.5,2,2,2",
+                          true);
+  ASSERT_EQ(none.status, 0) << none.output;
+  EXPECT_NE(none.output.find("completeness\t0\n"), std::string::npos) << none.output;
+  EXPECT_NE(none.output.find("unknown_inside\t1\n"), std::string::npos) << none.output;
+  // The previous version (the scan alone) against the merge: it is less complete.
+  const CliRun past = Cli(server_url_ + " compare" + map + " --version 1 --reference " + std::to_string(id) + " --json", true);
+  ASSERT_EQ(past.status, 0) << past.output;
+  EXPECT_LT(json::parse(past.output)["completeness"].get<double>(), 0.2);
+
+  // Errors are the server's, exit 1; bad usage exits 2.
+  const CliRun bad = Cli(server_url_ + " merge" + map + " --ig " + ig + " --strategy iterative --sequence ig,slam");
+  EXPECT_EQ(bad.status, 1);
+  EXPECT_NE(bad.output.find("invalid_sequence"), std::string::npos) << bad.output;
+  EXPECT_EQ(Cli(server_url_ + " compare" + map).status, 2);  // no --reference
+  EXPECT_EQ(Cli(server_url_ + " initial-guess upload /nonexistent.stl" + map).status, 2);
+}
+
 TEST_F(CliTest, UnknownMapFailsBeforeStreaming) {
   const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kBreezyExp1);
   const CliRun run = Cli(server_url_ + " replay breezy " + log.string() + " --map 999 --quiet");

@@ -5,7 +5,7 @@ get_filename_component(MAPFUSE_BENCH_DATA_DIR "${CMAKE_SOURCE_DIR}/../shared/dat
 add_executable(fusion_bench fusion_bench.cpp)
 target_include_directories(fusion_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_compile_definitions(fusion_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
-target_link_libraries(fusion_bench PRIVATE mapfuse_core mapfuse_octomap ${PCL_LIBRARIES})
+target_link_libraries(fusion_bench PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap ${PCL_LIBRARIES})
 
 if(TARGET mapfuse_testing)  # reuses the tests' server launcher and HTTP client
   add_executable(query_bench query_bench.cpp)

@@ -17,8 +17,12 @@
 #include <vector>
 
 #include "mapfuse/core/occupancy_map.h"
+#include "mapfuse/storage/store.h"
 
 using mapfuse::core::OccupancyMap;
+using mapfuse::core::RecordedScan;
+using mapfuse::core::EncodeRecordedScan;
+namespace storage = mapfuse::storage;
 using mapfuse::core::Points3f;
 
 namespace {
@@ -78,6 +82,22 @@ void Run(const char* name, const Points3f& points, double resolution, int repeat
               same ? "yes" : "NO");
 }
 
+// The measurement log's cost per frame (docs/merging.md): the record comes free with the insertion
+// (the end-point codes it sorted anyway); encoding and zstd run before the commit's lock.
+void RunRecording(const char* name, const Points3f& points, double resolution, int repeats) {
+  OccupancyMap::Options options;
+  options.resolution_m = resolution;
+  OccupancyMap map(options);
+  RecordedScan record;
+  map.InsertPointCloud(points, Eigen::Vector3f::Zero(), -1.0, &record);
+  std::string stored;
+  const double t = MedianMs(repeats, [] {}, [&] { stored = storage::Store::Compress(EncodeRecordedScan(record)); });
+  std::printf("%-22s record: %zu end-point voxels, encoded %zu B, stored (zstd 3) %zu B = %.2f B/voxel, "
+              "encode+compress %.2f ms\n",
+              name, record.endpoints.size(), EncodeRecordedScan(record).size(), stored.size(),
+              static_cast<double>(stored.size()) / static_cast<double>(record.endpoints.size()), t);
+}
+
 // A 640x480 depth frame of a 6 x 5 x 3 m room with a box in it, camera at the origin looking along +x.
 Points3f SyntheticFrame() {
   Points3f points;
@@ -122,10 +142,12 @@ int main(int argc, char** argv) {
       if (std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.z)) points.emplace_back(p.x, p.y, p.z);
     Run("pcl-office/office1", points, resolution, repeats, false);
     Run("pcl-office/office1", points, resolution, repeats, true);
+    RunRecording("pcl-office/office1", points, resolution, repeats);
   } else {
     std::printf("pcl-office/office1.pcd not found under %s (set MAPFUSE_DATA_DIR)\n", data.c_str());
   }
   Run("synthetic 640x480", SyntheticFrame(), resolution, repeats, false);
   Run("synthetic 640x480", SyntheticFrame(), resolution, repeats, true);
+  RunRecording("synthetic 640x480", SyntheticFrame(), resolution, repeats);
   return 0;
 }

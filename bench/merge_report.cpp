@@ -61,7 +61,18 @@ int main(int argc, char** argv) {
   std::printf("| strategy | completeness (room) | completeness (shell) | completeness (knowable) | precision | "
               "openings preserved | unknown inside | occupied leaves |\n");
   std::printf("|---|---|---|---|---|---|---|---|\n");
+  double last_ms = 0;  // of the last BuildMerged, timed by `timed`
+  auto timed = [&](auto&& build) {
+    const auto start = std::chrono::steady_clock::now();
+    core::OccupancyMap map = build();
+    last_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    return map;
+  };
+  std::vector<std::string> timings;
   auto row = [&](const std::string& name, const core::OccupancyMap& map) {
+    char t[96];
+    std::snprintf(t, sizeof t, "%s %.0f ms", name.c_str(), last_ms);
+    timings.push_back(t);
     const core::MapQuality v = core::CompareMaps(map, volume, openings, interior);
     const core::MapQuality s = core::CompareMaps(map, shell, {}, interior);
     const core::MapQuality k = core::CompareMaps(map, knowable, {}, interior);
@@ -71,9 +82,11 @@ int main(int argc, char** argv) {
     map.WriteBinary(file);
   };
   {
-    core::OccupancyMap streamed(options);
-    for (const auto& m : measurements) streamed.Replay(m);
-    row("slam", streamed);
+    row("slam", timed([&] {
+          core::OccupancyMap streamed(options);
+          for (const auto& m : measurements) streamed.Replay(m);
+          return streamed;
+        }));
   }
   const Eigen::Vector3f centre = (room.origin_m + room.size_m / 2).cast<float>();
   auto iterative = [&](const std::string& name, std::vector<MergeStep> steps) {
@@ -81,7 +94,7 @@ int main(int argc, char** argv) {
     o.strategy = core::MergeStrategy::kIterative;
     o.sequence = std::move(steps);
     o.ig_origin_map = centre;
-    row(name, core::BuildMerged(options, ig, measurements, o));
+    row(name, timed([&] { return core::BuildMerged(options, ig, measurements, o); }));
   };
   iterative("sl", {MergeStep::kSlam});
   iterative("ig", {MergeStep::kInitialGuess});
@@ -93,7 +106,7 @@ int main(int argc, char** argv) {
     core::MergeOptions o;
     o.strategy = core::MergeStrategy::kOnline;
     o.ig_origin_map = centre;
-    row("online", core::BuildMerged(options, ig, measurements, o));
+    row("online", timed([&] { return core::BuildMerged(options, ig, measurements, o); }));
   }
   for (double p : {0.6, 0.7, 0.9}) {
     core::MergeOptions o;
@@ -102,20 +115,22 @@ int main(int argc, char** argv) {
     o.ig_origin_map = centre;
     char name[32];
     std::snprintf(name, sizeof name, "prior-%.1f", p);
-    row(name, core::BuildMerged(options, ig, measurements, o));
+    row(name, timed([&] { return core::BuildMerged(options, ig, measurements, o); }));
   }
   {
     core::MergeOptions o;
     o.strategy = core::MergeStrategy::kPrior;
-    row("prior-no-free-space", core::BuildMerged(options, ig, measurements, o));
+    row("prior-no-free-space", timed([&] { return core::BuildMerged(options, ig, measurements, o); }));
   }
   {
     core::MergeOptions o;
     o.strategy = core::MergeStrategy::kPrior;
     o.enclosed = core::EnclosedPrior::kNone;
     o.ig_origin_map = centre;
-    row("prior-no-volume", core::BuildMerged(options, ig, measurements, o));
+    row("prior-no-volume", timed([&] { return core::BuildMerged(options, ig, measurements, o); }));
   }
-  std::printf("\n(%.1f s; .bt files in %s)\n",
+  std::printf("\nBuild times (one core shared with the rest of the machine):");
+  for (const auto& t : timings) std::printf(" %s;", t.c_str());
+  std::printf("\n\n(%.1f s; .bt files in %s)\n",
               std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), out.c_str());
 }

@@ -473,7 +473,17 @@ void Store::ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
       }
     }
     // Decoded outside the lock: other requests use the store meanwhile.
-    for (const std::string& data : chunk) f(core::DecodeRecordedScan(Decompress(data)));
+    for (const std::string& data : chunk) {
+      core::RecordedScan scan;
+      try {
+        scan = core::DecodeRecordedScan(Decompress(data));
+      } catch (const core::Error& e) {
+        // Stored bytes that do not decode are the store's failure, not the request's.
+        throw core::Error(core::ErrorCode::kStorage, "storage_error", "a stored measurement is corrupt",
+                          "map " + std::to_string(map_id) + ": " + e.what());
+      }
+      f(scan);
+    }
     if (static_cast<int64_t>(chunk.size()) < kChunk) return;
   }
 }

@@ -573,6 +573,145 @@ TEST_F(StoreTest, CorruptStoredBlobIsAStorageError) {
   EXPECT_TRUE(ThrowsError([&] { (void)store->LoadSnapshotAtOrBefore(id, 3); }, ErrorCode::kStorage, "storage_error"));
 }
 
+// ---- the measurement log and initial guesses (schema 2) --------------------------------------------
+
+core::RecordedScan Scan(uint64_t seed) {
+  core::RecordedScan scan;
+  scan.origin_map = Eigen::Vector3f(0.1f * static_cast<float>(seed), -0.5f, 1.25f);
+  scan.max_range_m = seed % 2 == 0 ? -1.0 : 4.5;
+  for (uint64_t i = 0; i < 50 + seed; ++i) scan.endpoints.push_back((seed << 20) + 3 * i + 1);
+  return scan;
+}
+
+void ExpectSameScan(const core::RecordedScan& a, const core::RecordedScan& b) {
+  EXPECT_EQ(a.origin_map, b.origin_map);
+  EXPECT_EQ(a.max_range_m, b.max_range_m);
+  EXPECT_EQ(a.endpoints, b.endpoints);
+}
+
+TEST_F(StoreTest, MeasurementsAreLoggedInOrderWithTheirVersion) {
+  auto store = Open();
+  const int64_t id = store->CreateMap("m", kResolutionM, {}).id;
+  const int64_t other = store->CreateMap("other", kResolutionM, {}).id;
+  // 150 scans over three versions (more than one read chunk), one appended under version 2.
+  std::vector<core::RecordedScan> all;
+  std::vector<core::RecordedScan> batch;
+  for (uint64_t i = 0; i < 100; ++i) batch.push_back(Scan(i));
+  store->CommitVersion(id, 1, kTimeMs, kScanSource, MakeChanges(1, 10), nullptr, &batch);
+  all.insert(all.end(), batch.begin(), batch.end());
+  batch.clear();
+  for (uint64_t i = 100; i < 149; ++i) batch.push_back(Scan(i));
+  store->CommitVersion(id, 2, kTimeMs, kScanSource, MakeChanges(2, 10), nullptr, &batch);
+  all.insert(all.end(), batch.begin(), batch.end());
+  store->AppendMeasurements(id, 2, {Scan(149)});
+  all.push_back(Scan(149));
+  store->CommitVersion(other, 1, kTimeMs, kScanSource, MakeChanges(3, 10), nullptr, &batch);
+
+  std::vector<core::RecordedScan> read;
+  store->ForEachMeasurement(id, 2, [&](const core::RecordedScan& s) { read.push_back(s); });
+  ASSERT_EQ(read.size(), all.size());
+  for (size_t i = 0; i < all.size(); ++i) ExpectSameScan(read[i], all[i]);
+  size_t up_to_1 = 0;
+  store->ForEachMeasurement(id, 1, [&](const core::RecordedScan&) { ++up_to_1; });
+  EXPECT_EQ(up_to_1, 100u);
+  const Store::MeasurementCount count = store->CountMeasurements(id);
+  EXPECT_EQ(count.scans, 150u);
+  uint64_t endpoints = 0;
+  for (const auto& s : all) endpoints += s.endpoints.size();
+  EXPECT_EQ(count.endpoints, endpoints);
+  EXPECT_GT(count.bytes, 0u);
+
+  // A refused commit logs nothing; a future version cannot take measurements.
+  EXPECT_TRUE(ThrowsError([&] { store->CommitVersion(id, 7, kTimeMs, kScanSource, MakeChanges(4, 5), nullptr, &batch); },
+                          ErrorCode::kConflict, "version_conflict"));
+  EXPECT_TRUE(ThrowsError([&] { store->AppendMeasurements(id, 3, {Scan(1)}); }, ErrorCode::kConflict,
+                          "version_conflict"));
+  EXPECT_EQ(store->CountMeasurements(id).scans, 150u);
+
+  // They survive a reopen, and go with their map.
+  store.reset();
+  store = Open();
+  EXPECT_EQ(store->CountMeasurements(id).scans, 150u);
+  store->DeleteMap(id);
+  EXPECT_EQ(RawDb(DbPath()).QueryInt("SELECT COUNT(*) FROM measurements WHERE map_id = " + std::to_string(id)), 0);
+  EXPECT_EQ(store->CountMeasurements(other).scans, batch.size());
+  EXPECT_TRUE(ThrowsError([&] { (void)store->CountMeasurements(id); }, ErrorCode::kNotFound, "map_not_found"));
+}
+
+TEST_F(StoreTest, CorruptMeasurementIsAnError) {
+  auto store = Open();
+  const int64_t id = store->CreateMap("m", kResolutionM, {}).id;
+  const std::vector<core::RecordedScan> scans = {Scan(1)};
+  store->CommitVersion(id, 1, kTimeMs, kScanSource, MakeChanges(1, 10), nullptr, &scans);
+  RawDb(DbPath()).Exec("UPDATE measurements SET data = x'00112233'");
+  EXPECT_TRUE(ThrowsError([&] { store->ForEachMeasurement(id, 1, [](const core::RecordedScan&) {}); },
+                          ErrorCode::kStorage, "storage_error"));
+}
+
+TEST_F(StoreTest, InitialGuessesBelongToTheirMap) {
+  auto store = Open();
+  const int64_t id = store->CreateMap("m", kResolutionM, {}).id;
+  const int64_t other = store->CreateMap("other", kResolutionM, {}).id;
+  InitialGuessRecord record;
+  record.map_id = id;
+  record.name = "room";
+  record.kind = "mesh";
+  record.format = "off";
+  record.scale_to_m = 0.001;
+  record.transform_json = "[1,0,0,0,0,1,0,0,0,0,1,0,0,0,0,1]";
+  record.info_json = R"({"triangles":12})";
+  const std::string file(100000, 'x');
+  const InitialGuessRecord a = store->AddInitialGuess(record, file);
+  const InitialGuessRecord b = store->AddInitialGuess(record, "OFF");
+  EXPECT_GT(a.id, 0);
+  EXPECT_GT(b.id, a.id);
+  EXPECT_LT(a.data_bytes, file.size());  // stored compressed
+  EXPECT_EQ(store->LoadInitialGuessFile(id, a.id), file);
+  EXPECT_EQ(store->GetInitialGuess(id, b.id).name, "room");
+  EXPECT_EQ(store->ListInitialGuesses(id).size(), 2u);
+  EXPECT_TRUE(store->ListInitialGuesses(other).empty());
+  // Another map's id is not found from this one.
+  EXPECT_TRUE(ThrowsError([&] { (void)store->GetInitialGuess(other, a.id); }, ErrorCode::kNotFound,
+                          "initial_guess_not_found"));
+  EXPECT_TRUE(ThrowsError([&] { store->DeleteInitialGuess(other, a.id); }, ErrorCode::kNotFound,
+                          "initial_guess_not_found"));
+  const InitialGuessRecord moved = store->UpdateInitialGuessPlacement(id, a.id, "[2]", R"({"aligned":true})");
+  EXPECT_EQ(moved.transform_json, "[2]");
+  EXPECT_EQ(moved.info_json, R"({"aligned":true})");
+  store->DeleteInitialGuess(id, a.id);
+  EXPECT_TRUE(ThrowsError([&] { (void)store->LoadInitialGuessFile(id, a.id); }, ErrorCode::kNotFound,
+                          "initial_guess_not_found"));
+  // A deleted map takes its models along; ids are not reused.
+  store->DeleteMap(id);
+  EXPECT_EQ(RawDb(DbPath()).QueryInt("SELECT COUNT(*) FROM initial_guesses"), 0);
+  record.map_id = other;
+  EXPECT_GT(store->AddInitialGuess(record, "OFF").id, b.id);
+  record.map_id = id;
+  EXPECT_TRUE(ThrowsError([&] { (void)store->AddInitialGuess(record, "OFF"); }, ErrorCode::kNotFound, "map_not_found"));
+}
+
+TEST_F(StoreTest, SchemaOneDatabaseIsUpgradedKeepingItsMaps) {
+  int64_t id = 0;
+  {
+    auto store = Open();
+    id = store->CreateMap("old", kResolutionM, {}).id;
+    store->CommitVersion(id, 1, kTimeMs, kScanSource, MakeChanges(1, 10), nullptr);
+  }
+  {
+    // What a schema-1 database is: the same without the tables migration 2 adds.
+    RawDb raw(DbPath());
+    raw.Exec("DROP TABLE measurements; DROP TABLE initial_guesses; PRAGMA user_version = 1;");
+  }
+  auto store = Open();
+  EXPECT_EQ(store->SchemaVersion(), 2);
+  EXPECT_EQ(store->GetMap(id).version, 1u);
+  EXPECT_EQ(store->LoadChanges(id, 0, 1).at(0), MakeChanges(1, 10));
+  EXPECT_EQ(store->CountMeasurements(id).scans, 0u);  // scans fused before the upgrade were not recorded
+  const std::vector<core::RecordedScan> scans = {Scan(2)};
+  store->CommitVersion(id, 2, kTimeMs, kScanSource, MakeChanges(2, 10), nullptr, &scans);
+  EXPECT_EQ(store->CountMeasurements(id).scans, 1u);
+}
+
 // ---- schema -----------------------------------------------------------------------------------
 
 TEST_F(StoreTest, NewDatabaseIsMigratedAndReopensAtTheSameVersion) {

@@ -231,6 +231,32 @@ TEST_F(MergeTest, RealOfficeCloudAlignsAndMerges) {
               400, "mesh_not_closed");
 }
 
+// ---- online: the IG first, the robots after, or the other way round ----
+
+TEST_F(MergeTest, OnlineMergeFirstAndStreamingAfterEqualsStreamingFirstAndMergingAfter) {
+  const testing::RoomSpec room;
+  const int64_t live = CreateMap("ig first", kRes);
+  const int64_t later = CreateMap("ig later", kRes);
+  const std::string mesh = OffFile(testing::RoomMesh(room, 0.03));
+  const int64_t live_ig = Upload(live, "", mesh)["id"];
+  const int64_t later_ig = Upload(later, "", mesh)["id"];
+  // "IG inserted once as the first version": merged into the empty map.
+  json first = Merge(live, {{"strategy", "online"}, {"initial_guess", live_ig}});
+  EXPECT_EQ(first["version"], 1);
+  EXPECT_EQ(first["measurements"], 0);
+  EXPECT_EQ(State(live, room.origin_m + Eigen::Vector3d(0.03, 2.0, 1.0)), "occupied");  // the x = 0 wall's face
+  const auto frames = testing::RenderDepth(room, testing::RoomTrajectory(room, 8, 4), testing::DepthCameraSpec{});
+  for (const auto& f : frames) {
+    InsertBinary(live, f.points_map, f.origin_map);   // streamed updates refine the IG
+    InsertBinary(later, f.points_map, f.origin_map);
+  }
+  json merged = Merge(later, {{"strategy", "online"}, {"initial_guess", later_ig}});
+  EXPECT_EQ(merged["measurements"], frames.size());
+  EXPECT_EQ(Bytes(live), Bytes(later));
+  // And re-merging the live map changes nothing: it already is IG + every scan.
+  EXPECT_EQ(Merge(live, {{"strategy", "online"}, {"initial_guess", live_ig}})["created_version"], false);
+}
+
 // ---- bad input ----
 
 TEST_F(MergeTest, BadModelsAndMergesAreRefusedAndChangeNothing) {

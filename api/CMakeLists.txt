@@ -10,6 +10,8 @@ add_library(mapfuse_api
   src/grid_io.cpp
   src/stream_codec.cpp
   src/stream_session.cpp
+  src/version_feed.cpp
+  src/trajectory.cpp
 )
 target_include_directories(mapfuse_api PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_api SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})

@@ -7,6 +7,7 @@ add_library(mapfuse_server
   src/listener.cpp
   src/http_session.cpp
   src/websocket_session.cpp
+  src/event_stream_session.cpp
   src/server.cpp
 )
 target_include_directories(mapfuse_server PUBLIC include PRIVATE src)

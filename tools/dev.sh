@@ -3,12 +3,14 @@
 #   bash tools/dev.sh deps                 install missing packages only
 #   bash tools/dev.sh build                install + configure + build (Release, build/)
 #   bash tools/dev.sh run [mapfused args]  build, then start mapfused on 127.0.0.1:8080 (db: ./mapfuse.db)
-#   bash tools/dev.sh test                 install test packages too, build, run ctest
+#                                          serving the web viewer (web/) at http://127.0.0.1:8080/
+#   bash tools/dev.sh test                 install test packages too, build, run ctest (viewer tests
+#                                          in headless Chromium included)
 # Environment: MAPFUSE_DATA_DIR (datasets for the tests, default ../shared/data beside the repo),
 # CCACHE_DIR (default $HOME/.cache/ccache).
 set -euo pipefail
 
-# Debian 12 packages. Later issues append here (e.g. TEST_PACKAGES+=(chromium nodejs npm)).
+# Debian 12 packages. Later issues append here.
 RUN_PACKAGES=(
   liboctomap-dev libpcl-dev libboost-dev libboost-program-options-dev nlohmann-json3-dev
   libeigen3-dev libopencv-dev libopencv-contrib-dev libzstd-dev libsqlite3-dev libgtest-dev
@@ -17,7 +19,12 @@ RUN_PACKAGES=(
 )
 TEST_PACKAGES=(
   wrk  # bench/ load tests
+  chromium  # tests/web: the viewer in headless Chromium (playwright-core drives /usr/bin/chromium)
 )
+# The viewer's npm packages (web/package-lock.json) need Node.js and npm, for run and test. The
+# machines may have them from another source than Debian's packages (NodeSource's nodejs brings its
+# own npm and conflicts with Debian's): install only what is missing as a command.
+VIEWER_COMMANDS=(node:nodejs npm:npm)
 
 BUILD_DIR=build
 JOBS=2                 # the dev and CI machines have 2 cores
@@ -90,8 +97,26 @@ build() {
   fi
 }
 
+# Node.js and npm if missing, then web/node_modules from the lock file (npm ci), skipped when it was
+# installed from this very lock file already.
+viewer_deps() {
+  local entry missing=()
+  for entry in "${VIEWER_COMMANDS[@]}"; do
+    command -v "${entry%%:*}" >/dev/null 2>&1 || missing+=("${entry#*:}")
+  done
+  if ((${#missing[@]})); then install_missing "${missing[@]}"; fi
+  local stamp=web/node_modules/.mapfuse-lock.sha256 sum
+  sum="$(sha256sum web/package-lock.json | cut -d' ' -f1)"
+  if [[ -f "$stamp" && "$(cat "$stamp")" == "$sum" ]]; then
+    return 0
+  fi
+  log "installing the viewer's npm packages (npm ci in web/)"
+  (cd web && npm ci --no-audit --no-fund)
+  printf '%s\n' "$sum" >"$stamp"
+}
+
 usage() {
-  sed -n '2,8p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2
+  sed -n '2,11p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2
   exit 2
 }
 
@@ -107,11 +132,13 @@ case "$cmd" in
     ;;
   run)
     install_missing "${RUN_PACKAGES[@]}"
+    viewer_deps
     build
-    exec "$BUILD_DIR/server/mapfused" --host 127.0.0.1 --port 8080 --db mapfuse.db "$@"
+    exec "$BUILD_DIR/server/mapfused" --host 127.0.0.1 --port 8080 --db mapfuse.db --web-root "$repo_root/web" "$@"
     ;;
   test)
     install_missing "${RUN_PACKAGES[@]}" "${TEST_PACKAGES[@]}"
+    viewer_deps
     build
     log "data dir: ${MAPFUSE_DATA_DIR:-../shared/data (default)}"
     # --no-tests=error: a build that registers no tests must not pass CI.

@@ -326,6 +326,48 @@ struct Api::Impl {
         [this](const Request& r, int64_t id) { return ImportOctomap(r, id); });
     Add("GET", "/v1/maps/{id}/versions", "maps:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
     Add("GET", "/v1/maps/{id}/diff", "maps:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
+    AddViewerRoutes();
+  }
+
+  // The viewer's routes (issue #5). GET .../events reaches Handle() only when the transport does not
+  // stream it (HEAD, or a server without event streams): it answers with the state events and ends.
+  void AddViewerRoutes() {
+    Add("GET", "/v1/maps/{id}/sessions", "maps:read", [this](const Request& r, int64_t id) {
+      (void)service.Get(id);  // 404 for an unknown map
+      const std::string trajectory = QueryParam(r, "trajectory", "true");
+      if (trajectory != "true" && trajectory != "false") ThrowInvalid("invalid_parameter", "trajectory must be true or false");
+      return JsonResponse(200, streams.SessionsJson(id, trajectory == "true"));
+    });
+    Add("GET", "/v1/maps/{id}/events", "maps:read", [this](const Request& r, int64_t id) {
+      struct Collect final : EventSink {
+        std::string body;
+        void SendEvent(std::shared_ptr<const std::string> text) override { body += *text; }
+        void End() override {}
+      };
+      auto sink = std::make_shared<Collect>();
+      { auto subscription = SubscribeEvents(r, id, sink); }
+      Response response;
+      response.content_type = "text/event-stream";
+      response.body = std::move(sink->body);
+      response.headers.emplace_back("Cache-Control", "no-cache");
+      return response;
+    });
+  }
+
+  std::unique_ptr<EventSubscription> SubscribeEvents(const Request& r, int64_t id, std::shared_ptr<EventSink> sink) {
+    VersionFeed::Start start;
+    // ?after= wins over the header EventSource sends when it reconnects.
+    std::string after = QueryParam(r, "after");
+    const char* what = "after";
+    if (after.empty() && !r.Header("last-event-id").empty()) {
+      after = r.Header("last-event-id");
+      what = "Last-Event-ID";
+    }
+    if (!after.empty() || r.query.count("after")) start.after = ParseUnsigned(after, what);
+    (void)service.Get(id);  // 404 for an unknown map
+    start.current_version = service.LatestVersion(id);
+    start.sessions_json = streams.SessionsJson(id, false).dump();
+    return service.feed().Subscribe(id, start, std::move(sink));
   }
 
   Response Info() {
@@ -840,6 +882,39 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
     result.connection = impl_->streams.Connect(id, std::move(sink));
   } catch (const Error& e) {
     result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+  }
+  return result;
+}
+
+bool Api::IsEventRequest(const Request& request) {
+  const auto segments = Split(request.path);
+  return request.method == "GET" && segments.size() == 4 && segments[0] == "v1" && segments[1] == "maps" &&
+         segments[3] == "events";
+}
+
+Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSink> sink) {
+  EventsOpen result;
+  const auto segments = Split(request.path);
+  try {
+    const RouteInfo route{"GET", "/v1/maps/{id}/events", "maps:read"};
+    if (impl_->options.auth) {
+      if (auto rejected = impl_->options.auth(request, route)) {
+        result.rejection = *rejected;
+        return result;
+      }
+    }
+    char* end = nullptr;
+    errno = 0;
+    const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
+    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
+      throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
+    }
+    result.subscription = impl_->SubscribeEvents(request, id, std::move(sink));
+  } catch (const Error& e) {
+    result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "mapfused: %s %s failed: %s\n", request.method.c_str(), request.path.c_str(), e.what());
+    result.rejection = ErrorResponse(500, "internal", "internal error");
   }
   return result;
 }

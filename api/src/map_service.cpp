@@ -81,6 +81,7 @@ void MapService::Delete(int64_t id) {
     std::unique_lock lock(maps_mutex_);
     maps_.erase(id);
   }
+  feed_.MapDeleted(id);  // ends the event streams of the map
   std::lock_guard cache(cache_mutex_);
   cache_.remove_if([id](const auto& entry) { return entry.first.first == id; });
 }
@@ -122,6 +123,7 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
   store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr);
   write->Publish(result.version);
+  feed_.PublishVersion(id, result.version, result.changed_leaves, source_json);  // watchers pull the diff
   live->changed_since_snapshot = snapshot_due ? 0 : live->changed_since_snapshot + changes.size();
   return result;
 }

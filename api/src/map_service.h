@@ -19,6 +19,7 @@
 #include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/core/shared_map.h"
 #include "mapfuse/storage/store.h"
+#include "version_feed.h"
 
 namespace mapfuse::api {
 
@@ -83,6 +84,8 @@ class MapService {
   [[nodiscard]] Stats StatsOf(int64_t id);
 
   [[nodiscard]] storage::Store& store() { return store_; }
+  /// Events of every map: Modify publishes each new version here, Delete ends the map's feed.
+  [[nodiscard]] VersionFeed& feed() { return feed_; }
 
  private:
   struct LiveMap {
@@ -108,6 +111,7 @@ class MapService {
   MapServiceOptions options_;
   std::shared_mutex maps_mutex_;
   std::map<int64_t, std::shared_ptr<LiveMap>> maps_;
+  VersionFeed feed_;
   std::mutex cache_mutex_;
   std::list<std::pair<std::pair<int64_t, uint64_t>, std::shared_ptr<const core::OccupancyMap>>> cache_;
 };

@@ -405,6 +405,7 @@ std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config)
     sessions_.emplace(id, session);
   }
   session->Start();
+  service_.feed().Publish(map_id, "sessions", SessionsJson(map_id, false).dump());
   return session;
 }
 
@@ -428,7 +429,28 @@ void StreamHub::Reap() {
       }
     }
   }
-  for (auto& session : ended) session->Stop();
+  std::set<int64_t> maps;
+  for (auto& session : ended) {
+    session->Stop();
+    maps.insert(session->map_id());
+  }
+  for (int64_t map_id : maps) service_.feed().Publish(map_id, "sessions", SessionsJson(map_id, false).dump());
+}
+
+json StreamHub::SessionsJson(int64_t map_id, bool with_trajectory) {
+  std::vector<std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard lock(mutex_);
+    for (const auto& [id, session] : sessions_)
+      if (session->map_id() == map_id) sessions.push_back(session);
+  }
+  json list = json::array();
+  size_t live = 0;
+  for (auto& session : sessions) {
+    list.push_back(session->Describe(with_trajectory));
+    live += !list.back().value("finished", false);
+  }
+  return {{"map_id", map_id}, {"live_sessions", live}, {"sessions", list}};
 }
 
 void StreamHub::DetachAll() {
@@ -786,6 +808,10 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
     }
     T_map_base = config_.T_map_odom * T_odom_base;
   }
+  {
+    std::lock_guard pose_lock(pose_mutex_);
+    trajectory_.Add(header.stamp_ns, T_map_base);
+  }
   const core::Pose3 T_map_sensor = T_map_base * sensor.T_base_sensor;
 
   core::Points3f points_sensor;
@@ -893,12 +919,75 @@ void Session::Commit() {
       version = version_;
     }
   }
+  PublishPose();
   std::lock_guard lock(mutex_);
   version_ = std::max(version_, version);
   for (const auto& r : batch) {
     fused_ += r.fuses;
     SendAck(r.seq, version, r.arrived);
   }
+}
+
+namespace {
+
+json PointsJson(const std::vector<Trajectory::Point>& points, size_t from) {
+  json list = json::array();
+  for (size_t i = from; i < points.size(); ++i) {
+    const auto& p = points[i].position_m;
+    list.push_back({p[0], p[1], p[2]});
+  }
+  return list;
+}
+
+json CurrentJson(const std::optional<Trajectory::Current>& current) {
+  if (!current) return nullptr;
+  return {{"T_map_base", current->pose}, {"stamp_ns", current->stamp_ns}};
+}
+
+}  // namespace
+
+void Session::PublishPose() {
+  json event;
+  {
+    std::lock_guard pose_lock(pose_mutex_);
+    if (!trajectory_.current()) return;
+    const auto& points = trajectory_.points();
+    // After a thinning the indices changed: send the whole trail again.
+    const bool full = trajectory_.generation() != pose_sent_generation_ || pose_sent_points_ > points.size();
+    const size_t from = full ? 0 : pose_sent_points_;
+    event = {{"session", id_},
+             {"robot", config_.robot},
+             {"pose", CurrentJson(trajectory_.current())},
+             {"trajectory_from", from},
+             {"trajectory", PointsJson(points, from)},
+             {"trajectory_points", points.size()}};
+    pose_sent_generation_ = trajectory_.generation();
+    pose_sent_points_ = points.size();
+  }
+  hub_.service().feed().Publish(map_id_, "pose", event.dump());
+}
+
+json Session::Describe(bool with_trajectory) {
+  json j;
+  {
+    std::lock_guard lock(mutex_);
+    j = {{"id", id_},
+         {"robot", config_.robot},
+         {"map_id", map_id_},
+         {"pose_source", config_.pose_source == PoseSource::kClient ? "client" : "odometry"},
+         {"connected", sink_ != nullptr},
+         {"finished", finished_},
+         {"frames_received", received_},
+         {"frames_fused", fused_},
+         {"version", version_}};
+  }
+  std::lock_guard pose_lock(pose_mutex_);
+  j["pose"] = CurrentJson(trajectory_.current());
+  j["poses_seen"] = trajectory_.poses_seen();
+  j["trajectory_points"] = trajectory_.points().size();
+  j["trajectory_step_m"] = trajectory_.step_m();
+  if (with_trajectory) j["trajectory"] = PointsJson(trajectory_.points(), 0);
+  return j;
 }
 
 void Session::SendAck(uint64_t seq, uint64_t version, Clock::time_point arrived) {

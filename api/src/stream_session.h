@@ -24,6 +24,7 @@
 #include "mapfuse/core/sensor.h"
 #include "map_service.h"
 #include "stream_codec.h"
+#include "trajectory.h"
 
 namespace mapfuse::api {
 
@@ -80,6 +81,8 @@ class StreamHub {
   void CloseMap(int64_t map_id);
   /// Number of live sessions of a map (for the viewer / map listing).
   size_t LiveSessions(int64_t map_id);
+  /// {"map_id", "live_sessions", "sessions": [Session::Describe...]} of a map's sessions.
+  nlohmann::json SessionsJson(int64_t map_id, bool with_trajectory);
 
  private:
   MapService& service_;
@@ -121,6 +124,8 @@ class Session : public std::enable_shared_from_this<Session> {
   bool TokenMatches(const std::string& token);
   /// The map is gone: tell the client, close, stop taking frames.
   void OnMapDeleted();
+  /// Any thread: id, robot, state, counters, current pose and (optionally) the downsampled trail.
+  nlohmann::json Describe(bool with_trajectory);
 
  private:
   struct Item {
@@ -145,6 +150,7 @@ class Session : public std::enable_shared_from_this<Session> {
 
   void Run();
   void Process(Item& item);
+  void PublishPose();  // worker thread: a "pose" event with the trail points kept since the last one
   // Turns a frame into a Ready entry, or throws core::Error for a per-frame error.
   bool Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wait_for_stamp);
   void RetryWaiting(bool timeout_only);
@@ -183,6 +189,11 @@ class Session : public std::enable_shared_from_this<Session> {
 
   std::atomic<size_t> in_pipeline_{0};  // batch + waiting, for stats
   double resolution_m_ = 0.05;
+
+  std::mutex pose_mutex_;  // guards trajectory_ and the pose_sent_ pair (worker writes, any thread reads)
+  Trajectory trajectory_;
+  uint64_t pose_sent_generation_ = 0;
+  size_t pose_sent_points_ = 0;
 
   // worker thread only
   std::vector<Ready> batch_;

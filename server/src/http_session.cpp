@@ -30,6 +30,7 @@
 
 #include "mapfuse/api/api.h"
 #include "mapfuse/api/http.h"
+#include "event_stream_session.h"
 #include "websocket_session.h"
 
 namespace mapfuse::server {
@@ -314,6 +315,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     request.remote = remote_ip_;
 
     if (api::Api::IsStreamRequest(request) && websocket::is_upgrade(message)) return Upgrade(request);
+    if (api::Api::IsEventRequest(request)) return OpenEvents(request);
 
     phase_ = Phase::kHandling;
     ++state_.handlers_running;
@@ -346,6 +348,19 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     phase_ = Phase::kClosed;
     stream_.expires_never();
     StartWebSocketSession(ws, stream_.release_socket(), request, std::move(open.connection));
+  }
+
+  // GET /v1/maps/{id}/events: the API checks and subscribes; on yes the socket moves to an event
+  // stream session (it writes the header itself) and this HTTP session ends.
+  void OpenEvents(const api::Request& request) {
+    auto events = MakeEventStreamSession(state_, remote_, executor_);
+    api::Api::EventsOpen open = state_.api.OpenEvents(request, AsEventSink(events));
+    if (open.rejection) return RespondKeepingAlive(std::move(*open.rejection));
+    status_ = 200;
+    LogRequest(0, "event stream");
+    phase_ = Phase::kClosed;
+    stream_.expires_never();
+    StartEventStreamSession(events, stream_.release_socket(), std::move(open.subscription));
   }
 
   // Requests that are cheap by construction and run on the io thread: health, and point, ray and

@@ -8,6 +8,7 @@
 #include <optional>
 #include <string>
 
+#include "mapfuse/api/events.h"
 #include "mapfuse/api/http.h"
 #include "mapfuse/api/stream.h"
 
@@ -73,6 +74,20 @@ class Api {
   /// Thread safe. Checks the route's auth, the map and the subprotocol; on success the caller
   /// accepts the upgrade (answering with kStreamSubprotocol) and then feeds `connection`.
   [[nodiscard]] StreamOpen OpenStream(const Request& upgrade, std::shared_ptr<StreamSink> sink);
+
+  /// True for GET /v1/maps/{id}/events: the server answers it with an event stream
+  /// (text/event-stream, docs/api/events.md) instead of calling Handle().
+  [[nodiscard]] static bool IsEventRequest(const Request& request);
+
+  /// The outcome of an event stream request: either a response to send instead (unknown map, bad
+  /// `after` / Last-Event-ID, auth refused), or the live subscription feeding `sink`.
+  struct EventsOpen {
+    std::optional<Response> rejection;
+    std::unique_ptr<EventSubscription> subscription;
+  };
+  /// Thread safe. On success `sink` may already have been handed the first events (the state or
+  /// the replay); the caller writes the response header before anything the sink received.
+  [[nodiscard]] EventsOpen OpenEvents(const Request& request, std::shared_ptr<EventSink> sink);
 
   /// Thread safe. Makes every streaming session drop its sink (the transport is going away);
   /// sessions keep running and commit what they hold when the Api is destroyed.

@@ -1,0 +1,152 @@
+#include "event_stream_session.h"
+
+#include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/asio/write.hpp>
+#include <chrono>
+#include <deque>
+#include <optional>
+
+namespace mapfuse::server {
+
+namespace asio = boost::asio;
+using tcp = asio::ip::tcp;
+
+namespace {
+constexpr size_t kMaxQueuedEvents = 4096;
+constexpr size_t kMaxQueuedBytes = 8u << 20;
+// Tells EventSource how soon to reconnect after the stream ends.
+constexpr char kRetry[] = "retry: 1000\n\n";
+}  // namespace
+
+class EventStreamSession final : public api::EventSink,
+                                 public Connection,
+                                 public std::enable_shared_from_this<EventStreamSession> {
+ public:
+  EventStreamSession(SharedState& state, std::string remote, asio::any_io_executor executor)
+      : state_(state), remote_(std::move(remote)), executor_(std::move(executor)), heartbeat_(executor_) {}
+
+  ~EventStreamSession() override {
+    if (registered_) state_.connections.Remove(this);
+  }
+
+  // On the strand.
+  void Start(tcp::socket socket, std::unique_ptr<api::EventSubscription> subscription) {
+    socket_.emplace(std::move(socket));
+    subscription_ = std::move(subscription);
+    if (!state_.connections.Add(this, weak_from_this())) return Finish();
+    registered_ = true;
+    // The header and the retry hint go first: the events the feed handed over before Start() were
+    // posted to this strand and are queued after them.
+    Queue(std::make_shared<const std::string>("HTTP/1.1 200 OK\r\nServer: " + state_.server_header +
+                                              "\r\nContent-Type: text/event-stream\r\nCache-Control: no-cache\r\n"
+                                              "X-Accel-Buffering: no\r\nConnection: close\r\n\r\n" + kRetry));
+    Read();
+    ArmHeartbeat();
+  }
+
+  // ---- api::EventSink (any thread, never blocks) ----
+  void SendEvent(std::shared_ptr<const std::string> text) override {
+    asio::post(executor_, [self = shared_from_this(), text = std::move(text)]() mutable { self->Queue(std::move(text)); });
+  }
+  void End() override {
+    asio::post(executor_, [self = shared_from_this()] {
+      self->ending_ = true;
+      if (!self->writing_) self->Finish();
+    });
+  }
+
+  // ---- Connection (shutdown): nothing to finish, a watcher reconnects to the next server ----
+  void Shutdown() override {
+    asio::post(executor_, [self = shared_from_this()] { self->Finish(); });
+  }
+  void Close() override {
+    asio::post(executor_, [self = shared_from_this()] { self->Finish(); });
+  }
+
+ private:
+  void Queue(std::shared_ptr<const std::string> text) {
+    if (finished_ || !socket_) return;
+    if (queue_.size() >= kMaxQueuedEvents || queued_bytes_ + text->size() > kMaxQueuedBytes) {
+      state_.logger.Log(LogLevel::kWarn, "event stream to " + remote_ + " fell behind; closing it");
+      return Finish();
+    }
+    queued_bytes_ += text->size();
+    queue_.push_back(std::move(text));
+    if (!writing_) WriteNext();
+  }
+
+  void WriteNext() {
+    writing_ = true;
+    asio::async_write(*socket_, asio::buffer(*queue_.front()),
+                      [self = shared_from_this()](boost::system::error_code ec, size_t) { self->OnWrite(ec); });
+  }
+
+  void OnWrite(boost::system::error_code ec) {
+    writing_ = false;
+    if (ec) return Finish();
+    queued_bytes_ -= queue_.front()->size();
+    queue_.pop_front();
+    if (!queue_.empty()) return WriteNext();
+    if (ending_) Finish();
+  }
+
+  // The client sends nothing; a read tells when it has gone.
+  void Read() {
+    socket_->async_read_some(asio::buffer(read_buffer_), [self = shared_from_this()](boost::system::error_code ec, size_t) {
+      if (ec) return self->Finish();
+      self->Read();
+    });
+  }
+
+  void ArmHeartbeat() {
+    heartbeat_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+        std::chrono::duration<double>(api::kEventHeartbeatS)));
+    heartbeat_.async_wait([self = shared_from_this()](boost::system::error_code ec) {
+      if (ec || self->finished_) return;
+      static const auto kHeartbeat = std::make_shared<const std::string>(": heartbeat\n\n");
+      if (self->queue_.empty()) self->Queue(kHeartbeat);
+      self->ArmHeartbeat();
+    });
+  }
+
+  void Finish() {
+    if (finished_) return;
+    finished_ = true;
+    subscription_.reset();  // no more events
+    heartbeat_.cancel();
+    if (socket_) {
+      boost::system::error_code ignored;
+      socket_->shutdown(tcp::socket::shutdown_both, ignored);
+      socket_->close(ignored);
+    }
+  }
+
+  SharedState& state_;
+  const std::string remote_;
+  const asio::any_io_executor executor_;
+  std::optional<tcp::socket> socket_;
+  std::unique_ptr<api::EventSubscription> subscription_;
+  asio::steady_timer heartbeat_;
+  std::deque<std::shared_ptr<const std::string>> queue_;
+  size_t queued_bytes_ = 0;
+  char read_buffer_[512];
+  bool writing_ = false;
+  bool ending_ = false;
+  bool finished_ = false;
+  bool registered_ = false;
+};
+
+std::shared_ptr<EventStreamSession> MakeEventStreamSession(SharedState& state, std::string remote,
+                                                           asio::any_io_executor executor) {
+  return std::make_shared<EventStreamSession>(state, std::move(remote), std::move(executor));
+}
+
+std::shared_ptr<api::EventSink> AsEventSink(const std::shared_ptr<EventStreamSession>& session) { return session; }
+
+void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session, tcp::socket socket,
+                             std::unique_ptr<api::EventSubscription> subscription) {
+  session->Start(std::move(socket), std::move(subscription));
+}
+
+}  // namespace mapfuse::server

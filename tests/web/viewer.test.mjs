@@ -1,0 +1,170 @@
+// The viewer in headless Chromium against a real mapfused: lists a map, draws it (checked in the
+// screenshot's pixels), counts what the API counts, follows a new version through the event stream
+// with only a diff fetched, steps back with the slider, and shows what the REST queries answer.
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, createMap, insertScan, api, floor, wall, voxels } from './server.mjs';
+import { launch } from './browser.mjs';
+import { decodePng } from './png.mjs';
+
+let server;
+let browser;
+let page;
+let map;
+const requests = []; // every request the page made: {url, bytes}
+let firstVersion;
+
+before(async () => {
+  server = await startServer();
+  map = await createMap(server.base, 'viewer room', 0.1);
+  await insertScan(server.base, map.id, floor(0, 0, 4, 4, 0.05), [0, 0, 1.5]);
+  firstVersion = (await insertScan(server.base, map.id, wall(2, -2, 2, 2, 0.05), [0, 0, 1])).version;
+  browser = await launch();
+  page = await browser.context.newPage();
+  page.on('pageerror', (e) => console.error('page error:', e));
+  page.on('response', async (response) => {
+    const url = new URL(response.url());
+    if (!url.pathname.startsWith('/v1/')) return;
+    let bytes = -1;
+    if (!url.pathname.endsWith('/events')) bytes = (await response.body().catch(() => Buffer.alloc(0))).length;
+    requests.push({ url: url.pathname + url.search, bytes });
+  });
+  await page.goto(server.base + '/');
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.stop();
+});
+
+const viewerState = (expr) => page.evaluate(`(() => { const s = window.mapfuseViewer.state; return ${expr}; })()`);
+const waitFor = (expr) => page.waitForFunction(`(() => { const s = window.mapfuseViewer && window.mapfuseViewer.state; return s && (${expr}); })()`, null, { timeout: 120000 });
+const text = async (id) => (await page.textContent(`#${id}`)).trim();
+
+test('the page lists the map with its stats', async () => {
+  const row = page.locator(`tr[data-map-id="${map.id}"]`);
+  await row.waitFor();
+  const cells = await row.locator('td').allTextContents();
+  const stats = (await api(server.base, 'GET', `/v1/maps/${map.id}`)).body;
+  assert.deepEqual(cells, [String(map.id), 'viewer room', '0.1', String(firstVersion), String(stats.stats.leaves),
+    `${(stats.stats.memory_bytes / 1048576).toFixed(1)} MiB`, '0']);
+});
+
+test('opening the map loads one full version and counts what the API counts', async () => {
+  await page.locator(`tr[data-map-id="${map.id}"]`).click();
+  await waitFor(`s.held === ${firstVersion} && s.renders > 0 && !s.busy`);
+  const occupied = await voxels(server.base, map.id, 'occupied');
+  const all = await voxels(server.base, map.id, 'all');
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  assert.equal(Number(await text('stat-occupied')) + Number(await text('stat-free')), all.count);
+  assert.equal(await viewerState('s.drawn'), occupied.count, 'a small map is drawn at full depth');
+  assert.equal(await viewerState('s.store.mismatches'), 0);
+  const diffs = requests.filter((r) => r.url.includes('/diff'));
+  assert.deepEqual(diffs.map((r) => r.url), [`/v1/maps/${map.id}/diff?from=0&to=${firstVersion}`]);
+});
+
+test('the screenshot shows voxels coloured by height, blue low and red high', async () => {
+  await waitFor('s.frames > 3');
+  const png = decodePng(await page.locator('#viewport canvas').screenshot());
+  let background = 0;
+  let blue = 0;
+  let red = 0;
+  for (let i = 0; i < png.width * png.height; ++i) {
+    const [r, g, b] = png.pixels.subarray(i * png.channels, i * png.channels + 3);
+    if (Math.abs(r - 0x1d) < 4 && Math.abs(g - 0x1f) < 4 && Math.abs(b - 0x21) < 4) ++background;
+    else if (b > r + 80 && b > g) ++blue;
+    else if (r > b + 80 && r > g + 40) ++red;
+  }
+  const total = png.width * png.height;
+  assert.ok(blue > total / 100, `blue (floor) pixels: ${blue} of ${total}`);
+  assert.ok(red > total / 500, `red (wall top) pixels: ${red} of ${total}`);
+  assert.ok(background > total / 10 && background < total * 0.95, `background pixels: ${background} of ${total}`);
+});
+
+test('a new version appears without a reload and only its diff is fetched', async () => {
+  await page.evaluate(() => { window.__notReloaded = true; });
+  const before = requests.length;
+  const firstLoad = requests.find((r) => r.url.includes('diff?from=0')).bytes;
+  const next = (await insertScan(server.base, map.id, wall(-2, -1, 1, 1, 0.05), [0, 0, 1])).version;
+  await waitFor(`s.held === ${next} && !s.busy`);
+  assert.equal(await page.evaluate(() => window.__notReloaded), true);
+  const occupied = await voxels(server.base, map.id, 'occupied');
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  const fetched = requests.slice(before);
+  const diffs = fetched.filter((r) => r.url.includes('/diff'));
+  assert.deepEqual(diffs.map((r) => r.url), [`/v1/maps/${map.id}/diff?from=${firstVersion}&to=${next}`]);
+  assert.ok(diffs[0].bytes > 0 && diffs[0].bytes < firstLoad, `update ${diffs[0].bytes} B, first load ${firstLoad} B`);
+  assert.ok(!fetched.some((r) => r.url.includes('from=0')), 'no full version after the first load');
+  assert.ok(!fetched.some((r) => /\/voxels|octomap|cloud\.pcd/.test(r.url)), 'no full map fetched');
+});
+
+test('the version slider shows an older state', async () => {
+  await page.$eval('#version-slider', (el, v) => {
+    el.value = String(v);
+    el.dispatchEvent(new Event('change'));
+  }, 1);
+  await waitFor('s.held === 1 && !s.busy');
+  const occupied = await voxels(server.base, map.id, 'occupied', 1);
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  assert.equal(await text('stat-version'), '1');
+  assert.ok(requests.some((r) => r.url.endsWith(`diff?from=3&to=1`)), 'stepped back by a diff from the held version');
+  // Back to live.
+  await page.check('#follow');
+  await waitFor('s.held === 3 && !s.busy');
+  assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, map.id, 'occupied')).count);
+});
+
+/** Screen position of a voxel centre of the wall at x = 2, seen from the page's camera. */
+async function screenPointOfWall() {
+  const box = await page.locator('#viewport canvas').boundingBox();
+  return { x: box.x + box.width / 2, y: box.y + box.height / 2, box };
+}
+
+test('clicking a voxel shows the state and probability the REST API gives there', async () => {
+  const { box } = await screenPointOfWall();
+  // Scan a few pixels from the centre until the click hits a voxel.
+  let shown = null;
+  for (let dy = 0; dy < box.height / 2 && !shown; dy += 20) {
+    await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2 + dy);
+    shown = await viewerState('s.lastQuery');
+  }
+  assert.ok(shown, 'a click hit a voxel');
+  await page.waitForFunction(() => document.querySelector('#query-result').textContent.includes('probability'));
+  const rest = await api(server.base, 'POST', `/v1/maps/${map.id}/query/points`, { points: [shown.point] });
+  assert.equal(shown.state, rest.body.results[0].state);
+  assert.equal(shown.state, 'occupied', 'the clicked box is an occupied voxel');
+  assert.equal(shown.probability, rest.body.results[0].probability);
+  const panel = await text('query-result');
+  assert.ok(panel.includes(`state ${rest.body.results[0].state}`), panel);
+  assert.ok(panel.includes(`probability ${rest.body.results[0].probability.toFixed(4)}`), panel);
+});
+
+test('a segment shows the occupied, free and unknown counts of the REST API', async () => {
+  const result = await page.evaluate(() => window.mapfuseViewer.querySegment([0, 0, 1], [3, 0, 1]));
+  const rest = await api(server.base, 'POST', `/v1/maps/${map.id}/query/segments`, { segments: [{ from: [0, 0, 1], to: [3, 0, 1] }] });
+  const expected = rest.body.results[0];
+  assert.deepEqual([result.occupied, result.free, result.unknown], [expected.occupied, expected.free, expected.unknown]);
+  assert.ok(expected.occupied > 0 && expected.free > 0 && expected.unknown > 0, JSON.stringify(expected));
+  const panel = await text('query-result');
+  assert.ok(panel.includes(`occupied ${expected.occupied}`) && panel.includes(`unknown ${expected.unknown}`), panel);
+});
+
+test('a big budget cut aggregates leaves to a coarser depth', async () => {
+  const occupied = Number(await text('stat-occupied'));
+  await page.fill('#budget', '1000');
+  await page.dispatchEvent('#budget', 'change');
+  await waitFor('s.lodDepth < 16');
+  const drawn = await viewerState('s.drawn');
+  assert.ok(drawn <= 1000 && drawn > 0 && drawn < occupied, `drawn ${drawn} of ${occupied}`);
+  await page.fill('#budget', '200000');
+  await page.dispatchEvent('#budget', 'change');
+  await waitFor('s.lodDepth === 16');
+});
+
+test('free voxels and the unknown boundary can be shown', async () => {
+  await page.check('#show-free');
+  await page.check('#show-frontier');
+  await waitFor('s.showFree && s.showFrontier');
+  const counts = await page.evaluate(() => window.mapfuseViewer.scene());
+  assert.ok(counts.free > 0 && counts.frontier > 0 && counts.frontier < counts.free, JSON.stringify(counts));
+});

@@ -299,5 +299,51 @@ TEST_F(MapfusedTest, SessionsReportPosesAndTrajectoriesAlsoAsEvents) {
   }
 }
 
+TEST_F(MapfusedTest, LongSessionsKeepABoundedEvenlyThinnedTrajectory) {
+  const int64_t id = CreateMap("long run", kResolution);
+  constexpr int kFrames = 5000;  // more poses than a trail keeps (2048)
+  testing::WsClient ws(server().port(), "/v1/maps/" + std::to_string(id) + "/stream");
+  ws.SendText(json{{"op", "hello"},
+                   {"protocol", 1},
+                   {"robot", "marathon"},
+                   {"pose_source", "client"},
+                   {"sensors", json::array({{{"id", 0}, {"type", "cloud"}, {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}}}})},
+                   {"commit", {{"every_frames", 500}}},
+                   {"queue", {{"max_frames", 1000}}}}
+                  .dump());
+  ReceiveOp(ws, "welcome");
+  const core::Points3f point = {Eigen::Vector3f(0.0f, 2.0f, 0.0f)};
+  int acked = 0;
+  for (int i = 0; i < kFrames; ++i) {
+    core::Pose3 T = core::Pose3::Identity();
+    T.translation() = Eigen::Vector3d(0.1 * (i % 100), 0.001 * i, 0.0);  // 0.1 m steps, back and forth
+    ws.SendBinary(Frame(kCloud, i + 1, i + 1, 0, CloudPayload(point), &T));
+    if (i % 500 == 499) {  // stay inside the session's queue
+      for (; acked <= i; ++acked) ReceiveOp(ws, "ack");
+    }
+  }
+  for (; acked < kFrames; ++acked) ReceiveOp(ws, "ack");
+  const json s = Json(http().Get(MapPath(id, "/sessions")))["sessions"][0];
+  EXPECT_EQ(s["poses_seen"], kFrames);
+  const size_t kept = s["trajectory"].size();
+  EXPECT_EQ(s["trajectory_points"], kept);
+  EXPECT_LE(kept, 2048u);
+  EXPECT_GE(kept, 1024u);  // thinned by halves, never below half the bound
+  EXPECT_GT(s["trajectory_step_m"].get<double>(), 0.05);
+  EXPECT_NEAR(s["trajectory"][0][0].get<double>(), 0.0, 1e-9);  // the start is kept
+  EXPECT_NEAR(s["pose"]["T_map_base"][1].get<double>(), 0.001 * (kFrames - 1), 1e-9);
+}
+
+TEST_F(MapfusedTest, ServerStopsCleanlyWithOpenEventStreams) {
+  const int64_t id = CreateMap("watched", kResolution);
+  SseClient first(server().port(), EventsPath(id));
+  SseClient second(server().port(), EventsPath(id));
+  first.NextOf("sessions");
+  second.NextOf("sessions");
+  EXPECT_EQ(server().Terminate(), 0);
+  EXPECT_FALSE(first.Next());
+  EXPECT_FALSE(second.Next());
+}
+
 }  // namespace
 }  // namespace mapfuse::e2e

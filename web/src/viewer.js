@@ -372,7 +372,8 @@ function rebuildScene() {
   frontierMesh = dispose(frontierMesh);
   if (state.showFrontier) {
     const cells = aggregate(frontier(free), state.budget).cells;
-    frontierMesh = instancedBoxes(cells, res, null, new THREE.MeshBasicMaterial({ color: 0xffdd33 }));
+    frontierMesh = instancedBoxes(cells, res, null,
+      new THREE.MeshBasicMaterial({ color: 0xffdd33, transparent: true, opacity: 0.3, depthWrite: false }));
     frontierMesh.raycast = () => {};
     scene.add(frontierMesh);
   }
@@ -543,7 +544,13 @@ function drawSegment(from, to) {
 
 function refreshGrid() {
   if ($('grid-view').hidden || !state.map) return;
-  $('grid-image').src = `/v1/maps/${state.map.id}/grid?format=png&version=${state.held}`;
+  let url = `/v1/maps/${state.map.id}/grid?format=png&version=${state.held}`;
+  // The projection marks a cell occupied if any voxel in the z band is: leave out floor and ceiling.
+  for (const key of ['z_min', 'z_max']) {
+    const v = $(`grid-${key.replace('_', '-')}`).value;
+    if (v !== '') url += `&${key}=${Number(v)}`;
+  }
+  $('grid-image').src = url;
 }
 
 // ---------------------------------------------------------------- panel and controls
@@ -599,6 +606,8 @@ function setupControls() {
   };
   $('view-3d').addEventListener('click', () => view(false));
   $('view-grid').addEventListener('click', () => view(true));
+  $('grid-z-min').addEventListener('change', refreshGrid);
+  $('grid-z-max').addEventListener('change', refreshGrid);
 }
 
 setupControls();

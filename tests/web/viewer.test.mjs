@@ -63,8 +63,9 @@ test('opening the map loads one full version and counts what the API counts', as
   assert.deepEqual(diffs.map((r) => r.url), [`/v1/maps/${map.id}/diff?from=0&to=${firstVersion}`]);
 });
 
-test('the screenshot shows voxels coloured by height, blue low and red high', async () => {
-  await waitFor('s.frames > 3');
+async function countColours() {
+  const frames = await viewerState('s.frames');
+  await waitFor(`s.frames > ${frames + 2}`);
   const png = decodePng(await page.locator('#viewport canvas').screenshot());
   let background = 0;
   let blue = 0;
@@ -75,7 +76,11 @@ test('the screenshot shows voxels coloured by height, blue low and red high', as
     else if (b > r + 80 && b > g) ++blue;
     else if (r > b + 80 && r > g + 40) ++red;
   }
-  const total = png.width * png.height;
+  return { background, blue, red, total: png.width * png.height };
+}
+
+test('the screenshot shows voxels coloured by height, blue low and red high', async () => {
+  const { background, blue, red, total } = await countColours();
   assert.ok(blue > total / 100, `blue (floor) pixels: ${blue} of ${total}`);
   assert.ok(red > total / 500, `red (wall top) pixels: ${red} of ${total}`);
   assert.ok(background > total / 10 && background < total * 0.95, `background pixels: ${background} of ${total}`);
@@ -159,6 +164,29 @@ test('a big budget cut aggregates leaves to a coarser depth', async () => {
   await page.fill('#budget', '200000');
   await page.dispatchEvent('#budget', 'change');
   await waitFor('s.lodDepth === 16');
+});
+
+test('large maps are drawn with the point/box shader, and clicks still pick voxels', async () => {
+  await page.selectOption('#render', 'points');
+  await waitFor("s.renderMode === 'points'");
+  const { background, blue, red, total } = await countColours();
+  assert.ok(blue > total / 100, `blue pixels: ${blue} of ${total}`);
+  assert.ok(red > total / 500, `red pixels: ${red} of ${total}`);
+  assert.ok(background > total / 10, `background pixels: ${background} of ${total}`);
+  await page.evaluate(() => { window.mapfuseViewer.state.lastQuery = null; });
+  const box = await page.locator('#viewport canvas').boundingBox();
+  let shown = null;
+  for (let dy = 0; dy < box.height / 2 && !shown; dy += 20) {
+    await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2 + dy);
+    shown = await viewerState('s.lastQuery');
+  }
+  assert.ok(shown, 'a click hit a voxel');
+  const rest = await api(server.base, 'POST', `/v1/maps/${map.id}/query/points`, { points: [shown.point] });
+  assert.equal(shown.state, 'occupied');
+  assert.equal(rest.body.results[0].state, 'occupied');
+  assert.equal(shown.probability, rest.body.results[0].probability);
+  await page.selectOption('#render', 'auto');
+  await waitFor("s.renderMode === 'boxes'");
 });
 
 test('free voxels and the unknown boundary can be shown', async () => {

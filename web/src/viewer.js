@@ -28,6 +28,9 @@ const state = {
   lodDepth: MAX_DEPTH,
   drawn: 0,
   budget: Number(params.get('budget')) || 200000,
+  render: params.get('render') || 'auto', // auto | boxes | points
+  renderMode: 'boxes', // what is drawn now
+  boxLimit: 20000, // auto: instanced cubes up to this many, the point/box shader above
   showFree: false,
   showFrontier: false,
   showTrajectories: true,
@@ -47,7 +50,7 @@ window.mapfuseViewer = {
   state, openMap, goToVersion, queryPoint, querySegment,
   rebuild: () => rebuildScene(),
   /** Boxes drawn per layer. */
-  scene: () => ({ occupied: occupiedMesh ? occupiedMesh.count : 0, free: freeMesh ? freeMesh.count : 0, frontier: frontierMesh ? frontierMesh.count : 0 }),
+  scene: () => ({ mode: state.renderMode, occupied: occupiedMesh ? occupiedMesh.count : 0, free: freeMesh ? freeMesh.count : 0, frontier: frontierMesh ? frontierMesh.count : 0 }),
 };
 
 function setStatus(text, error = false) {
@@ -330,10 +333,70 @@ function instancedBoxes(addresses, resolution, colorFn, material) {
   return mesh;
 }
 
+// Square points sized to the voxel's projected edge: one vertex per voxel instead of a cube's 24,
+// which is what a software rasteriser can afford for hundreds of thousands of voxels.
+const pointVertex = `
+  attribute float edge;
+  attribute vec3 color;
+  uniform float projScale;
+  varying vec3 vColor;
+  void main() {
+    vec4 mv = modelViewMatrix * vec4(position, 1.0);
+    gl_Position = projectionMatrix * mv;
+    // A cube seen at an angle covers more than its edge: 1.25 closes the gaps between neighbours.
+    gl_PointSize = clamp(1.25 * edge * projScale / -mv.z, 1.0, 128.0);
+    vColor = color;
+  }`;
+const pointFragment = `
+  varying vec3 vColor;
+  void main() {
+    // Darker rim: neighbouring voxels stay apart, the surface reads as boxes.
+    vec2 d = abs(gl_PointCoord - 0.5);
+    float rim = max(d.x, d.y) > 0.45 ? 0.75 : 1.0;
+    gl_FragColor = vec4(vColor * rim, 1.0);
+  }`;
+
+function pointBoxes(addresses, resolution, colorFn) {
+  const n = addresses.length;
+  const position = new Float32Array(3 * n);
+  const color = new Float32Array(3 * n);
+  const edge = new Float32Array(n);
+  const centre = [0, 0, 0];
+  const c = new THREE.Color();
+  for (let i = 0; i < n; ++i) {
+    const a = addresses[i];
+    centreOf(a, resolution, centre);
+    position.set(centre, 3 * i);
+    edge[i] = sizeAt(depthOf(a), resolution);
+    colorFn(centre[2], c);
+    color[3 * i] = c.r;
+    color[3 * i + 1] = c.g;
+    color[3 * i + 2] = c.b;
+  }
+  const g = new THREE.BufferGeometry();
+  g.setAttribute('position', new THREE.BufferAttribute(position, 3));
+  g.setAttribute('color', new THREE.BufferAttribute(color, 3));
+  g.setAttribute('edge', new THREE.BufferAttribute(edge, 1));
+  g.computeBoundingBox();
+  g.computeBoundingSphere();
+  const material = new THREE.ShaderMaterial({ vertexShader: pointVertex, fragmentShader: pointFragment, uniforms: { projScale: { value: 1 } } });
+  const points = new THREE.Points(g, material);
+  points.count = n;
+  points.boundingBox = g.boundingBox;
+  points.userData.addresses = addresses;
+  points.onBeforeRender = (r, sc, cam) => {
+    const h = r.getSize(new THREE.Vector2()).y;
+    material.uniforms.projScale.value = h / (2 * Math.tan(THREE.MathUtils.degToRad(cam.fov) / 2));
+  };
+  return points;
+}
+
 function dispose(mesh) {
   if (!mesh) return null;
   scene.remove(mesh);
-  mesh.dispose();
+  if (mesh.isInstancedMesh) mesh.dispose();
+  else mesh.geometry.dispose();
+  mesh.material.dispose();
   return null;
 }
 
@@ -356,8 +419,10 @@ function rebuildScene() {
   }
   const span = zmax > zmin ? zmax - zmin : 1;
   occupiedMesh = dispose(occupiedMesh);
-  occupiedMesh = instancedBoxes(lod.cells, res, (z, c) => heightColor((z - zmin) / span, c),
-    new THREE.MeshLambertMaterial({ color: 0xffffff }));
+  const colour = (z, c) => heightColor((z - zmin) / span, c);
+  state.renderMode = state.render === 'auto' ? (lod.cells.length > state.boxLimit ? 'points' : 'boxes') : state.render;
+  occupiedMesh = state.renderMode === 'points' ? pointBoxes(lod.cells, res, colour)
+    : instancedBoxes(lod.cells, res, colour, new THREE.MeshLambertMaterial({ color: 0xffffff }));
   scene.add(occupiedMesh);
   state.drawn = lod.cells.length;
 
@@ -377,7 +442,7 @@ function rebuildScene() {
     frontierMesh.raycast = () => {};
     scene.add(frontierMesh);
   }
-  if (firstFrame && occupiedMesh.count > 0) {
+  if (firstFrame && lod.cells.length > 0) {
     frameCamera(occupiedMesh.boundingBox);
     firstFrame = false;
   }
@@ -492,6 +557,13 @@ function pick(clientX, clientY) {
   const rect = renderer.domElement.getBoundingClientRect();
   const ndc = new THREE.Vector2(((clientX - rect.left) / rect.width) * 2 - 1, -((clientY - rect.top) / rect.height) * 2 + 1);
   raycaster.setFromCamera(ndc, camera);
+  if (occupiedMesh.isPoints) {
+    // The voxel whose centre passes nearest the ray (within half a voxel): its centre is the point.
+    raycaster.params.Points.threshold = sizeAt(state.lodDepth, state.map.resolution_m) / 2;
+    const hits = raycaster.intersectObject(occupiedMesh, false);
+    if (!hits.length) return null;
+    return [...centreOf(occupiedMesh.userData.addresses[hits[0].index], state.map.resolution_m)];
+  }
   const hits = raycaster.intersectObject(occupiedMesh, false);
   if (!hits.length) return null;
   // A hair inside the box, so the point falls in the voxel that was hit, not its neighbour.
@@ -563,6 +635,7 @@ function updatePanel() {
   $('stat-free').textContent = state.store.size - state.store.occupied;
   $('stat-drawn').textContent = state.drawn;
   $('stat-lod').textContent = state.lodDepth;
+  $('stat-mode').textContent = state.renderMode;
   $('stat-bytes').textContent = state.bytesFetched;
   const slider = $('version-slider');
   slider.max = state.latest;
@@ -584,6 +657,8 @@ function setupControls() {
   toggle('show-free', 'showFree');
   toggle('show-frontier', 'showFrontier');
   $('show-trajectories').addEventListener('change', (e) => { state.showTrajectories = e.target.checked; drawTrajectories(); });
+  $('render').value = state.render;
+  $('render').addEventListener('change', (e) => { state.render = e.target.value; rebuildScene(); });
   $('budget').value = state.budget;
   $('budget').addEventListener('change', (e) => {
     state.budget = Math.max(1000, Number(e.target.value) || 200000);

@@ -5,7 +5,7 @@
 // drawn, frame times, and the bytes and time of live updates. Prints figures; asserts nothing.
 //
 //   MAPFUSED=build/server/mapfused node bench/viewer_bench.mjs [--side-m 50] [--resolution 0.05]
-//       [--updates 5] [--budget 200000] [--seconds 5]
+//       [--updates 5] [--budget 200000] [--seconds 5] [--lift-m 0.5]
 import { startServer, createMap, insertScan, api } from '../tests/web/server.mjs';
 import { launch } from '../tests/web/browser.mjs';
 
@@ -15,17 +15,23 @@ const resolution = Number(args.resolution ?? 0.05);
 const updates = Number(args.updates ?? 5);
 const budget = Number(args.budget ?? 200000);
 const seconds = Number(args.seconds ?? 5);
+const lift = Number(args['lift-m'] ?? 0.5); // sensor height above the terrain
 const patch = 2.5; // metres per scan
 const step = resolution; // one end point per voxel column
 
 const height = (x, y) => 0.6 * Math.sin(x / 3.1) * Math.cos(y / 4.3) + 0.25 * Math.sin((x + 2 * y) / 1.7);
 
-function patchScan(px, py, lift = 0) {
+function patchScan(px, py, extra = 0) {
   const points = [];
-  for (let x = px; x < px + patch - 1e-9; x += step) {
-    for (let y = py; y < py + patch - 1e-9; y += step) points.push([x, y, height(x, y) + lift]);
+  const n = Math.round(patch / step);
+  for (let i = 0; i < n; ++i) {
+    for (let j = 0; j < n; ++j) {
+      const x = px + (i + 0.5) * step; // voxel centres: no point on a voxel boundary
+      const y = py + (j + 0.5) * step;
+      points.push([x, y, height(x, y) + extra]);
+    }
   }
-  return { points, origin: [px + patch / 2, py + patch / 2, height(px + patch / 2, py + patch / 2) + lift + 1.2] };
+  return { points, origin: [px + patch / 2, py + patch / 2, height(px + patch / 2, py + patch / 2) + lift + extra] };
 }
 
 const t0 = performance.now();
@@ -39,7 +45,6 @@ for (let px = -side / 2; px < side / 2 - 1e-9; px += patch) {
   }
 }
 const info = (await api(server.base, 'GET', `/v1/maps/${map.id}`)).body;
-const occupied = (await api(server.base, 'GET', `/v1/maps/${map.id}/voxels?state=occupied&limit=1`)).body;
 const insertS = (performance.now() - t0) / 1000;
 console.error(`map: ${info.stats.leaves} leaves at version ${version}, built in ${insertS.toFixed(1)} s`);
 
@@ -82,7 +87,7 @@ for (let i = 0; i < updates; ++i) {
 }
 const memory = await page.evaluate(() => performance.memory ? performance.memory.usedJSHeapSize : null);
 const result = {
-  map: { leaves: info.stats.leaves, occupied_leaves: occupied.count ?? null, resolution_m: resolution, side_m: side, version, build_s: insertS },
+  map: { leaves: info.stats.leaves, resolution_m: resolution, side_m: side, version, build_s: insertS },
   first_load: { bytes: first.diff.bytes, entries: first.diff.entries, decode_ms: first.diff.decodeMs, apply_ms: first.diff.applyMs,
     rebuild_ms: rebuildMs, open_to_drawn_s: openS, page_occupied: first.occupied, page_leaves: first.leaves,
     drawn_boxes: first.drawn, lod_depth: first.lod, js_heap_bytes: memory },

@@ -128,7 +128,7 @@ tags:
   - name: streaming
     description: WebSocket sessions for robots (docs/protocol.md).
   - name: viewer
-    description: The static web viewer (only with a web root).
+    description: The static web viewer (only with a web root) and what it watches (events, sessions).
 
 paths:
   /healthz:
@@ -1377,6 +1377,197 @@ paths:
           $ref: "#/components/responses/MapOrVersionNotFound"
         "500":
           $ref: "#/components/responses/ServerError"
+
+  /v1/maps/{id}/events:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [viewer]
+      operationId: getMapEvents
+      summary: Live events of a map (Server-Sent Events)
+      description: |
+        A `text/event-stream` ([Server-Sent Events](https://html.spec.whatwg.org/multipage/server-sent-events.html))
+        that stays open: the web viewer and other watchers learn of new versions without polling
+        and then pull `GET /v1/maps/{id}/diff?from=<held>&to=<version>`. See
+        [docs/api/events.md](events.md). Each event has an `id:` (an opaque integer that grows,
+        also across server restarts), an `event:` type and one line of JSON `data:`:
+
+        | event | data |
+        |---|---|
+        | `version` | `{"map_id", "version", "changed_leaves", "source"}` once a version is published (`source` as in `GET .../versions`); the state event has `{"map_id", "version", "current": true}` instead |
+        | `sessions` | `{"map_id", "live_sessions", "sessions": [...]}` (as `GET .../sessions?trajectory=false`) when a streaming session starts or ends |
+        | `pose` | `{"session", "robot", "pose": {"T_map_base": [tx,ty,tz,qx,qy,qz,qw], "stamp_ns"}, "trajectory_from", "trajectory": [[x,y,z]...], "trajectory_points"}` after each commit of a session: the trail points from index `trajectory_from` on (0 after a thinning: the whole trail) |
+        | `deleted` | `{"map_id"}`: the map was deleted; the server then ends the stream |
+
+        A new watcher first gets the state: a `version` event with the current version
+        (`"current": true`) and a `sessions` event. A watcher that reconnects with
+        `Last-Event-ID` (EventSource does) or `?after=ID` instead gets the events after that id
+        replayed, if the server still keeps them (the last 256 per map) and they are from this
+        server run; otherwise it gets the state. A comment line (`: heartbeat`) is sent after
+        15 s without events. The server writes `retry: 1000` first. A watcher that falls 4096
+        events or 8 MiB behind is disconnected (it reconnects with `Last-Event-ID`). Watchers
+        cost no thread on the server. HEAD, or a GET that does not go through the streaming
+        transport, answers the state events as a finite body.
+      parameters:
+        - name: after
+          in: query
+          required: false
+          description: Replay the events after this id (takes precedence over `Last-Event-ID`).
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+        - name: Last-Event-ID
+          in: header
+          required: false
+          description: Sent by EventSource when it reconnects; same meaning as `after`.
+          schema:
+            type: integer
+            format: int64
+            minimum: 0
+      responses:
+        "200":
+          description: The event stream (ends when the map is deleted or the server stops).
+          headers:
+            Cache-Control:
+              schema:
+                type: string
+              example: no-cache
+          content:
+            text/event-stream:
+              schema:
+                type: string
+              example: |
+                retry: 1000
+
+                id: 1765533000000000
+                event: version
+                data: {"current":true,"map_id":1,"version":3}
+
+                id: 1765533000000000
+                event: sessions
+                data: {"live_sessions":0,"map_id":1,"sessions":[]}
+
+                id: 1765533000000001
+                event: version
+                data: {"changed_leaves":812,"map_id":1,"source":{"kind":"scan","format":"json","points":2,"origin":[0,0,0],"remote":"127.0.0.1"},"version":4}
+
+        "400":
+          description: "`invalid_parameter`: `after` or `Last-Event-ID` is not a non-negative integer."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example:
+                error:
+                  code: invalid_parameter
+                  message: after must be a non-negative integer
+        "404":
+          $ref: "#/components/responses/MapNotFound"
+        "405":
+          description: "`method_not_allowed` for anything but GET and HEAD."
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+
+  /v1/maps/{id}/sessions:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [viewer, streaming]
+      operationId: getMapSessions
+      summary: Streaming sessions of a map, with poses and trajectories
+      description: |
+        The map's streaming sessions (docs/protocol.md) the server still holds (live, or ended
+        but not yet reaped, or waiting for a resume): counters, the current base pose
+        `T_map_base` and a downsampled trajectory. A trajectory point is kept when the base
+        moved 5 cm or turned 0.1 rad since the last kept one; when 2048 are kept, every second
+        one is dropped and both steps double (`trajectory_step_m`), so memory per session is
+        bounded and the trail stays even over a long run.
+      parameters:
+        - name: trajectory
+          in: query
+          required: false
+          description: Include the trajectory points (`false` leaves out the `trajectory` arrays).
+          schema:
+            type: string
+            enum: ["true", "false"]
+            default: "true"
+      responses:
+        "200":
+          description: The sessions.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [map_id, live_sessions, sessions]
+                properties:
+                  map_id:
+                    type: integer
+                    format: int64
+                  live_sessions:
+                    type: integer
+                    description: Sessions not finished.
+                  sessions:
+                    type: array
+                    items:
+                      type: object
+                      required: [id, robot, map_id, pose_source, connected, finished, frames_received, frames_fused, version, pose, poses_seen, trajectory_points, trajectory_step_m]
+                      properties:
+                        id: {type: string}
+                        robot: {type: string}
+                        map_id: {type: integer, format: int64}
+                        pose_source: {type: string, enum: [client, odometry]}
+                        connected: {type: boolean, description: A WebSocket is attached now.}
+                        finished: {type: boolean}
+                        frames_received: {type: integer}
+                        frames_fused: {type: integer}
+                        version: {type: integer, format: int64, description: Newest version the session committed or saw.}
+                        pose:
+                          description: The base pose at the last sensor frame, or null before the first.
+                          nullable: true
+                          type: object
+                          properties:
+                            T_map_base:
+                              type: array
+                              minItems: 7
+                              maxItems: 7
+                              items: {type: number}
+                              description: "[tx, ty, tz, qx, qy, qz, qw], metres"
+                            stamp_ns: {type: integer, format: int64}
+                        poses_seen: {type: integer}
+                        trajectory_points: {type: integer}
+                        trajectory_step_m: {type: number}
+                        trajectory:
+                          type: array
+                          items:
+                            type: array
+                            minItems: 3
+                            maxItems: 3
+                            items: {type: number}
+              example:
+                map_id: 1
+                live_sessions: 1
+                sessions:
+                  - id: s-1
+                    robot: scout
+                    map_id: 1
+                    pose_source: client
+                    connected: true
+                    finished: false
+                    frames_received: 12
+                    frames_fused: 12
+                    version: 3
+                    pose: {T_map_base: [2.75, 0.1, 0.5, 0, 0, 0, 1], stamp_ns: 12000}
+                    poses_seen: 12
+                    trajectory_points: 3
+                    trajectory_step_m: 0.05
+                    trajectory: [[0, 0.1, 0.5], [0.25, 0.1, 0.5], [0.5, 0.1, 0.5]]
+        "400":
+          $ref: "#/components/responses/InvalidParameter"
+        "404":
+          $ref: "#/components/responses/MapNotFound"
 
   /:
     get:

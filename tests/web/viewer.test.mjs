@@ -189,6 +189,76 @@ test('large maps are drawn with the point/box shader, and clicks still pick voxe
   await waitFor("s.renderMode === 'boxes'");
 });
 
+// A robot streaming over the WebSocket protocol (docs/protocol.md), run in a second page: cloud
+// frames with client poses along a line, committed every two frames.
+async function streamRobot(robotPage, mapId, frames) {
+  return robotPage.evaluate(async ({ base, mapId, frames }) => {
+    const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
+    ws.binaryType = 'arraybuffer';
+    const messages = [];
+    let wake = null;
+    ws.onmessage = (e) => { messages.push(JSON.parse(e.data)); if (wake) wake(); };
+    await new Promise((resolve, reject) => { ws.onopen = resolve; ws.onerror = reject; });
+    const next = async (op) => {
+      for (;;) {
+        const i = messages.findIndex((m) => m.op === op || m.op === 'error');
+        if (i >= 0) {
+          const [m] = messages.splice(i, 1);
+          if (m.op === 'error') throw new Error(JSON.stringify(m));
+          return m;
+        }
+        await new Promise((resolve) => { wake = resolve; });
+      }
+    };
+    ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot: 'browser-bot', pose_source: 'client',
+      sensors: [{ id: 0, type: 'cloud', T_base_sensor: [0, 0, 0, 0, 0, 0, 1] }], commit: { every_frames: 2, every_s: 3600 } }));
+    await next('welcome');
+    const poses = [];
+    for (let i = 0; i < frames; ++i) {
+      const pose = [-1 + 0.3 * i, 0.5, 1, 0, 0, 0, 1];
+      poses.push(pose);
+      const points = [];
+      for (let z = 0.1; z < 1.5; z += 0.1) points.push([1.2, 0, z - 1]); // sensor frame: a post at x = 0.2 + 0.3 i
+      const payload = new DataView(new ArrayBuffer(8 + 12 * points.length));
+      payload.setUint32(0, points.length, true);
+      points.forEach((p, k) => p.forEach((v, a) => payload.setFloat32(8 + 12 * k + 4 * a, v, true)));
+      const frame = new DataView(new ArrayBuffer(32 + 56 + payload.byteLength));
+      [0x4d, 0x46, 0x53, 0x31].forEach((b, k) => frame.setUint8(k, b));
+      frame.setUint8(4, 5); // cloud
+      frame.setUint8(5, 1); // a pose block follows the header
+      frame.setUint16(6, 0, true);
+      frame.setBigUint64(8, BigInt(i + 1), true);
+      frame.setBigInt64(16, BigInt(1000 * (i + 1)), true);
+      frame.setUint32(24, 56 + payload.byteLength, true);
+      pose.forEach((v, k) => frame.setFloat64(32 + 8 * k, v, true));
+      new Uint8Array(frame.buffer, 88).set(new Uint8Array(payload.buffer));
+      ws.send(frame.buffer);
+    }
+    let version = 0;
+    for (let i = 0; i < frames; ++i) version = Math.max(version, (await next('ack')).version);
+    return { poses, version, ws: true };
+  }, { base: server.base, mapId, frames });
+}
+
+test('a robot streaming in: versions appear live, its trajectory and pose are drawn', async () => {
+  const before = requests.length;
+  const robotPage = await browser.context.newPage();
+  await robotPage.goto(server.base + '/healthz');
+  const kFrames = 8;
+  const { poses, version } = await streamRobot(robotPage, map.id, kFrames);
+  await waitFor(`s.held === ${version} && !s.busy`);
+  await waitFor(`[...s.sessions.values()].some((x) => x.robot === 'browser-bot' && x.trajectory.length === ${kFrames})`);
+  const session = await viewerState(`[...s.sessions.values()].find((x) => x.robot === 'browser-bot')`);
+  assert.deepEqual(session.trajectory, poses.map((p) => p.slice(0, 3)));
+  assert.deepEqual(session.pose.T_map_base, poses.at(-1));
+  assert.ok((await text('sessions')).includes(`browser-bot: ${kFrames} points`));
+  assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, map.id, 'occupied')).count);
+  const fetched = requests.slice(before);
+  assert.ok(!fetched.some((r) => r.url.includes('from=0')), 'no full version while the robot streams');
+  assert.ok(fetched.filter((r) => r.url.includes('/diff')).length >= 1);
+  await robotPage.close();
+});
+
 test('free voxels and the unknown boundary can be shown', async () => {
   await page.check('#show-free');
   await page.check('#show-frontier');

@@ -211,9 +211,13 @@ function connectEvents() {
 async function loadSessions() {
   if (!state.map) return;
   const { sessions } = await getJson(`/v1/maps/${state.map.id}/sessions`);
-  state.sessions.clear();
+  const held = state.sessions;
+  state.sessions = new Map();
   for (const s of sessions) {
-    state.sessions.set(s.id, { robot: s.robot, finished: s.finished, pose: s.pose, trajectory: s.trajectory || [] });
+    // Pose events that arrived while this was fetched may already have taken a session further.
+    const newer = held.get(s.id);
+    const trajectory = newer && newer.trajectory.length > (s.trajectory || []).length ? newer.trajectory : s.trajectory || [];
+    state.sessions.set(s.id, { robot: s.robot, finished: s.finished, pose: newer && newer.pose ? newer.pose : s.pose, trajectory });
   }
   drawTrajectories();
 }
@@ -225,6 +229,11 @@ function onPose(event) {
     state.sessions.set(event.session, s);
   }
   s.pose = event.pose;
+  if (event.trajectory_from > s.trajectory.length) {
+    // Missed part of the trail (e.g. while reconnecting): take the whole of it again.
+    loadSessions();
+    return;
+  }
   s.trajectory = s.trajectory.slice(0, event.trajectory_from).concat(event.trajectory);
   drawTrajectories();
 }

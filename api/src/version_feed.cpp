@@ -85,9 +85,9 @@ class Subscription final : public EventSubscription {
 };
 
 uint64_t StartEventId() {
-  return static_cast<uint64_t>(
-      std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::system_clock::now().time_since_epoch())
-          .count());
+  return static_cast<uint64_t>(std::chrono::duration_cast<std::chrono::microseconds>(
+                                   std::chrono::system_clock::now().time_since_epoch())
+                                   .count());
 }
 
 }  // namespace
@@ -108,8 +108,11 @@ void VersionFeed::PublishVersion(int64_t map_id, uint64_t version, uint64_t chan
                                  const std::string& source_json) {
   json source = json::parse(source_json, nullptr, false);
   if (source.is_discarded()) source = source_json;
-  const std::string data =
-      json{{"map_id", map_id}, {"version", version}, {"changed_leaves", changed_leaves}, {"source", source}}.dump();
+  const std::string data = json{
+      {"map_id", map_id},
+      {"version", version},
+      {"changed_leaves", changed_leaves},
+      {"source", source}}.dump();
   std::vector<std::shared_ptr<EventSink>> keep;
   std::lock_guard lock(core_->mutex);
   auto& feed = core_->Feed(map_id);

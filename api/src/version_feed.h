@@ -30,7 +30,8 @@ class VersionFeed {
 
   /// A version was published (call after it is visible to queries). `source_json` is the version's
   /// source as stored (JSON text).
-  void PublishVersion(int64_t map_id, uint64_t version, uint64_t changed_leaves, const std::string& source_json);
+  void PublishVersion(int64_t map_id, uint64_t version, uint64_t changed_leaves,
+                      const std::string& source_json);
   /// Any other event of the map (`type` "sessions" or "pose"); `data_json` is one line of JSON.
   void Publish(int64_t map_id, const std::string& type, const std::string& data_json);
   /// The map is gone: every watcher gets a "deleted" event and its sink is ended; the history is dropped.

@@ -38,16 +38,20 @@ class EventStreamSession final : public api::EventSink,
     registered_ = true;
     // The header and the retry hint go first: the events the feed handed over before Start() were
     // posted to this strand and are queued after them.
-    Queue(std::make_shared<const std::string>("HTTP/1.1 200 OK\r\nServer: " + state_.server_header +
-                                              "\r\nContent-Type: text/event-stream\r\nCache-Control: no-cache\r\n"
-                                              "X-Accel-Buffering: no\r\nConnection: close\r\n\r\n" + kRetry));
+    Queue(std::make_shared<const std::string>(
+        "HTTP/1.1 200 OK\r\nServer: " + state_.server_header +
+        "\r\nContent-Type: text/event-stream\r\nCache-Control: no-cache\r\n"
+        "X-Accel-Buffering: no\r\nConnection: close\r\n\r\n" +
+        kRetry));
     Read();
     ArmHeartbeat();
   }
 
   // ---- api::EventSink (any thread, never blocks) ----
   void SendEvent(std::shared_ptr<const std::string> text) override {
-    asio::post(executor_, [self = shared_from_this(), text = std::move(text)]() mutable { self->Queue(std::move(text)); });
+    asio::post(executor_, [self = shared_from_this(), text = std::move(text)]() mutable {
+      self->Queue(std::move(text));
+    });
   }
   void End() override {
     asio::post(executor_, [self = shared_from_this()] {
@@ -78,8 +82,9 @@ class EventStreamSession final : public api::EventSink,
 
   void WriteNext() {
     writing_ = true;
-    asio::async_write(*socket_, asio::buffer(*queue_.front()),
-                      [self = shared_from_this()](boost::system::error_code ec, size_t) { self->OnWrite(ec); });
+    asio::async_write(
+        *socket_, asio::buffer(*queue_.front()),
+        [self = shared_from_this()](boost::system::error_code ec, size_t) { self->OnWrite(ec); });
   }
 
   void OnWrite(boost::system::error_code ec) {
@@ -93,10 +98,11 @@ class EventStreamSession final : public api::EventSink,
 
   // The client sends nothing; a read tells when it has gone.
   void Read() {
-    socket_->async_read_some(asio::buffer(read_buffer_), [self = shared_from_this()](boost::system::error_code ec, size_t) {
-      if (ec) return self->Finish();
-      self->Read();
-    });
+    socket_->async_read_some(asio::buffer(read_buffer_),
+                             [self = shared_from_this()](boost::system::error_code ec, size_t) {
+                               if (ec) return self->Finish();
+                               self->Read();
+                             });
   }
 
   void ArmHeartbeat() {
@@ -142,7 +148,9 @@ std::shared_ptr<EventStreamSession> MakeEventStreamSession(SharedState& state, s
   return std::make_shared<EventStreamSession>(state, std::move(remote), std::move(executor));
 }
 
-std::shared_ptr<api::EventSink> AsEventSink(const std::shared_ptr<EventStreamSession>& session) { return session; }
+std::shared_ptr<api::EventSink> AsEventSink(const std::shared_ptr<EventStreamSession>& session) {
+  return session;
+}
 
 void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session, tcp::socket socket,
                              std::unique_ptr<api::EventSubscription> subscription) {

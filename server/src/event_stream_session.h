@@ -25,7 +25,8 @@ std::shared_ptr<api::EventSink> AsEventSink(const std::shared_ptr<EventStreamSes
 
 /// On the connection's strand: writes the header and serves the stream until the watcher leaves,
 /// the map is deleted or the server shuts down.
-void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session, boost::asio::ip::tcp::socket socket,
+void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session,
+                             boost::asio::ip::tcp::socket socket,
                              std::unique_ptr<api::EventSubscription> subscription);
 
 }  // namespace mapfuse::server

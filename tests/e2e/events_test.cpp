@@ -31,8 +31,10 @@ class SseClient {
     addr.sin_family = AF_INET;
     addr.sin_port = htons(port);
     addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    if (::connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0) throw std::runtime_error("connect");
-    const std::string request = "GET " + target + " HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept: text/event-stream\r\n" +
+    if (::connect(fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0)
+      throw std::runtime_error("connect");
+    const std::string request = "GET " + target +
+                                " HTTP/1.1\r\nHost: 127.0.0.1\r\nAccept: text/event-stream\r\n" +
                                 extra_headers + "\r\n";
     if (::send(fd_, request.data(), request.size(), MSG_NOSIGNAL) != static_cast<ssize_t>(request.size())) {
       throw std::runtime_error("send");
@@ -141,8 +143,9 @@ TEST_F(MapfusedTest, EventStreamStartsWithTheStateAndAnnouncesEachNewVersion) {
   EXPECT_EQ(sessions->data["sessions"], json::array());
 
   for (uint64_t expected = 2; expected <= 3; ++expected) {
-    const json answer = PostJson(MapPath(id, "/scans"), {{"origin", {0, 0, 0.5}},
-                                                          {"points", {{1.0 + expected, 0.3, 0.2}, {1.0 + expected, -0.3, 0.4}}}});
+    const json answer = PostJson(
+        MapPath(id, "/scans"),
+        {{"origin", {0, 0, 0.5}}, {"points", {{1.0 + expected, 0.3, 0.2}, {1.0 + expected, -0.3, 0.4}}}});
     ASSERT_EQ(answer["version"], expected);
     const auto e = sse.Next();
     ASSERT_TRUE(e);
@@ -234,12 +237,13 @@ TEST_F(MapfusedTest, SessionsReportPosesAndTrajectoriesAlsoAsEvents) {
   sse.NextOf("sessions");
   constexpr int kFrames = 12;
   testing::WsClient ws(server().port(), "/v1/maps/" + std::to_string(id) + "/stream");
-  ws.SendText(json{{"op", "hello"},
-                   {"protocol", 1},
-                   {"robot", "scout"},
-                   {"pose_source", "client"},
-                   {"sensors", json::array({{{"id", 0}, {"type", "cloud"}, {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}}}})},
-                   {"commit", {{"every_frames", 4}, {"every_s", 3600}}}}
+  ws.SendText(json{
+      {"op", "hello"},
+      {"protocol", 1},
+      {"robot", "scout"},
+      {"pose_source", "client"},
+      {"sensors", json::array({{{"id", 0}, {"type", "cloud"}, {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}}}})},
+      {"commit", {{"every_frames", 4}, {"every_s", 3600}}}}
                   .dump());
   const std::string session = ReceiveOp(ws, "welcome").value("session", "");
   const json created = sse.NextOf("sessions").data;
@@ -303,13 +307,14 @@ TEST_F(MapfusedTest, LongSessionsKeepABoundedEvenlyThinnedTrajectory) {
   const int64_t id = CreateMap("long run", kResolution);
   constexpr int kFrames = 5000;  // more poses than a trail keeps (2048)
   testing::WsClient ws(server().port(), "/v1/maps/" + std::to_string(id) + "/stream");
-  ws.SendText(json{{"op", "hello"},
-                   {"protocol", 1},
-                   {"robot", "marathon"},
-                   {"pose_source", "client"},
-                   {"sensors", json::array({{{"id", 0}, {"type", "cloud"}, {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}}}})},
-                   {"commit", {{"every_frames", 500}}},
-                   {"queue", {{"max_frames", 1000}}}}
+  ws.SendText(json{
+      {"op", "hello"},
+      {"protocol", 1},
+      {"robot", "marathon"},
+      {"pose_source", "client"},
+      {"sensors", json::array({{{"id", 0}, {"type", "cloud"}, {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}}}})},
+      {"commit", {{"every_frames", 500}}},
+      {"queue", {{"max_frames", 1000}}}}
                   .dump());
   ReceiveOp(ws, "welcome");
   const core::Points3f point = {Eigen::Vector3f(0.0f, 2.0f, 0.0f)};

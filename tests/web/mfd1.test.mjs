@@ -3,7 +3,7 @@
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { decompress } from '../../web/node_modules/fzstd/esm/index.mjs';
-import { LeafStore, decodeMfd1, centreOf, depthOf, sizeAt, probability, Mfd1Error, addressOf, keysOf } from '../../web/src/mfd1.js';
+import { LeafStore, LeafTable, decodeMfd1, centreOf, depthOf, sizeAt, probability, Mfd1Error, addressOf, keysOf } from '../../web/src/mfd1.js';
 import { startServer, createMap, insertScan, api, floor, wall, voxels } from './server.mjs';
 
 const kResolution = 0.1;
@@ -118,6 +118,27 @@ test('addresses round-trip through keys', () => {
     const mask = 65536 - 2 ** (16 - d);
     assert.deepEqual(k, [kx & mask, ky & mask, kz & mask]);
   }
+});
+
+test('the leaf table behaves like a Map under random inserts and deletes', () => {
+  let seed = 7;
+  const rnd = () => (seed = (seed * 1103515245 + 12345) % 2147483648) / 2147483648;
+  const table = new LeafTable(4); // grows many times
+  const map = new Map();
+  for (let i = 0; i < 100000; ++i) {
+    // Few distinct addresses, many collisions: long probe runs for the backward-shift deletion.
+    const address = addressOf(Math.floor(rnd() * 64), Math.floor(rnd() * 64), 40000, 16);
+    if (rnd() < 0.6) {
+      const v = Math.fround(rnd() * 4 - 2);
+      table.set(address, v);
+      map.set(address, v);
+    } else {
+      assert.equal(table.delete(address), map.delete(address));
+    }
+    assert.equal(table.size, map.size);
+  }
+  for (const [a, v] of map) assert.equal(table.get(a), v);
+  assert.deepEqual([...table].sort((x, y) => x[0] - y[0]), [...map].sort((x, y) => x[0] - y[0]));
 });
 
 // ---- malformed input: the decoder rejects what core::Decode rejects

@@ -186,12 +186,117 @@ export function probability(l) {
 }
 
 /**
+ * A hash table from packed address to float32 log-odds in two typed arrays (open addressing,
+ * linear probing, deletion by backward shift): a third of the memory of a Map with number keys and
+ * several times faster to fill, which matters for the first load of a large map. Iteration order is
+ * the slot order (arbitrary).
+ */
+export class LeafTable {
+  constructor(capacity = 1024) {
+    this.allocate(Math.max(16, 2 ** Math.ceil(Math.log2(capacity * 2))));
+    this.size = 0;
+  }
+
+  allocate(slots) {
+    this.keys_ = new Float64Array(slots).fill(-1); // -1: empty (addresses are >= 0)
+    this.values_ = new Float32Array(slots);
+    this.mask = slots - 1;
+  }
+
+  slot(address) {
+    const lo = address % 4294967296;
+    const hi = (address - lo) / 4294967296;
+    let h = Math.imul((lo | 0) ^ Math.imul(hi | 0, 0x9e3779b1), 0x85ebca6b);
+    h ^= h >>> 15;
+    h = Math.imul(h, 0xc2b2ae35);
+    return (h ^ (h >>> 13)) & this.mask;
+  }
+
+  find(address) {
+    const keys = this.keys_;
+    for (let i = this.slot(address); ; i = (i + 1) & this.mask) {
+      const k = keys[i];
+      if (k === address) return i;
+      if (k === -1) return -1;
+    }
+  }
+
+  has(address) {
+    return this.find(address) >= 0;
+  }
+
+  /** The log-odds at `address`, or undefined. */
+  get(address) {
+    const i = this.find(address);
+    return i < 0 ? undefined : this.values_[i];
+  }
+
+  set(address, value) {
+    if (2 * (this.size + 1) > this.keys_.length) this.grow();
+    const keys = this.keys_;
+    let i = this.slot(address);
+    for (; keys[i] !== -1; i = (i + 1) & this.mask) {
+      if (keys[i] === address) {
+        this.values_[i] = value;
+        return this;
+      }
+    }
+    keys[i] = address;
+    this.values_[i] = value;
+    ++this.size;
+    return this;
+  }
+
+  delete(address) {
+    let i = this.find(address);
+    if (i < 0) return false;
+    const keys = this.keys_;
+    const values = this.values_;
+    // Backward shift: move later entries of the probe run into the hole, so lookups stay exact.
+    for (let j = (i + 1) & this.mask; keys[j] !== -1; j = (j + 1) & this.mask) {
+      const home = this.slot(keys[j]);
+      if (((j - home) & this.mask) >= ((j - i) & this.mask)) {
+        keys[i] = keys[j];
+        values[i] = values[j];
+        i = j;
+      }
+    }
+    keys[i] = -1;
+    --this.size;
+    return true;
+  }
+
+  grow() {
+    const keys = this.keys_;
+    const values = this.values_;
+    this.allocate(keys.length * 2);
+    this.size = 0;
+    for (let i = 0; i < keys.length; ++i) if (keys[i] !== -1) this.set(keys[i], values[i]);
+  }
+
+  /** Calls fn(address, logOdds) for every leaf. */
+  forEach(fn) {
+    const keys = this.keys_;
+    const values = this.values_;
+    for (let i = 0; i < keys.length; ++i) if (keys[i] !== -1) fn(keys[i], values[i]);
+  }
+
+  *keys() {
+    for (let i = 0; i < this.keys_.length; ++i) if (this.keys_[i] !== -1) yield this.keys_[i];
+  }
+
+  *[Symbol.iterator]() {
+    for (let i = 0; i < this.keys_.length; ++i) if (this.keys_[i] !== -1) yield [this.keys_[i], this.values_[i]];
+  }
+}
+
+/**
  * The leaves of one version of a map: address -> log-odds. Applying diff(a, b) to the leaves of
  * version a gives those of version b; inner nodes carry nothing in MFD1, so none are kept.
  */
 export class LeafStore {
   constructor(occupancyThreshold = 0.5) {
-    this.leaves = new Map();
+    this.leaves = new LeafTable();
     this.threshold = logOdds(occupancyThreshold);
     this.occupied = 0;
     /** Entries whose `before` did not match what was held (0 unless a diff was applied to the wrong version). */
@@ -209,6 +314,9 @@ export class LeafStore {
   /** Applies a decoded change set; returns {added, removed, changed} leaf counts. */
   apply(diff) {
     const { count, addresses, flags, before, after } = diff;
+    if (this.leaves.size === 0 && count > this.leaves.keys_.length / 2) {
+      this.leaves = new LeafTable(count); // sized once: no rehashing while a full version loads
+    }
     let added = 0;
     let removed = 0;
     let changed = 0;

@@ -415,7 +415,8 @@ function rebuildScene() {
   const res = state.map.resolution_m;
   const occupied = [];
   const free = [];
-  for (const [a, l] of state.store.leaves) (state.store.isOccupied(l) ? occupied : free).push(a);
+  const threshold = state.store.threshold;
+  state.store.leaves.forEach((a, l) => (l >= threshold ? occupied : free).push(a));
   const lod = aggregate(occupied, state.budget);
   state.lodDepth = lod.depth;
   let zmin = Infinity;
@@ -463,13 +464,13 @@ function rebuildScene() {
 function frontier(free) {
   const leaves = state.store.leaves;
   const inner = new Set();
-  for (const a of leaves.keys()) {
+  leaves.forEach((a) => {
     for (let d = depthOf(a) - 1; d >= 0; --d) {
       const p = ancestorOf(a, d);
       if (inner.has(p)) break;
       inner.add(p);
     }
-  }
+  });
   const known = (kx, ky, kz, depth) => {
     if (kx < 0 || ky < 0 || kz < 0 || kx > 65535 || ky > 65535 || kz > 65535) return true; // edge of the world
     const a = addressOf(kx, ky, kz, depth);

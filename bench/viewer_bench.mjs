@@ -69,7 +69,7 @@ async function frameStats() {
 }
 const first = await page.evaluate(() => {
   const s = window.mapfuseViewer.state;
-  return { occupied: s.store.occupied, leaves: s.store.size, drawn: s.drawn, lod: s.lodDepth, diff: s.diffRequests[0] };
+  return { occupied: s.store.occupied, leaves: s.store.size, drawn: s.drawn, lod: s.lodDepth, diff: s.diffRequests[0], parts: s.rebuildMs };
 });
 const rebuildMs = await page.evaluate(() => { const t = performance.now(); window.mapfuseViewer.rebuild(); return performance.now() - t; });
 const framesFirst = await frameStats();
@@ -82,14 +82,15 @@ for (let i = 0; i < updates; ++i) {
   const tEvent = performance.now();
   await page.waitForFunction((v) => { const s = window.mapfuseViewer.state; return s.held === v && !s.busy; }, answer.version, { timeout: 600000 });
   const seen = (performance.now() - tEvent) / 1000;
-  const d = await page.evaluate(() => window.mapfuseViewer.state.diffRequests.at(-1));
-  live.push({ version: answer.version, changed_leaves: answer.changed_leaves, bytes: d.bytes, decode_ms: d.decodeMs, apply_ms: d.applyMs, shown_after_s: seen });
+  const d = await page.evaluate(() => ({ ...window.mapfuseViewer.state.diffRequests.at(-1), rebuild: window.mapfuseViewer.state.rebuildMs }));
+  live.push({ version: answer.version, changed_leaves: answer.changed_leaves, bytes: d.bytes, decode_ms: d.decodeMs, apply_ms: d.applyMs,
+    rebuild_ms: d.rebuild, shown_after_s: seen });
 }
 const memory = await page.evaluate(() => performance.memory ? performance.memory.usedJSHeapSize : null);
 const result = {
   map: { leaves: info.stats.leaves, resolution_m: resolution, side_m: side, version, build_s: insertS },
   first_load: { bytes: first.diff.bytes, entries: first.diff.entries, decode_ms: first.diff.decodeMs, apply_ms: first.diff.applyMs,
-    rebuild_ms: rebuildMs, open_to_drawn_s: openS, page_occupied: first.occupied, page_leaves: first.leaves,
+    rebuild_ms: rebuildMs, rebuild_parts_ms: first.parts, open_to_drawn_s: openS, page_occupied: first.occupied, page_leaves: first.leaves,
     drawn_boxes: first.drawn, lod_depth: first.lod, js_heap_bytes: memory },
   frames: framesFirst,
   updates: live,

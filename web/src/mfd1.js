@@ -281,6 +281,15 @@ export class LeafTable {
     for (let i = 0; i < keys.length; ++i) if (keys[i] !== -1) fn(keys[i], values[i]);
   }
 
+  /** The addresses, as a Float64Array. */
+  keyArray() {
+    const out = new Float64Array(this.size);
+    let n = 0;
+    const keys = this.keys_;
+    for (let i = 0; i < keys.length; ++i) if (keys[i] !== -1) out[n++] = keys[i];
+    return out;
+  }
+
   *keys() {
     for (let i = 0; i < this.keys_.length; ++i) if (this.keys_[i] !== -1) yield this.keys_[i];
   }
@@ -309,6 +318,23 @@ export class LeafStore {
 
   isOccupied(l) {
     return l >= this.threshold;
+  }
+
+  /** The addresses of the occupied and of the free leaves, as Float64Arrays. */
+  split() {
+    const occupied = new Float64Array(this.occupied);
+    const free = new Float64Array(this.leaves.size - this.occupied);
+    const keys = this.leaves.keys_;
+    const values = this.leaves.values_;
+    const threshold = this.threshold;
+    let o = 0;
+    let f = 0;
+    for (let i = 0; i < keys.length; ++i) {
+      if (keys[i] === -1) continue;
+      if (values[i] >= threshold) occupied[o++] = keys[i];
+      else free[f++] = keys[i];
+    }
+    return { occupied, free };
   }
 
   /** Applies a decoded change set; returns {added, removed, changed} leaf counts. */

@@ -6,7 +6,7 @@
 import * as THREE from 'three';
 import { OrbitControls } from 'three/addons/controls/OrbitControls.js';
 import { decompress } from 'fzstd';
-import { LeafStore, decodeMfd1, centreOf, depthOf, sizeAt, ancestorOf, keysOf, addressOf, MAX_DEPTH, probability } from './mfd1.js';
+import { LeafStore, LeafTable, decodeMfd1, centreOf, depthOf, sizeAt, ancestorOf, keysOf, addressOf, MAX_DEPTH, probability } from './mfd1.js';
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -312,9 +312,12 @@ function aggregate(addresses, budget) {
   let cells = addresses;
   while (cells.length > budget && depth > 1) {
     --depth;
-    const next = new Set();
-    for (const a of cells) next.add(depthOf(a) > depth ? ancestorOf(a, depth) : a);
-    cells = Array.from(next);
+    const next = new LeafTable(cells.length / 4); // used as a set; a level up has ~1/4 the cells of a surface
+    for (let i = 0; i < cells.length; ++i) {
+      const a = cells[i];
+      next.set(depthOf(a) > depth ? ancestorOf(a, depth) : a, 0);
+    }
+    cells = next.keyArray();
   }
   return { depth, cells };
 }
@@ -412,12 +415,12 @@ function dispose(mesh) {
 /** Rebuilds the drawn boxes from the held leaves (after a diff, a toggle or a budget change). */
 function rebuildScene() {
   if (!renderer || !state.store) return;
+  const t0 = performance.now();
   const res = state.map.resolution_m;
-  const occupied = [];
-  const free = [];
-  const threshold = state.store.threshold;
-  state.store.leaves.forEach((a, l) => (l >= threshold ? occupied : free).push(a));
+  const { occupied, free } = state.store.split();
+  const t1 = performance.now();
   const lod = aggregate(occupied, state.budget);
+  const t2 = performance.now();
   state.lodDepth = lod.depth;
   let zmin = Infinity;
   let zmax = -Infinity;
@@ -457,6 +460,7 @@ function rebuildScene() {
     firstFrame = false;
   }
   ++state.renders;
+  state.rebuildMs = { collect: t1 - t0, lod: t2 - t1, draw: performance.now() - t2 };
   updatePanel();
 }
 

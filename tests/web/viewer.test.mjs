@@ -266,3 +266,9 @@ test('free voxels and the unknown boundary can be shown', async () => {
   const counts = await page.evaluate(() => window.mapfuseViewer.scene());
   assert.ok(counts.free > 0 && counts.frontier > 0 && counts.frontier < counts.free, JSON.stringify(counts));
 });
+
+test('deleting the open map tells the page through the event stream', async () => {
+  assert.equal((await api(server.base, 'DELETE', `/v1/maps/${map.id}`)).status, 204);
+  await waitFor('s.deleted');
+  assert.equal(await text('status'), 'map deleted');
+});

@@ -102,9 +102,9 @@ async function showList() {
 
 // ---------------------------------------------------------------- loading versions
 
-/** Fetches diff(from, to), decodes it and applies it to the held leaves. */
-async function applyDiff(from, to) {
-  const url = `/v1/maps/${state.map.id}/diff?from=${from}&to=${to}`;
+/** Fetches diff(from, to) of a map and decodes it. */
+async function fetchDiff(mapId, from, to) {
+  const url = `/v1/maps/${mapId}/diff?from=${from}&to=${to}`;
   const r = await fetch(url);
   if (!r.ok) {
     const body = await r.json().catch(() => ({}));
@@ -113,26 +113,30 @@ async function applyDiff(from, to) {
   const compressed = new Uint8Array(await r.arrayBuffer());
   const t0 = performance.now();
   const diff = decodeMfd1(decompress(compressed));
-  const t1 = performance.now();
-  state.store.apply(diff);
-  const t2 = performance.now();
-  state.held = to;
-  state.bytesFetched += compressed.length;
-  state.diffRequests.push({ from, to, bytes: compressed.length, entries: diff.count, decodeMs: t1 - t0, applyMs: t2 - t1 });
+  return { diff, bytes: compressed.length, decodeMs: performance.now() - t0 };
 }
 
-/** Moves the held state towards the wanted version (the slider's, or the latest when following). */
+/**
+ * Moves the held state to the wanted version (the slider's, or the latest when following), one
+ * diff at a time; if the wanted version moved meanwhile, the next diff starts from the new held one.
+ */
 async function sync() {
-  if (state.busy || !state.map) return;
+  if (state.busy) return;
   state.busy = true;
   try {
-    for (;;) {
+    while (state.map) {
       const want = state.follow ? state.latest : state.target;
-      if (want === null || want === state.held || !state.map) break;
+      if (want === null || want === state.held) break;
       setStatus(`loading version ${want}…`);
-      const mapId = state.map.id;
-      await applyDiff(state.held, want);
-      if (!state.map || state.map.id !== mapId) return;
+      const store = state.store;
+      const from = state.held;
+      const { diff, bytes, decodeMs } = await fetchDiff(state.map.id, from, want);
+      if (state.store !== store) continue; // another map was opened meanwhile: start over for it
+      const t = performance.now();
+      store.apply(diff);
+      state.held = want;
+      state.bytesFetched += bytes;
+      state.diffRequests.push({ from, to: want, bytes, entries: diff.count, decodeMs, applyMs: performance.now() - t });
       rebuildScene();
       refreshGrid();
     }
@@ -201,6 +205,9 @@ function connectEvents() {
   });
   es.addEventListener('sessions', () => loadSessions());
   es.addEventListener('pose', (e) => onPose(JSON.parse(e.data)));
+  es.addEventListener('open', () => { if (state.map) setStatus(`version ${state.held}, live`); });
+  // EventSource reconnects by itself (with Last-Event-ID); say so meanwhile.
+  es.addEventListener('error', () => { if (!state.deleted && state.events === es) setStatus('reconnecting to the event stream…'); });
   es.addEventListener('deleted', () => {
     state.deleted = true;
     es.close();

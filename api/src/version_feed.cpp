@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <nlohmann/json.hpp>
+#include <set>
 #include <vector>
 
 namespace mapfuse::api {
@@ -24,12 +25,16 @@ struct VersionFeed::Core {
   uint64_t next_event_id = 0;
   uint64_t next_subscription = 1;
   std::map<int64_t, MapFeed> maps;
+  // Deleted maps (ids are never reused): a session still committing or being reaped after its
+  // map went away must not bring a feed back.
+  std::set<int64_t> deleted;
 
   // mutex held. Appends to the history and hands the event to every watcher; the watchers still
   // alive are collected into `keep`, which the caller destroys after releasing the lock (a sink's
   // last reference may be the one taken here).
   void Deliver(int64_t map_id, const std::string& type, const std::string& data_json,
                std::vector<std::shared_ptr<EventSink>>& keep) {
+    if (deleted.count(map_id)) return;
     MapFeed& feed = Feed(map_id);
     const uint64_t id = next_event_id++;
     auto text = std::make_shared<const std::string>(Format(id, type, data_json));
@@ -115,6 +120,7 @@ void VersionFeed::PublishVersion(int64_t map_id, uint64_t version, uint64_t chan
       {"source", source}}.dump();
   std::vector<std::shared_ptr<EventSink>> keep;
   std::lock_guard lock(core_->mutex);
+  if (core_->deleted.count(map_id)) return;
   auto& feed = core_->Feed(map_id);
   feed.latest_version = std::max(feed.latest_version, version);
   core_->Deliver(map_id, "version", data, keep);
@@ -132,11 +138,18 @@ void VersionFeed::MapDeleted(int64_t map_id) {
   core_->Deliver(map_id, "deleted", json{{"map_id", map_id}}.dump(), keep);
   for (auto& sink : keep) sink->End();
   core_->maps.erase(map_id);
+  core_->deleted.insert(map_id);
 }
 
 std::unique_ptr<EventSubscription> VersionFeed::Subscribe(int64_t map_id, const Start& start,
                                                           std::shared_ptr<EventSink> sink) {
   std::lock_guard lock(core_->mutex);
+  if (core_->deleted.count(map_id)) {  // deleted since the caller checked
+    sink->SendEvent(std::make_shared<const std::string>(
+        Format(core_->next_event_id - 1, "deleted", json{{"map_id", map_id}}.dump())));
+    sink->End();
+    return std::make_unique<Subscription>(core_, map_id, 0);
+  }
   Core::MapFeed& feed = core_->Feed(map_id);
   feed.latest_version = std::max(feed.latest_version, start.current_version);
   const uint64_t last_id = core_->next_event_id - 1;

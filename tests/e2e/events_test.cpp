@@ -60,16 +60,27 @@ class SseClient {
     return buffer_;
   }
 
-  /// The next event (comments and retry lines skipped); nullopt once the server has closed.
-  std::optional<Event> Next() {
+  /// The next block up to a blank line, raw (an event, a comment or the retry hint); nullopt once
+  /// the server has closed.
+  std::optional<std::string> NextBlock() {
     for (;;) {
       const size_t end = buffer_.find("\n\n");
       if (end == std::string::npos) {
         if (!Fill()) return std::nullopt;
         continue;
       }
-      const std::string block = buffer_.substr(0, end);
+      std::string block = buffer_.substr(0, end);
       buffer_.erase(0, end + 2);
+      return block;
+    }
+  }
+
+  /// The next event (comments and retry lines skipped); nullopt once the server has closed.
+  std::optional<Event> Next() {
+    for (;;) {
+      const auto raw = NextBlock();
+      if (!raw) return std::nullopt;
+      const std::string& block = *raw;
       Event e;
       std::string data;
       size_t start = 0;
@@ -337,6 +348,17 @@ TEST_F(MapfusedTest, LongSessionsKeepABoundedEvenlyThinnedTrajectory) {
   EXPECT_GT(s["trajectory_step_m"].get<double>(), 0.05);
   EXPECT_NEAR(s["trajectory"][0][0].get<double>(), 0.0, 1e-9);  // the start is kept
   EXPECT_NEAR(s["pose"]["T_map_base"][1].get<double>(), 0.001 * (kFrames - 1), 1e-9);
+}
+
+TEST_F(MapfusedTest, IdleEventStreamsGetHeartbeatComments) {
+  const int64_t id = CreateMap("quiet", kResolution);
+  SseClient sse(server().port(), EventsPath(id));
+  EXPECT_EQ(sse.NextBlock(), "retry: 1000");
+  sse.NextOf("sessions");
+  // Nothing happens on the map: the next thing on the wire is a comment (after 15 s).
+  EXPECT_EQ(sse.NextBlock(), ": heartbeat");
+  InsertBinary(id, Wall(2.0f), Eigen::Vector3f(0, 0, 0.5f));
+  EXPECT_EQ(sse.NextOf("version").data["version"], 1);
 }
 
 TEST_F(MapfusedTest, ServerStopsCleanlyWithOpenEventStreams) {

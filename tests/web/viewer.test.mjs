@@ -252,6 +252,9 @@ test('a robot streaming in: versions appear live, its trajectory and pose are dr
   assert.deepEqual(session.trajectory, poses.map((p) => p.slice(0, 3)));
   assert.deepEqual(session.pose.T_map_base, poses.at(-1));
   assert.ok((await text('sessions')).includes(`browser-bot: ${kFrames} points`));
+  const drawn = await page.evaluate(() => window.mapfuseViewer.scene());
+  assert.equal(drawn.trajectoryLines, 1);
+  assert.equal(drawn.poseMarkers, 1);
   assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, map.id, 'occupied')).count);
   const fetched = requests.slice(before);
   assert.ok(!fetched.some((r) => r.url.includes('from=0')), 'no full version while the robot streams');
@@ -265,6 +268,21 @@ test('free voxels and the unknown boundary can be shown', async () => {
   await waitFor('s.showFree && s.showFrontier');
   const counts = await page.evaluate(() => window.mapfuseViewer.scene());
   assert.ok(counts.free > 0 && counts.frontier > 0 && counts.frontier < counts.free, JSON.stringify(counts));
+});
+
+test('the 2D grid view shows the server\'s projection at the version held', async () => {
+  await page.fill('#grid-z-min', '0.1');
+  await page.click('#view-grid');
+  await page.waitForFunction(() => { const img = document.querySelector('#grid-image'); return img.complete && img.naturalWidth > 0; });
+  const src = await page.getAttribute('#grid-image', 'src');
+  const held = await viewerState('s.held');
+  assert.equal(src, `/v1/maps/${map.id}/grid?format=png&version=${held}&z_min=0.1`);
+  const png = (await api(server.base, 'GET', src)).body;
+  const size = await page.$eval('#grid-image', (img) => [img.naturalWidth, img.naturalHeight]);
+  assert.deepEqual(size, [png.readUInt32BE(16), png.readUInt32BE(20)]);
+  assert.ok(await page.isHidden('#viewport'));
+  await page.click('#view-3d');
+  assert.ok(await page.isVisible('#viewport'));
 });
 
 test('deleting the open map tells the page through the event stream', async () => {

@@ -50,7 +50,9 @@ window.mapfuseViewer = {
   state, openMap, goToVersion, queryPoint, querySegment,
   rebuild: () => rebuildScene(),
   /** Boxes drawn per layer. */
-  scene: () => ({ mode: state.renderMode, occupied: occupiedMesh ? occupiedMesh.count : 0, free: freeMesh ? freeMesh.count : 0, frontier: frontierMesh ? frontierMesh.count : 0 }),
+  scene: () => ({ mode: state.renderMode, occupied: occupiedMesh ? occupiedMesh.count : 0, free: freeMesh ? freeMesh.count : 0, frontier: frontierMesh ? frontierMesh.count : 0,
+    trajectoryLines: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'Line').length : 0,
+    poseMarkers: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'AxesHelper').length : 0 }),
 };
 
 function setStatus(text, error = false) {

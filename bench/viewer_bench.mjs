@@ -5,11 +5,15 @@
 // drawn, frame times, and the bytes and time of live updates. Prints figures; asserts nothing.
 //
 //   MAPFUSED=build/server/mapfused node bench/viewer_bench.mjs [--side-m 50] [--resolution 0.05]
-//       [--updates 5] [--budget 200000] [--seconds 5] [--lift-m 0.5]
+//       [--updates 5] [--budget 200000] [--seconds 5] [--lift-m 0.5] [--screenshot FILE.png]
 import { startServer, createMap, insertScan, api } from '../tests/web/server.mjs';
 import { launch } from '../tests/web/browser.mjs';
 
-const args = Object.fromEntries(process.argv.slice(2).join(' ').split('--').filter(Boolean).map((a) => a.trim().split(/\s+/)));
+const args = {};
+for (let i = 2; i < process.argv.length; i += 2) {
+  if (!process.argv[i].startsWith('--') || i + 1 >= process.argv.length) throw new Error(`bad argument ${process.argv[i]}`);
+  args[process.argv[i].slice(2)] = process.argv[i + 1];
+}
 const side = Number(args['side-m'] ?? 50); // terrain edge, metres
 const resolution = Number(args.resolution ?? 0.05);
 const updates = Number(args.updates ?? 5);
@@ -73,6 +77,7 @@ const first = await page.evaluate(() => {
 });
 const rebuildMs = await page.evaluate(() => { const t = performance.now(); window.mapfuseViewer.rebuild(); return performance.now() - t; });
 const framesFirst = await frameStats();
+if (args.screenshot) await page.screenshot({ path: args.screenshot });
 
 // Live updates: a patch of the terrain raised by 0.3 m each time, the page pulls the diff.
 const live = [];

@@ -22,12 +22,16 @@ before(async () => {
   browser = await launch();
   page = await browser.context.newPage();
   page.on('pageerror', (e) => console.error('page error:', e));
-  page.on('response', async (response) => {
-    const url = new URL(response.url());
+  // Recorded when the request is sent (in order, before the page can have the answer); the body
+  // size once it has arrived (await entry.done).
+  page.on('request', (request) => {
+    const url = new URL(request.url());
     if (!url.pathname.startsWith('/v1/')) return;
-    let bytes = -1;
-    if (!url.pathname.endsWith('/events')) bytes = (await response.body().catch(() => Buffer.alloc(0))).length;
-    requests.push({ url: url.pathname + url.search, bytes });
+    const entry = { url: url.pathname + url.search, bytes: -1 };
+    entry.done = url.pathname.endsWith('/events') ? Promise.resolve() : request.response()
+      .then((r) => (r ? r.body() : Buffer.alloc(0)))
+      .then((b) => { entry.bytes = b.length; }, () => {});
+    requests.push(entry);
   });
   await page.goto(server.base + '/');
 });
@@ -89,7 +93,9 @@ test('the screenshot shows voxels coloured by height, blue low and red high', as
 test('a new version appears without a reload and only its diff is fetched', async () => {
   await page.evaluate(() => { window.__notReloaded = true; });
   const before = requests.length;
-  const firstLoad = requests.find((r) => r.url.includes('diff?from=0')).bytes;
+  const first = requests.find((r) => r.url.includes('diff?from=0'));
+  await first.done;
+  const firstLoad = first.bytes;
   const next = (await insertScan(server.base, map.id, wall(-2, -1, 1, 1, 0.05), [0, 0, 1])).version;
   await waitFor(`s.held === ${next} && !s.busy`);
   assert.equal(await page.evaluate(() => window.__notReloaded), true);
@@ -98,6 +104,7 @@ test('a new version appears without a reload and only its diff is fetched', asyn
   const fetched = requests.slice(before);
   const diffs = fetched.filter((r) => r.url.includes('/diff'));
   assert.deepEqual(diffs.map((r) => r.url), [`/v1/maps/${map.id}/diff?from=${firstVersion}&to=${next}`]);
+  await diffs[0].done;
   assert.ok(diffs[0].bytes > 0 && diffs[0].bytes < firstLoad, `update ${diffs[0].bytes} B, first load ${firstLoad} B`);
   assert.ok(!fetched.some((r) => r.url.includes('from=0')), 'no full version after the first load');
   assert.ok(!fetched.some((r) => /\/voxels|octomap|cloud\.pcd/.test(r.url)), 'no full map fetched');

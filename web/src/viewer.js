@@ -369,15 +369,17 @@ const pointVertex = `
     vColor = color;
   }`;
 const pointFragment = `
+  uniform float opacity;
   varying vec3 vColor;
   void main() {
     // Darker rim: neighbouring voxels stay apart, the surface reads as boxes.
     vec2 d = abs(gl_PointCoord - 0.5);
     float rim = max(d.x, d.y) > 0.45 ? 0.75 : 1.0;
-    gl_FragColor = vec4(vColor * rim, 1.0);
+    gl_FragColor = vec4(vColor * rim, opacity);
   }`;
 
-function pointBoxes(addresses, resolution, colorFn) {
+/** Voxels as sized points; `colorFn(z, color)` colours each, `opacity` < 1 makes the layer translucent. */
+function pointBoxes(addresses, resolution, colorFn, opacity = 1) {
   const n = addresses.length;
   const position = new Float32Array(3 * n);
   const color = new Float32Array(3 * n);
@@ -400,7 +402,11 @@ function pointBoxes(addresses, resolution, colorFn) {
   g.setAttribute('edge', new THREE.BufferAttribute(edge, 1));
   g.computeBoundingBox();
   g.computeBoundingSphere();
-  const material = new THREE.ShaderMaterial({ vertexShader: pointVertex, fragmentShader: pointFragment, uniforms: { projScale: { value: 1 } } });
+  const material = new THREE.ShaderMaterial({
+    vertexShader: pointVertex, fragmentShader: pointFragment,
+    uniforms: { projScale: { value: 1 }, opacity: { value: opacity } },
+    transparent: opacity < 1, depthWrite: opacity >= 1,
+  });
   const points = new THREE.Points(g, material);
   points.count = n;
   points.boundingBox = g.boundingBox;
@@ -419,6 +425,11 @@ function dispose(mesh) {
   else mesh.geometry.dispose();
   mesh.material.dispose();
   return null;
+}
+
+/** Cubes or the point/box shader for a layer of `n` boxes (the *draw as* choice). */
+function modeFor(n) {
+  return state.render === 'auto' ? (n > state.boxLimit ? 'points' : 'boxes') : state.render;
 }
 
 /** Rebuilds the drawn boxes from the held leaves (after a diff, a toggle or a budget change). */
@@ -442,28 +453,25 @@ function rebuildScene() {
   const span = zmax > zmin ? zmax - zmin : 1;
   occupiedMesh = dispose(occupiedMesh);
   const colour = (z, c) => heightColor((z - zmin) / span, c);
-  state.renderMode = state.render === 'auto' ? (lod.cells.length > state.boxLimit ? 'points' : 'boxes') : state.render;
+  state.renderMode = modeFor(lod.cells.length);
   occupiedMesh = state.renderMode === 'points' ? pointBoxes(lod.cells, res, colour)
     : instancedBoxes(lod.cells, res, colour, new THREE.MeshLambertMaterial({ color: 0xffffff }));
   scene.add(occupiedMesh);
   state.drawn = lod.cells.length;
 
+  // Free space and the unknown boundary: translucent, one colour, the same LOD and mode rule.
+  const layer = (cells, hex, opacity) => {
+    const mesh = modeFor(cells.length) === 'points'
+      ? pointBoxes(cells, res, (z, c) => c.setHex(hex), opacity)
+      : instancedBoxes(cells, res, null, new THREE.MeshBasicMaterial({ color: hex, transparent: true, opacity, depthWrite: false }));
+    mesh.raycast = () => {}; // clicks go through to the occupied voxels
+    scene.add(mesh);
+    return mesh;
+  };
   freeMesh = dispose(freeMesh);
-  if (state.showFree) {
-    const cells = aggregate(free, state.budget).cells;
-    freeMesh = instancedBoxes(cells, res, null,
-      new THREE.MeshBasicMaterial({ color: 0x44cc66, transparent: true, opacity: 0.15, depthWrite: false }));
-    freeMesh.raycast = () => {}; // clicks go through free space
-    scene.add(freeMesh);
-  }
+  if (state.showFree) freeMesh = layer(aggregate(free, state.budget).cells, 0x44cc66, 0.15);
   frontierMesh = dispose(frontierMesh);
-  if (state.showFrontier) {
-    const cells = aggregate(frontier(free), state.budget).cells;
-    frontierMesh = instancedBoxes(cells, res, null,
-      new THREE.MeshBasicMaterial({ color: 0xffdd33, transparent: true, opacity: 0.3, depthWrite: false }));
-    frontierMesh.raycast = () => {};
-    scene.add(frontierMesh);
-  }
+  if (state.showFrontier) frontierMesh = layer(aggregate(frontier(free), state.budget).cells, 0xffdd33, 0.3);
   if (firstFrame && lod.cells.length > 0) {
     frameCamera(occupiedMesh.boundingBox);
     firstFrame = false;
@@ -476,12 +484,12 @@ function rebuildScene() {
 /** Free leaves with a face-neighbour of their own size in unknown space (no leaf, no inner node). */
 function frontier(free) {
   const leaves = state.store.leaves;
-  const inner = new Set();
+  const inner = new LeafTable(leaves.size); // the inner nodes, as a set
   leaves.forEach((a) => {
     for (let d = depthOf(a) - 1; d >= 0; --d) {
       const p = ancestorOf(a, d);
       if (inner.has(p)) break;
-      inner.add(p);
+      inner.set(p, 0);
     }
   });
   const known = (kx, ky, kz, depth) => {

@@ -1,0 +1,299 @@
+// The viewer in headless Chromium against a real mapfused: lists a map, draws it (checked in the
+// screenshot's pixels), counts what the API counts, follows a new version through the event stream
+// with only a diff fetched, steps back with the slider, and shows what the REST queries answer.
+import { test, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { startServer, createMap, insertScan, api, floor, wall, voxels } from './server.mjs';
+import { launch } from './browser.mjs';
+import { decodePng } from './png.mjs';
+
+let server;
+let browser;
+let page;
+let map;
+const requests = []; // every request the page made: {url, bytes}
+let firstVersion;
+
+before(async () => {
+  server = await startServer();
+  map = await createMap(server.base, 'viewer room', 0.1);
+  await insertScan(server.base, map.id, floor(0, 0, 4, 4, 0.05), [0, 0, 1.5]);
+  firstVersion = (await insertScan(server.base, map.id, wall(2, -2, 2, 2, 0.05), [0, 0, 1])).version;
+  browser = await launch();
+  page = await browser.context.newPage();
+  page.on('pageerror', (e) => console.error('page error:', e));
+  // Recorded when the request is sent (in order, before the page can have the answer); the body
+  // size once it has arrived (await entry.done).
+  page.on('request', (request) => {
+    const url = new URL(request.url());
+    if (!url.pathname.startsWith('/v1/')) return;
+    const entry = { url: url.pathname + url.search, bytes: -1 };
+    entry.done = url.pathname.endsWith('/events') ? Promise.resolve() : request.response()
+      .then((r) => (r ? r.body() : Buffer.alloc(0)))
+      .then((b) => { entry.bytes = b.length; }, () => {});
+    requests.push(entry);
+  });
+  await page.goto(server.base + '/');
+});
+
+after(async () => {
+  await browser?.close();
+  await server?.stop();
+});
+
+const viewerState = (expr) => page.evaluate(`(() => { const s = window.mapfuseViewer.state; return ${expr}; })()`);
+const waitFor = (expr) => page.waitForFunction(`(() => { const s = window.mapfuseViewer && window.mapfuseViewer.state; return s && (${expr}); })()`, null, { timeout: 120000 });
+const text = async (id) => (await page.textContent(`#${id}`)).trim();
+
+test('the page lists the map with its stats', async () => {
+  const row = page.locator(`tr[data-map-id="${map.id}"]`);
+  await row.waitFor();
+  const cells = await row.locator('td').allTextContents();
+  const stats = (await api(server.base, 'GET', `/v1/maps/${map.id}`)).body;
+  assert.deepEqual(cells, [String(map.id), 'viewer room', '0.1', String(firstVersion), String(stats.stats.leaves),
+    `${(stats.stats.memory_bytes / 1048576).toFixed(1)} MiB`, '0']);
+});
+
+test('opening the map loads one full version and counts what the API counts', async () => {
+  await page.locator(`tr[data-map-id="${map.id}"]`).click();
+  await waitFor(`s.held === ${firstVersion} && s.renders > 0 && !s.busy`);
+  const occupied = await voxels(server.base, map.id, 'occupied');
+  const all = await voxels(server.base, map.id, 'all');
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  assert.equal(Number(await text('stat-occupied')) + Number(await text('stat-free')), all.count);
+  assert.equal(await viewerState('s.drawn'), occupied.count, 'a small map is drawn at full depth');
+  assert.equal(await viewerState('s.store.mismatches'), 0);
+  const diffs = requests.filter((r) => r.url.includes('/diff'));
+  assert.deepEqual(diffs.map((r) => r.url), [`/v1/maps/${map.id}/diff?from=0&to=${firstVersion}`]);
+});
+
+async function countColours() {
+  const frames = await viewerState('s.frames');
+  await waitFor(`s.frames > ${frames + 2}`);
+  const png = decodePng(await page.locator('#viewport canvas').screenshot());
+  let background = 0;
+  let blue = 0;
+  let red = 0;
+  for (let i = 0; i < png.width * png.height; ++i) {
+    const [r, g, b] = png.pixels.subarray(i * png.channels, i * png.channels + 3);
+    if (Math.abs(r - 0x1d) < 4 && Math.abs(g - 0x1f) < 4 && Math.abs(b - 0x21) < 4) ++background;
+    else if (b > r + 80 && b > g) ++blue;
+    else if (r > b + 80 && r > g + 40) ++red;
+  }
+  return { background, blue, red, total: png.width * png.height };
+}
+
+test('the screenshot shows voxels coloured by height, blue low and red high', async () => {
+  const { background, blue, red, total } = await countColours();
+  assert.ok(blue > total / 100, `blue (floor) pixels: ${blue} of ${total}`);
+  assert.ok(red > total / 500, `red (wall top) pixels: ${red} of ${total}`);
+  assert.ok(background > total / 10 && background < total * 0.95, `background pixels: ${background} of ${total}`);
+});
+
+test('a new version appears without a reload and only its diff is fetched', async () => {
+  await page.evaluate(() => { window.__notReloaded = true; });
+  const before = requests.length;
+  const first = requests.find((r) => r.url.includes('diff?from=0'));
+  await first.done;
+  const firstLoad = first.bytes;
+  const next = (await insertScan(server.base, map.id, wall(-2, -1, 1, 1, 0.05), [0, 0, 1])).version;
+  await waitFor(`s.held === ${next} && !s.busy`);
+  assert.equal(await page.evaluate(() => window.__notReloaded), true);
+  const occupied = await voxels(server.base, map.id, 'occupied');
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  const fetched = requests.slice(before);
+  const diffs = fetched.filter((r) => r.url.includes('/diff'));
+  assert.deepEqual(diffs.map((r) => r.url), [`/v1/maps/${map.id}/diff?from=${firstVersion}&to=${next}`]);
+  await diffs[0].done;
+  assert.ok(diffs[0].bytes > 0 && diffs[0].bytes < firstLoad, `update ${diffs[0].bytes} B, first load ${firstLoad} B`);
+  assert.ok(!fetched.some((r) => r.url.includes('from=0')), 'no full version after the first load');
+  assert.ok(!fetched.some((r) => /\/voxels|octomap|cloud\.pcd/.test(r.url)), 'no full map fetched');
+});
+
+test('the version slider shows an older state', async () => {
+  await page.$eval('#version-slider', (el, v) => {
+    el.value = String(v);
+    el.dispatchEvent(new Event('change'));
+  }, 1);
+  await waitFor('s.held === 1 && !s.busy');
+  const occupied = await voxels(server.base, map.id, 'occupied', 1);
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  assert.equal(await text('stat-version'), '1');
+  assert.ok(requests.some((r) => r.url.endsWith(`diff?from=3&to=1`)), 'stepped back by a diff from the held version');
+  // Back to live.
+  await page.check('#follow');
+  await waitFor('s.held === 3 && !s.busy');
+  assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, map.id, 'occupied')).count);
+});
+
+/** Screen position of a voxel centre of the wall at x = 2, seen from the page's camera. */
+async function screenPointOfWall() {
+  const box = await page.locator('#viewport canvas').boundingBox();
+  return { x: box.x + box.width / 2, y: box.y + box.height / 2, box };
+}
+
+test('clicking a voxel shows the state and probability the REST API gives there', async () => {
+  const { box } = await screenPointOfWall();
+  // Scan a few pixels from the centre until the click hits a voxel.
+  let shown = null;
+  for (let dy = 0; dy < box.height / 2 && !shown; dy += 20) {
+    await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2 + dy);
+    shown = await viewerState('s.lastQuery');
+  }
+  assert.ok(shown, 'a click hit a voxel');
+  await page.waitForFunction(() => document.querySelector('#query-result').textContent.includes('probability'));
+  const rest = await api(server.base, 'POST', `/v1/maps/${map.id}/query/points`, { points: [shown.point] });
+  assert.equal(shown.state, rest.body.results[0].state);
+  assert.equal(shown.state, 'occupied', 'the clicked box is an occupied voxel');
+  assert.equal(shown.probability, rest.body.results[0].probability);
+  const panel = await text('query-result');
+  assert.ok(panel.includes(`state ${rest.body.results[0].state}`), panel);
+  assert.ok(panel.includes(`probability ${rest.body.results[0].probability.toFixed(4)}`), panel);
+});
+
+test('a segment shows the occupied, free and unknown counts of the REST API', async () => {
+  const result = await page.evaluate(() => window.mapfuseViewer.querySegment([0, 0, 1], [3, 0, 1]));
+  const rest = await api(server.base, 'POST', `/v1/maps/${map.id}/query/segments`, { segments: [{ from: [0, 0, 1], to: [3, 0, 1] }] });
+  const expected = rest.body.results[0];
+  assert.deepEqual([result.occupied, result.free, result.unknown], [expected.occupied, expected.free, expected.unknown]);
+  assert.ok(expected.occupied > 0 && expected.free > 0 && expected.unknown > 0, JSON.stringify(expected));
+  const panel = await text('query-result');
+  assert.ok(panel.includes(`occupied ${expected.occupied}`) && panel.includes(`unknown ${expected.unknown}`), panel);
+});
+
+test('a big budget cut aggregates leaves to a coarser depth', async () => {
+  const occupied = Number(await text('stat-occupied'));
+  await page.fill('#budget', '1000');
+  await page.dispatchEvent('#budget', 'change');
+  await waitFor('s.lodDepth < 16');
+  const drawn = await viewerState('s.drawn');
+  assert.ok(drawn <= 1000 && drawn > 0 && drawn < occupied, `drawn ${drawn} of ${occupied}`);
+  await page.fill('#budget', '200000');
+  await page.dispatchEvent('#budget', 'change');
+  await waitFor('s.lodDepth === 16');
+});
+
+test('large maps are drawn with the point/box shader, and clicks still pick voxels', async () => {
+  await page.selectOption('#render', 'points');
+  await waitFor("s.renderMode === 'points'");
+  const { background, blue, red, total } = await countColours();
+  assert.ok(blue > total / 100, `blue pixels: ${blue} of ${total}`);
+  assert.ok(red > total / 500, `red pixels: ${red} of ${total}`);
+  assert.ok(background > total / 10, `background pixels: ${background} of ${total}`);
+  await page.evaluate(() => { window.mapfuseViewer.state.lastQuery = null; });
+  const box = await page.locator('#viewport canvas').boundingBox();
+  let shown = null;
+  for (let dy = 0; dy < box.height / 2 && !shown; dy += 20) {
+    await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2 + dy);
+    shown = await viewerState('s.lastQuery');
+  }
+  assert.ok(shown, 'a click hit a voxel');
+  const rest = await api(server.base, 'POST', `/v1/maps/${map.id}/query/points`, { points: [shown.point] });
+  assert.equal(shown.state, 'occupied');
+  assert.equal(rest.body.results[0].state, 'occupied');
+  assert.equal(shown.probability, rest.body.results[0].probability);
+  await page.selectOption('#render', 'auto');
+  await waitFor("s.renderMode === 'boxes'");
+});
+
+// A robot streaming over the WebSocket protocol (docs/protocol.md), run in a second page: cloud
+// frames with client poses along a line, committed every two frames.
+async function streamRobot(robotPage, mapId, frames) {
+  return robotPage.evaluate(async ({ base, mapId, frames }) => {
+    const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
+    ws.binaryType = 'arraybuffer';
+    const messages = [];
+    let wake = null;
+    ws.onmessage = (e) => { messages.push(JSON.parse(e.data)); if (wake) wake(); };
+    await new Promise((resolve, reject) => { ws.onopen = resolve; ws.onerror = reject; });
+    const next = async (op) => {
+      for (;;) {
+        const i = messages.findIndex((m) => m.op === op || m.op === 'error');
+        if (i >= 0) {
+          const [m] = messages.splice(i, 1);
+          if (m.op === 'error') throw new Error(JSON.stringify(m));
+          return m;
+        }
+        await new Promise((resolve) => { wake = resolve; });
+      }
+    };
+    ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot: 'browser-bot', pose_source: 'client',
+      sensors: [{ id: 0, type: 'cloud', T_base_sensor: [0, 0, 0, 0, 0, 0, 1] }], commit: { every_frames: 2, every_s: 3600 } }));
+    await next('welcome');
+    const poses = [];
+    for (let i = 0; i < frames; ++i) {
+      const pose = [-1 + 0.3 * i, 0.5, 1, 0, 0, 0, 1];
+      poses.push(pose);
+      const points = [];
+      for (let z = 0.1; z < 1.5; z += 0.1) points.push([1.2, 0, z - 1]); // sensor frame: a post at x = 0.2 + 0.3 i
+      const payload = new DataView(new ArrayBuffer(8 + 12 * points.length));
+      payload.setUint32(0, points.length, true);
+      points.forEach((p, k) => p.forEach((v, a) => payload.setFloat32(8 + 12 * k + 4 * a, v, true)));
+      const frame = new DataView(new ArrayBuffer(32 + 56 + payload.byteLength));
+      [0x4d, 0x46, 0x53, 0x31].forEach((b, k) => frame.setUint8(k, b));
+      frame.setUint8(4, 5); // cloud
+      frame.setUint8(5, 1); // a pose block follows the header
+      frame.setUint16(6, 0, true);
+      frame.setBigUint64(8, BigInt(i + 1), true);
+      frame.setBigInt64(16, BigInt(1000 * (i + 1)), true);
+      frame.setUint32(24, 56 + payload.byteLength, true);
+      pose.forEach((v, k) => frame.setFloat64(32 + 8 * k, v, true));
+      new Uint8Array(frame.buffer, 88).set(new Uint8Array(payload.buffer));
+      ws.send(frame.buffer);
+    }
+    let version = 0;
+    for (let i = 0; i < frames; ++i) version = Math.max(version, (await next('ack')).version);
+    return { poses, version, ws: true };
+  }, { base: server.base, mapId, frames });
+}
+
+test('a robot streaming in: versions appear live, its trajectory and pose are drawn', async () => {
+  const before = requests.length;
+  const robotPage = await browser.context.newPage();
+  await robotPage.goto(server.base + '/healthz');
+  const kFrames = 8;
+  const { poses, version } = await streamRobot(robotPage, map.id, kFrames);
+  await waitFor(`s.held === ${version} && !s.busy`);
+  await waitFor(`[...s.sessions.values()].some((x) => x.robot === 'browser-bot' && x.trajectory.length === ${kFrames})`);
+  const session = await viewerState(`[...s.sessions.values()].find((x) => x.robot === 'browser-bot')`);
+  assert.deepEqual(session.trajectory, poses.map((p) => p.slice(0, 3)));
+  assert.deepEqual(session.pose.T_map_base, poses.at(-1));
+  assert.ok((await text('sessions')).includes(`browser-bot: ${kFrames} points`));
+  const drawn = await page.evaluate(() => window.mapfuseViewer.scene());
+  assert.equal(drawn.trajectoryLines, 1);
+  assert.equal(drawn.poseMarkers, 1);
+  assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, map.id, 'occupied')).count);
+  const fetched = requests.slice(before);
+  assert.ok(!fetched.some((r) => r.url.includes('from=0')), 'no full version while the robot streams');
+  assert.ok(fetched.filter((r) => r.url.includes('/diff')).length >= 1);
+  await robotPage.close();
+});
+
+test('free voxels and the unknown boundary can be shown', async () => {
+  await page.check('#show-free');
+  await page.check('#show-frontier');
+  await waitFor('s.showFree && s.showFrontier');
+  const counts = await page.evaluate(() => window.mapfuseViewer.scene());
+  assert.ok(counts.free > 0 && counts.frontier > 0 && counts.frontier < counts.free, JSON.stringify(counts));
+});
+
+test('the 2D grid view shows the server\'s projection at the version held', async () => {
+  await page.fill('#grid-z-min', '0.1');
+  await page.click('#view-grid');
+  await page.waitForFunction(() => { const img = document.querySelector('#grid-image'); return img.complete && img.naturalWidth > 0; });
+  const src = await page.getAttribute('#grid-image', 'src');
+  const held = await viewerState('s.held');
+  assert.equal(src, `/v1/maps/${map.id}/grid?format=png&version=${held}&z_min=0.1`);
+  const png = (await api(server.base, 'GET', src)).body;
+  const size = await page.$eval('#grid-image', (img) => [img.naturalWidth, img.naturalHeight]);
+  assert.deepEqual(size, [png.readUInt32BE(16), png.readUInt32BE(20)]);
+  assert.ok(await page.isHidden('#viewport'));
+  await page.click('#view-3d');
+  assert.ok(await page.isVisible('#viewport'));
+});
+
+test('deleting the open map tells the page through the event stream', async () => {
+  assert.equal((await api(server.base, 'DELETE', `/v1/maps/${map.id}`)).status, 204);
+  await waitFor('s.deleted');
+  assert.equal(await text('status'), 'map deleted');
+});

@@ -2,8 +2,10 @@
 
 #include <Eigen/Geometry>
 #include <algorithm>
+#include <array>
 #include <charconv>
 #include <cmath>
+#include <iterator>
 #include <string>
 #include <vector>
 
@@ -193,7 +195,55 @@ struct Placed {
   core::InitialGuessPoints points;
   json info;
   bool closed = false;
+  bool enclosed_too_large = false;
+  double fill = 0.0;  ///< enclosed voxels / voxels of the bounding box (closed meshes)
 };
+
+/// The voxels a closed mesh encloses, and whether it is closed. Parity along z alone takes two
+/// parallel faces (a floor and a ceiling, no walls) for a closed box: the mesh is closed when the
+/// parities along x, y and z agree on every voxel and no line crosses it an odd number of times.
+struct Enclosed {
+  core::Points3f centres;
+  bool closed = false;
+};
+
+Enclosed EnclosedVolume(const core::TriangleMesh& mesh_map, double resolution, size_t limit) {
+  Enclosed out;
+  core::EnclosedVoxels z = core::VoxelsInside(mesh_map, resolution, limit);
+  if (z.open_columns != 0) return out;
+  auto sorted_keys = [&](const core::Points3f& centres, int axis) {
+    // Back in map axes (the mesh was rotated so that `axis` became z), as integer voxel indices.
+    std::vector<std::array<int64_t, 3>> keys;
+    keys.reserve(centres.size());
+    for (const auto& c : centres) {
+      Eigen::Vector3f m = c;
+      if (axis == 0) m = Eigen::Vector3f(c.z(), c.x(), c.y());
+      if (axis == 1) m = Eigen::Vector3f(c.y(), c.z(), c.x());
+      keys.push_back({std::llround(m.x() / resolution - 0.5), std::llround(m.y() / resolution - 0.5),
+                      std::llround(m.z() / resolution - 0.5)});
+    }
+    std::sort(keys.begin(), keys.end());
+    return keys;
+  };
+  const auto reference = sorted_keys(z.centres, 2);
+  for (int axis = 0; axis < 2; ++axis) {
+    core::TriangleMesh turned = mesh_map;  // axis -> z by a cyclic permutation (keeps orientation)
+    for (auto& v : turned.vertices) {
+      v = axis == 0 ? Eigen::Vector3d(v.y(), v.z(), v.x()) : Eigen::Vector3d(v.z(), v.x(), v.y());
+    }
+    const core::EnclosedVoxels other = core::VoxelsInside(turned, resolution, limit);
+    if (other.open_columns != 0) return out;
+    // Faces exactly through voxel centres may tip a voxel either way per axis: allow 2 %.
+    const auto keys = sorted_keys(other.centres, axis);
+    std::vector<std::array<int64_t, 3>> differ;
+    std::set_symmetric_difference(keys.begin(), keys.end(), reference.begin(), reference.end(),
+                                  std::back_inserter(differ));
+    if (static_cast<double>(differ.size()) > 0.02 * static_cast<double>(reference.size())) return out;
+  }
+  out.closed = true;
+  out.centres = std::move(z.centres);
+  return out;
+}
 
 /// Parses the stored or uploaded file, places it with T and scale, samples it at resolution / 2 and
 /// (closed meshes) finds the enclosed voxels. Refuses what the map cannot hold.
@@ -217,6 +267,9 @@ Placed Place(const std::string& format, const std::string& bytes, const Eigen::I
                                                   : core::MeshFormat::kPly;
     core::ParsedMesh parsed = core::ReadMeshWithStats(bytes, mf);
     const core::TriangleMesh mesh_map = core::Transformed(parsed.mesh, T, scale);
+    for (const auto& v : mesh_map.vertices) {
+      if (!v.allFinite()) ThrowInvalid("invalid_mesh", "a vertex is not finite once scaled and placed");
+    }
     Eigen::Vector3d lo = Eigen::Vector3d::Constant(1e300), hi = Eigen::Vector3d::Constant(-1e300);
     for (const auto& v : mesh_map.vertices) {
       lo = lo.cwiseMin(v);
@@ -231,12 +284,23 @@ Placed Place(const std::string& format, const std::string& bytes, const Eigen::I
                       std::to_string(limits.max_points_per_request) + "); check units and scale");
     }
     out.points.surface_map = core::SampleSurface(mesh_map, spacing);
-    // The enclosed volume is bounded by the same limit (it is what a prior adds to the map).
-    const core::EnclosedVoxels inside = core::VoxelsInside(mesh_map, resolution, limits.max_points_per_request);
-    out.closed = inside.open_columns == 0;
-    out.info["enclosed_voxels"] = out.closed ? inside.centres.size() : 0;
-    out.info["open_columns"] = inside.open_columns;
-    if (want_enclosed && out.closed) out.points.enclosed_map = inside.centres;
+    // The enclosed volume: what a prior may add to the map, so bounded by the same limit, but a
+    // model too large for it is still a model (the merges that do not use the volume work).
+    try {
+      Enclosed inside = EnclosedVolume(mesh_map, resolution, limits.max_points_per_request);
+      out.closed = inside.closed;
+      out.info["enclosed_voxels"] = inside.closed ? inside.centres.size() : 0;
+      const Eigen::Vector3d extent = ((hi - lo) / resolution).array().ceil().max(1.0);
+      out.fill = inside.closed ? static_cast<double>(inside.centres.size()) / extent.prod() : 0.0;
+      out.info["enclosed_fill"] = out.fill;
+      if (want_enclosed && inside.closed) out.points.enclosed_map = std::move(inside.centres);
+    } catch (const Error& e) {
+      if (e.reason() != "initial_guess_too_large") throw;
+      out.enclosed_too_large = true;
+      out.info["enclosed_voxels"] = nullptr;
+      out.info["enclosed_too_large"] = true;
+      out.closed = false;
+    }
     out.info["kind"] = "mesh";
     out.info["triangles"] = mesh_map.triangles.size();
     out.info["polygons"] = parsed.stats.polygons;
@@ -262,6 +326,7 @@ Placed Place(const std::string& format, const std::string& bytes, const Eigen::I
     Eigen::Vector3d lo = Eigen::Vector3d::Constant(1e300), hi = Eigen::Vector3d::Constant(-1e300);
     for (auto& p : points) {
       p = Tf * (static_cast<float>(scale) * p);
+      if (!p.allFinite()) ThrowInvalid("invalid_cloud", "a point is not finite once scaled and placed");
       lo = lo.cwiseMin(p.cast<double>());
       hi = hi.cwiseMax(p.cast<double>());
     }
@@ -452,7 +517,7 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   const json body = ParseJsonObject(r);
   RejectUnknownKeys(body,
                     {"strategy", "initial_guess", "sequence", "ig_probability", "ig_origin", "prior_probability",
-                     "enclosed", "enclosed_probability", "free_probability"},
+                     "enclosed", "enclosed_probability", "free_probability", "discard_unlogged"},
                     "merge");
   const storage::MapRecord map = service_.Get(map_id);
   core::MergeOptions options;
@@ -499,23 +564,44 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   const Placed placed = Place(g.format, service_.store().LoadInitialGuessFile(map_id, ig_id), T, g.scale_to_m,
                               map.resolution_m, limits_, want_enclosed);
   if (options.strategy == core::MergeStrategy::kPrior) {
-    if (enclosed && *enclosed != core::EnclosedPrior::kNone && !placed.closed) {
+    const bool explicit_volume = enclosed && *enclosed != core::EnclosedPrior::kNone;
+    if (explicit_volume && placed.enclosed_too_large) {
+      throw Error(ErrorCode::kPayloadTooLarge, "initial_guess_too_large",
+                  "the model encloses more voxels than the point limit at this resolution; use enclosed: none");
+    }
+    if (explicit_volume && !placed.closed) {
       ThrowInvalid("mesh_not_closed", g.kind == "cloud" ? "a cloud encloses no volume; use enclosed: none"
                                                         : "the mesh is not closed, so it encloses no volume; use enclosed: none");
     }
-    // Default: a closed mesh is taken as a solid model (walls with their thickness).
-    options.enclosed = enclosed.value_or(placed.closed ? core::EnclosedPrior::kOccupied : core::EnclosedPrior::kNone);
+    // Default: a closed mesh that fills most of its bounding box is a box around the room's air
+    // (free); one that fills little of it is a solid model of walls with their thickness (occupied).
+    options.enclosed = enclosed.value_or(!placed.closed       ? core::EnclosedPrior::kNone
+                                         : placed.fill >= 0.5 ? core::EnclosedPrior::kFree
+                                                              : core::EnclosedPrior::kOccupied);
     const double fallback = options.enclosed == core::EnclosedPrior::kFree ? 0.3 : options.prior_probability;
     options.enclosed_probability = Probability(body, "enclosed_probability", fallback);
   } else if (enclosed || Member(body, "enclosed_probability") || Member(body, "prior_probability")) {
     ThrowInvalid("invalid_field", "enclosed, enclosed_probability and prior_probability apply to the prior strategy only");
   }
+  const json& bounds = placed.info["bounds_m"];
+  const Eigen::Vector3d lo = Vec3(bounds["min"], "min"), hi = Vec3(bounds["max"], "max");
   if (const json* o = Member(body, "ig_origin")) {
-    if (!o->is_null()) options.ig_origin_map = Vec3(*o, "ig_origin").cast<float>();
+    if (!o->is_null()) {
+      const Eigen::Vector3d origin = Vec3(*o, "ig_origin");
+      // Rays from far away cost their length in voxels and see the model edge-on: keep it near.
+      if ((origin.array() < lo.array() - 1.0).any() || (origin.array() > hi.array() + 1.0).any()) {
+        ThrowInvalid("invalid_field", "ig_origin must lie within 1 m of the model's bounds");
+      }
+      options.ig_origin_map = origin.cast<float>();
+    }
   } else {
     // The paper inserts the IG cloud from a sensor origin; the model's centre sees all of a room.
-    const json& b = placed.info["bounds_m"];
-    options.ig_origin_map = ((Vec3(b["min"], "min") + Vec3(b["max"], "max")) / 2).cast<float>();
+    options.ig_origin_map = ((lo + hi) / 2).cast<float>();
+  }
+  bool discard_unlogged = false;
+  if (const json* d = Member(body, "discard_unlogged")) {
+    if (!d->is_boolean()) ThrowInvalid("invalid_field", "discard_unlogged must be true or false");
+    discard_unlogged = d->get<bool>();
   }
   if (options.strategy == core::MergeStrategy::kPrior) {
     options.free_probability = Probability(body, "free_probability", options.free_probability);
@@ -544,6 +630,29 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
     source["ig_probability"] = options.ig_probability;
   }
 
+  // Refuse before the commit what would be refused inside it (a refusal there costs a map copy).
+  const bool uses_slam = options.strategy != core::MergeStrategy::kIterative ||
+                         std::find(options.sequence.begin(), options.sequence.end(), core::MergeStep::kSlam) !=
+                             options.sequence.end();
+  auto check_log = [&] {
+    if (options.strategy == core::MergeStrategy::kIterative && uses_slam &&
+        service_.store().CountMeasurements(map_id).scans == 0) {
+      throw Error(ErrorCode::kConflict, "no_measurements",
+                  "the map has no recorded measurements for the \"sl\" steps (scans and streamed frames are recorded; "
+                  "imported octomaps are not)");
+    }
+    const uint64_t unlogged = service_.store().CountUnloggedVersions(map_id);
+    if (unlogged > 0 && !discard_unlogged) {
+      throw Error(ErrorCode::kConflict, "unlogged_changes",
+                  std::to_string(unlogged) + " version(s) since the last merge are not in the measurement log "
+                  "(imported octomaps, or maps fused before mapfuse recorded measurements): a merge rebuilds "
+                  "from the log and would drop them; pass discard_unlogged: true to merge anyway");
+    }
+    return unlogged;
+  };
+  const uint64_t unlogged = check_log();
+  if (unlogged > 0) source["discarded_unlogged_versions"] = unlogged;
+
   core::MergeReport report;
   uint64_t based_on = 0;
   // The merge is rebuilt from the log inside the map's commit: no scan can land between reading the
@@ -554,14 +663,7 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
     based_on = service_.LatestVersion(map_id);
     service_.store().ForEachMeasurement(map_id, based_on,
                                         [&](const core::RecordedScan& s) { measurements.push_back(s); });
-    const bool uses_slam = options.strategy != core::MergeStrategy::kIterative ||
-                           std::find(options.sequence.begin(), options.sequence.end(), core::MergeStep::kSlam) !=
-                               options.sequence.end();
-    if (options.strategy == core::MergeStrategy::kIterative && uses_slam && measurements.empty()) {
-      throw Error(ErrorCode::kConflict, "no_measurements",
-                  "the map has no recorded measurements for the \"sl\" steps (scans and streamed frames are recorded; "
-                  "imported octomaps are not)");
-    }
+    (void)check_log();  // again, inside the commit: nothing can have landed in between
     const core::OccupancyMap merged = core::BuildMerged(current.options(), placed.points, measurements, options, &report);
     core::ChangeSet changes = current.DiffTo(merged);
     current.Apply(changes);
@@ -601,18 +703,12 @@ Response InitialGuessRoutes::Compare(const Request& r, int64_t map_id) {
   if (interior.size() > 1) ThrowInvalid("invalid_parameter", "interior is one box");
   std::optional<uint64_t> ref_version;
   if (r.query.count("reference_version")) ref_version = ParseUnsigned(Param(r, "reference_version"), "reference_version");
-  // Guard the cost: the boxes are walked voxel by voxel.
-  const double res = service_.Get(map_id).resolution_m;
-  double box_voxels = 0;
-  for (const auto& b : openings) box_voxels += ((b.max - b.min) / res + Eigen::Vector3d::Ones()).prod();
-  for (const auto& b : interior) box_voxels += ((b.max - b.min) / res + Eigen::Vector3d::Ones()).prod();
-  if (box_voxels > 2e8) throw Error(ErrorCode::kPayloadTooLarge, "too_large", "the boxes hold too many voxels");
-
   core::MapQuality q;
   uint64_t version = 0, reference_version = 0;
   version = service_.Read(map_id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
     reference_version = service_.Read(reference, ref_version, [&](const core::OccupancyMap& ref, uint64_t rv) {
-      q = core::CompareMaps(map, ref, openings, interior.empty() ? core::Box3d{} : interior.front());
+      q = core::CompareMaps(map, ref, openings, interior.empty() ? core::Box3d{} : interior.front(),
+                            limits_.max_compare_voxels);
       return rv;
     });
     return v;

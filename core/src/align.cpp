@@ -46,7 +46,7 @@ void Validate(const AlignOptions& o) {
     BadOption("downsample_m must be 0 or in 0.001..10 (got " + std::to_string(o.downsample_m) + ")");
 }
 
-Cloud::Ptr Prepare(const Points3f& points, double downsample_m, const char* which) {
+Cloud::Ptr Prepare(const Points3f& points, double downsample_m, size_t max_points, const char* which) {
   // VoxelCentroids drops non-finite points and, unlike pcl::VoxelGrid, works for any extent.
   Points3f kept;
   if (downsample_m > 0.0) {
@@ -56,6 +56,11 @@ Cloud::Ptr Prepare(const Points3f& points, double downsample_m, const char* whic
     for (const Eigen::Vector3f& p : points) {
       if (p.allFinite()) kept.push_back(p);
     }
+  }
+  if (kept.size() > max_points) {
+    throw Error(ErrorCode::kPayloadTooLarge, "too_large",
+                std::string("the ") + which + " cloud has " + std::to_string(kept.size()) +
+                    " points after downsampling (limit " + std::to_string(max_points) + "); downsample more");
   }
   if (kept.size() < kMinPoints) {
     ThrowInvalid("alignment_failed", std::string("the ") + which + " cloud has " +
@@ -102,8 +107,8 @@ Eigen::Isometry3d ToIsometry(const Eigen::Matrix4f& m) {
 
 AlignResult AlignCloud(const Points3f& source_map, const Points3f& target_map, const AlignOptions& options) {
   Validate(options);
-  const Cloud::Ptr source = Prepare(source_map, options.downsample_m, "source");
-  const Cloud::Ptr target = Prepare(target_map, options.downsample_m, "target");
+  const Cloud::Ptr source = Prepare(source_map, options.downsample_m, options.max_points, "source");
+  const Cloud::Ptr target = Prepare(target_map, options.downsample_m, options.max_points, "target");
 
   AlignResult result;
   result.source_points = source->size();

@@ -7,6 +7,8 @@
 // also records the changed leaves (the version's change set) on the way.
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
+#include <exception>
 #include <limits>
 #include <thread>
 
@@ -281,6 +283,12 @@ class BatchUpdater {
   const float hit_, miss_, min_, max_;
 };
 
+// Ray casting budgets, in DDA steps (voxels crossed) per insertion: about 5 s of one core dense; the
+// sparse fallback (a box too large for the bitmap) stores each step, so 512 MB. A 640 x 480 frame
+// with 6 m rays at 5 cm takes some 60 M steps.
+constexpr uint64_t kMaxDenseRaySteps = 1'000'000'000;
+constexpr uint64_t kMaxSparseRaySteps = 64'000'000;
+
 // Sorts flagged codes (Morton << 1 | hit) and keeps one per voxel; occupied (flag 1) sorts after free
 // and wins ("prefer occupied cells", as computeUpdate removes end points from the free set).
 void SortUniqueOccupiedWins(std::vector<uint64_t>& codes) {
@@ -342,6 +350,7 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
   rays.reserve(endpoints.size());
   uint16_t lo[3] = {origin_key[0], origin_key[1], origin_key[2]};
   uint16_t hi[3] = {origin_key[0], origin_key[1], origin_key[2]};
+  uint64_t steps = 0;
   for (uint64_t code : endpoints) {
     uint16_t k[3];
     MortonDecode(code, k[0], k[1], k[2]);
@@ -356,6 +365,7 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
       for (int i = 0; i < 3; ++i) {
         lo[i] = std::min(lo[i], end_key[i]);
         hi[i] = std::max(hi[i], end_key[i]);
+        steps += static_cast<uint64_t>(std::abs(int{end_key[i]} - int{origin_key[i]}));  // DDA steps
       }
     }
     rays.push_back(ray);
@@ -375,6 +385,13 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
   std::vector<Part> parts(threads);
   bool dense = true;
   for (Part& part : parts) dense = part.bitmap.Init(lo, hi) && dense;
+  // The work is the rays' length in voxels; the sparse fallback also stores every step (8 bytes).
+  if (steps > (dense ? kMaxDenseRaySteps : kMaxSparseRaySteps)) {
+    throw Error(ErrorCode::kPayloadTooLarge, "too_large",
+                "the rays cross " + std::to_string(steps) + " voxels (limit " +
+                    std::to_string(dense ? kMaxDenseRaySteps : kMaxSparseRaySteps) +
+                    "): sensor origin far from the points, or points far apart");
+  }
   auto cast = [&](Part& part, size_t begin, size_t end) {
     part.occupied.reserve(end - begin);
     for (size_t i = begin; i < end; ++i) {
@@ -395,9 +412,22 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
     cast(parts[0], 0, rays.size());
   } else {
     const size_t half = rays.size() / 2;
-    std::thread helper([&] { cast(parts[1], half, rays.size()); });
-    cast(parts[0], 0, half);
+    std::exception_ptr failure;  // e.g. bad_alloc in the sparse fallback: rethrown after the join
+    std::thread helper([&] {
+      try {
+        cast(parts[1], half, rays.size());
+      } catch (...) {
+        failure = std::current_exception();
+      }
+    });
+    try {
+      cast(parts[0], 0, half);
+    } catch (...) {
+      helper.join();
+      throw;
+    }
     helper.join();
+    if (failure) std::rethrow_exception(failure);
     if (dense) parts[0].bitmap.Merge(parts[1].bitmap);
   }
   std::vector<uint64_t> codes;

@@ -87,55 +87,36 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
     case MergeStrategy::kPrior: {
       const float surface_prior = LogOdds(options.prior_probability);
       const float enclosed_prior = LogOdds(options.enclosed_probability);
-      std::vector<uint64_t> enclosed = options.enclosed != EnclosedPrior::kNone ? map.VoxelCodes(ig.enclosed_map)
-                                                                               : std::vector<uint64_t>{};
-      // The free space the model implies: what rays from ig_origin to its surface cross, less what
-      // the model itself occupies (surface, and a solid's volume, which rays to outer faces cross).
-      Points3f free_space;
+      const float free_prior = LogOdds(options.free_probability);
+      // Surface voxels at the surface prior and, with an origin, the space the rays from it to the
+      // surface cross at the free prior (occupied wins): one update of the empty map sets both.
       if (options.ig_origin_map) {
-        OccupancyMap rays(map_options);
-        rays.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface}, UpdateWeights{1.0f, -1.0f});
+        map.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface}, UpdateWeights{surface_prior, free_prior});
+      } else {
+        map.UpdateVoxels(ig.surface_map, surface_prior, {}, 0.0f);
+      }
+      // The enclosed volume is set to its prior where it is still unknown or only crossed by a ray
+      // (rays to a solid's outer faces cross it); surface voxels keep theirs.
+      if (options.enclosed != EnclosedPrior::kNone) {
+        Points3f unknown, crossed;
+        const OccupancyMap& view = map;
+        for (uint64_t c : map.VoxelCodes(ig.enclosed_map)) {
+          const Eigen::Vector3f centre = map.VoxelCentre(c);
+          const VoxelState state = view.QueryPoint(centre.cast<double>()).state;
+          if (state == VoxelState::kUnknown) unknown.push_back(centre);
+          if (state == VoxelState::kFree) crossed.push_back(centre);
+        }
+        r.ig_enclosed_voxels = unknown.size() + crossed.size();
+        // UpdateVoxels adds: the first set gets its value, the second the difference to its free prior.
+        map.UpdateVoxels(unknown, enclosed_prior, {}, 0.0f);
+        map.UpdateVoxels(crossed, enclosed_prior - free_prior, {}, 0.0f);
+      }
+      {
         std::vector<LeafInfo> leaves;
         const Box3d all{Eigen::Vector3d::Constant(-1e9), Eigen::Vector3d::Constant(1e9)};
-        rays.LeavesInBox(all, VoxelState::kFree, std::numeric_limits<size_t>::max(), leaves);
-        const double res = map_options.resolution_m;
-        for (const LeafInfo& leaf : leaves) {
-          const auto n = std::max<int64_t>(1, std::llround(leaf.size_m / res));
-          const Eigen::Vector3d first = leaf.center_map - Eigen::Vector3d::Constant(leaf.size_m / 2 - res / 2);
-          for (int64_t i = 0; i < n; ++i) {
-            for (int64_t j = 0; j < n; ++j) {
-              for (int64_t k = 0; k < n; ++k) free_space.push_back((first + res * Eigen::Vector3d(i, j, k)).cast<float>());
-            }
-          }
-        }
-        if (options.enclosed == EnclosedPrior::kOccupied && !enclosed.empty()) {
-          const std::vector<uint64_t> codes = map.VoxelCodes(free_space);
-          Points3f kept;
-          for (uint64_t c : codes) {
-            if (!std::binary_search(enclosed.begin(), enclosed.end(), c)) kept.push_back(map.VoxelCentre(c));
-          }
-          free_space.swap(kept);
-        }
-      }
-      if (options.enclosed == EnclosedPrior::kFree) {
-        for (uint64_t c : enclosed) free_space.push_back(map.VoxelCentre(c));
-      }
-      // Surface first, with the free space (occupied wins where both apply).
-      const float free_prior =
-          options.enclosed == EnclosedPrior::kFree ? enclosed_prior : LogOdds(options.free_probability);
-      map.UpdateVoxels(ig.surface_map, surface_prior, free_space, free_prior);
-      r.ig_free_voxels = map.VoxelCodes(free_space).size();
-      if (options.enclosed == EnclosedPrior::kOccupied) {
-        Points3f inside_only;
-        const OccupancyMap& view = map;
-        for (uint64_t c : enclosed) {
-          const Eigen::Vector3f centre = map.VoxelCentre(c);
-          if (view.QueryPoint(centre.cast<double>()).state == VoxelState::kUnknown) inside_only.push_back(centre);
-        }
-        r.ig_enclosed_voxels = inside_only.size();
-        map.UpdateVoxels(inside_only, enclosed_prior, {}, 0.0f);
-      } else if (options.enclosed == EnclosedPrior::kFree) {
-        r.ig_enclosed_voxels = enclosed.size();
+        static_cast<const OccupancyMap&>(map).LeavesInBox(all, VoxelState::kFree, std::numeric_limits<size_t>::max(),
+                                                         leaves);
+        for (const LeafInfo& leaf : leaves) r.ig_free_voxels += size_t{1} << (3 * (kTreeDepth - leaf.depth));
       }
       replay_all();
       break;

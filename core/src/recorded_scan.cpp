@@ -78,8 +78,8 @@ RecordedScan DecodeRecordedScan(std::string_view bytes) {
   for (uint64_t i = 0; i < n; ++i) {
     const uint64_t delta = GetVarint(bytes, pos);
     if (i > 0 && delta == 0) Corrupt("codes not strictly increasing");
+    if (delta >= (uint64_t{1} << 48) - code) Corrupt("code out of range");  // (also no wrap-around)
     code += delta;
-    if (code >> 48) Corrupt("code out of range");
     scan.endpoints.push_back(code);
   }
   if (pos != bytes.size()) Corrupt("trailing bytes");

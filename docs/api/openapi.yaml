@@ -1533,6 +1533,11 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
+        "413":
+          description: "`too_large`: more than 1 M points in either cloud after downsampling."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
   /v1/maps/{id}/merge:
     parameters:
       - $ref: "#/components/parameters/MapId"
@@ -1575,7 +1580,8 @@ paths:
                   minItems: 3
                   maxItems: 3
                 prior_probability: {type: number, default: 0.7, description: "prior: prior occupancy probability of the IG's surface voxels, in (0.5, clamp_max]."}
-                enclosed: {type: string, enum: [none, occupied, free], description: "prior: the volume a closed mesh encloses: a solid model's walls (occupied, the default for closed meshes) or a hollow box's air (free); none for clouds and open meshes."}
+                enclosed: {type: string, enum: [none, occupied, free], description: "prior: the volume a closed mesh encloses: a solid model's walls (occupied) or a hollow box's air (free). Default: free when the mesh fills at least half of its bounding box (a box around a room), occupied when it fills less (walls with their thickness), none for clouds, open meshes and volumes over the point limit."}
+                discard_unlogged: {type: boolean, default: false, description: "Merge even though versions since the last merge are not in the measurement log (imports, or fused before schema 2); what they hold is dropped."}
                 enclosed_probability: {type: number, description: "prior: default prior_probability for occupied, 0.3 for free."}
                 free_probability: {type: number, default: 0.4, description: "prior: prior occupancy probability of the free space between ig_origin and the model, in [clamp_min, 0.5)."}
       responses:
@@ -1595,7 +1601,12 @@ paths:
                   ig_free_voxels: {type: integer}
                   source: {type: object, additionalProperties: true}
         "400":
-          description: "`invalid_json`, `unknown_field`, `invalid_field`, `invalid_strategy`, `invalid_sequence` (unknown token, empty, too long, or given to another strategy), `invalid_merge` (a probability out of range), `mesh_not_closed`."
+          description: "`invalid_json`, `unknown_field`, `invalid_field` (also an `ig_origin` more than 1 m outside the model's bounds), `invalid_strategy`, `invalid_sequence` (unknown token, empty, too long, or given to another strategy), `invalid_merge` (a probability out of range), `mesh_not_closed`."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "413":
+          description: "`too_large`: the rays from `ig_origin` (or a recorded scan) would cross too many voxels; `initial_guess_too_large`: the enclosed volume asked for is over the point limit."
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
@@ -1605,7 +1616,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
         "409":
-          description: "`no_measurements`: an iterative sequence with `sl` on a map without recorded scans."
+          description: "`no_measurements`: an iterative sequence with `sl` on a map without recorded scans; `unlogged_changes`: versions since the last merge are not in the measurement log (see discard_unlogged)."
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
@@ -1652,7 +1663,7 @@ paths:
               schema: {$ref: "#/components/schemas/Error"}
         "404": {$ref: "#/components/responses/MapOrVersionNotFound"}
         "413":
-          description: "`too_large`: the boxes hold too many voxels."
+          description: "`too_large`: the occupied voxels of both maps and the boxes' voxels are more than `max_compare_voxels` (50 M) point queries."
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
@@ -2701,8 +2712,10 @@ components:
         degenerate_triangles: {type: integer, description: "Zero-area triangles dropped."}
         area_m2: {type: number}
         sample_spacing_m: {type: number}
-        closed: {type: boolean, description: "Every vertical line crosses the mesh an even number of times."}
-        enclosed_voxels: {type: integer}
+        closed: {type: boolean, description: "Lines along x, y and z through every voxel centre cross the mesh an even number of times, and the three parities agree on what is inside (two parallel faces are not closed)."}
+        enclosed_voxels: {type: integer, nullable: true, description: "null when over the point limit (enclosed_too_large)."}
+        enclosed_too_large: {type: boolean}
+        enclosed_fill: {type: number, description: "Enclosed voxels / voxels of the bounding box: about 1 for a box around a room, small for walls with their thickness."}
         open_columns: {type: integer}
         skipped_points: {type: integer}
         bounds_m:

@@ -488,6 +488,20 @@ void Store::ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
   }
 }
 
+uint64_t Store::CountUnloggedVersions(int64_t map_id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  (void)impl_->HeadLocked(map_id);
+  auto statement = impl_->db.Prepare(
+      "SELECT COUNT(*) FROM versions v WHERE v.map_id = ?1 AND v.version > "
+      "  (SELECT COALESCE(MAX(version), 0) FROM versions WHERE map_id = ?1 AND json_valid(source) AND "
+      "   json_extract(source, '$.kind') = 'merge') "
+      "AND NOT (json_valid(v.source) AND json_extract(v.source, '$.kind') = 'merge') "
+      "AND NOT EXISTS (SELECT 1 FROM measurements m WHERE m.map_id = v.map_id AND m.version = v.version)");
+  statement.BindInt64(1, map_id);
+  return statement.Step() ? static_cast<uint64_t>(statement.ColumnInt64(0)) : 0;
+}
+
 Store::MeasurementCount Store::CountMeasurements(int64_t map_id) {
   std::lock_guard lock(impl_->mutex);
   Transaction transaction(impl_->db, TransactionMode::kDeferred);

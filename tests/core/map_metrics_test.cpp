@@ -264,6 +264,23 @@ TEST(MapMetricsRoomTest, RenderingIsDeterministicPerSeed) {
   EXPECT_NEAR(kept, 1.0 - camera.missing_fraction, 0.02);
 }
 
+TEST(MapMetricsMalformedTest, WorkOverTheLimitIsRefusedBeforeItStarts) {
+  // One pruned leaf of depth 10 is 8^6 = 262 144 voxels to query.
+  const OccupancyMap huge = MakeMap({{0, 0, 0, kOccupiedLogOdds, 10}});
+  const OccupancyMap small = MakeMap({{0, 0, 0, kOccupiedLogOdds}});
+  try {
+    (void)CompareMaps(small, huge, {}, Box3d{}, 100000);
+    FAIL() << "expected too_large";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.reason(), "too_large");
+  }
+  EXPECT_EQ(CompareMaps(small, huge, {}, Box3d{}, 300000).reference_occupied, 262144u);
+  // Boxes count too, and far-away boxes are harmless.
+  EXPECT_THROW((void)CompareMaps(small, small, {VoxelBox(0, 0, 0, 99, 99, 99)}, Box3d{}, 100000), Error);
+  const Box3d far{Eigen::Vector3d::Constant(1e300), Eigen::Vector3d::Constant(1e300)};
+  EXPECT_EQ(CompareMaps(small, small, {far}, far, 100).opening_free, 0u);
+}
+
 TEST(MapMetricsMalformedTest, ResolutionMismatchIsRejected) {
   try {
     (void)CompareMaps(MakeMap({}, 0.1), MakeMap({}, 0.05), {}, Box3d{});

@@ -9,6 +9,7 @@
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/map_metrics.h"
 #include "mapfuse/core/mesh.h"
+#include "mapfuse/core/mesh_volume.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "testing/room_sim.h"
 
@@ -79,6 +80,31 @@ TEST(RecordedScanTest, CorruptRecordsAreRejected) {
   bad_magic[0] = 'X';
   EXPECT_THROW((void)DecodeRecordedScan(bad_magic), Error);
   EXPECT_THROW((void)DecodeRecordedScan(good + "x"), Error);
+  // Deltas that wrap around 2^64 back into range would hand unsorted codes to the fusion.
+  RecordedScan two;
+  two.endpoints = {5, 9};
+  std::string wrapped = EncodeRecordedScan(two);
+  wrapped.resize(wrapped.size() - 1);  // drop the second delta (4, one byte)
+  for (int i = 0; i < 9; ++i) wrapped.push_back(static_cast<char>(0xFF));
+  wrapped.push_back(static_cast<char>(0x01));  // 2^64 - 1: 5 + (2^64 - 1) wraps to 4
+  EXPECT_THROW((void)DecodeRecordedScan(wrapped), Error);
+}
+
+TEST(RecordedScanTest, RaysTooLongForTheirBudgetAreRefusedWithoutHarm) {
+  // 5000 rays (two casting threads) from 1.5 km away at 5 cm: the sparse fallback would store
+  // ~2 G steps. Refused before casting; the map is unchanged and still usable.
+  OccupancyMap map(Res(0.05));
+  Points3f points;
+  for (int i = 0; i < 5000; ++i) points.emplace_back(0.05f * (i % 100), 0.05f * (i / 100), 0.0f);
+  try {
+    map.InsertPointCloud(points, Eigen::Vector3f(1500.0f, 1500.0f, 1500.0f));
+    FAIL() << "expected too_large";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.code(), ErrorCode::kPayloadTooLarge);
+    EXPECT_EQ(e.reason(), "too_large");
+  }
+  EXPECT_EQ(map.NumLeaves(), 0u);
+  EXPECT_FALSE(map.InsertPointCloud(points, Eigen::Vector3f(1.0f, 1.0f, 1.0f)).empty());
 }
 
 // ---- the update primitives ----
@@ -163,7 +189,6 @@ Points3f ShellVoxels(const testing::RoomSpec& room, double res) {
   std::vector<Box3d> shell = testing::SolidBoxes(room);
   shell.resize(shell.size() - room.furniture.size());
   const Eigen::Vector3d offset = kOffsetM * Eigen::Vector3d(0.8, 0.6, 0.0);
-  std::vector<uint64_t> seen;
   Points3f out;
   OccupancyMap scratch(Res(res));
   for (Box3d b : shell) {
@@ -201,7 +226,8 @@ class MergeRoomTest : public ::testing::Test {
     for (const auto& f : frames) measurements_->push_back(scratch.Record(f.points_map, f.origin_map));
     ig_ = new InitialGuessPoints;
     ig_->surface_map = SampleSurface(testing::RoomMesh(room, kOffsetM), kRes / 2);
-    ig_->enclosed_map = ShellVoxels(room, kRes);
+    // What the server computes (core::VoxelsInside), checked against the boxes the mesh is made of.
+    ig_->enclosed_map = VoxelsInside(testing::RoomMesh(room, kOffsetM), kRes, 100'000'000).centres;
     volume_ = new OccupancyMap(testing::GroundTruth(room, {.resolution_m = kRes}));
     knowable_ = new OccupancyMap(testing::GroundTruth(room, {.resolution_m = kRes, .furniture_interior_unknown = true}));
     testing::RoomSpec bare = room;
@@ -254,6 +280,13 @@ OccupancyMap* MergeRoomTest::knowable_ = nullptr;
 OccupancyMap* MergeRoomTest::shell_ = nullptr;
 
 using enum MergeStep;
+
+TEST_F(MergeRoomTest, TheMeshEnclosesExactlyTheShellBoxes) {
+  const testing::RoomSpec room;
+  OccupancyMap scratch(Res(kRes));
+  EXPECT_EQ(scratch.VoxelCodes(ig_->enclosed_map), scratch.VoxelCodes(ShellVoxels(room, kRes)));
+  EXPECT_GT(ig_->enclosed_map.size(), 10000u);
+}
 
 TEST_F(MergeRoomTest, PriorCompletesTheShellAndKeepsTheOpenings) {
   OccupancyMap streamed(Res(kRes));

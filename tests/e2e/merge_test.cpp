@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <sstream>
+#include <thread>
 
 #include "e2e_fixture.h"
 #include "mapfuse/core/mesh.h"
@@ -99,7 +100,9 @@ TEST_F(MergeTest, RealBoxMeshesUploadAsClosedRoomsAndRoundTrip) {
   EXPECT_EQ(Json(http().Get(MapPath(map, "/initial-guess")))["initial_guesses"].size(), ids.size() - 1);
 
   // A hollow box around the room's air: its volume is a free prior, its faces occupied.
-  json merged = Merge(map, {{"strategy", "prior"}, {"initial_guess", ids[1]}, {"enclosed", "free"}});
+  // By default: a closed mesh filling its bounding box is a box around the air.
+  EXPECT_NEAR(list["initial_guesses"][1]["enclosed_fill"].get<double>(), 1.0, 1e-9);
+  json merged = Merge(map, {{"strategy", "prior"}, {"initial_guess", ids[1]}});
   EXPECT_EQ(merged["version"], 1);
   EXPECT_EQ(merged["source"]["enclosed"], "free");
   EXPECT_EQ(merged["measurements"], 0);
@@ -255,6 +258,125 @@ TEST_F(MergeTest, OnlineMergeFirstAndStreamingAfterEqualsStreamingFirstAndMergin
   EXPECT_EQ(Bytes(live), Bytes(later));
   // And re-merging the live map changes nothing: it already is IG + every scan.
   EXPECT_EQ(Merge(live, {{"strategy", "online"}, {"initial_guess", live_ig}})["created_version"], false);
+}
+
+// ---- what a review found: requests that could stall or crash the server, or drop data ----
+
+TEST_F(MergeTest, CostlyOrLossyMergesAreRefused) {
+  const double res = 0.05;
+  const int64_t map = CreateMap("guarded", res);
+  const std::string cube =
+      "OFF\n8 12 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n0 0 1\n1 0 1\n1 1 1\n0 1 1\n"
+      "3 0 2 1\n3 0 3 2\n3 4 5 6\n3 4 6 7\n3 0 1 5\n3 0 5 4\n3 1 2 6\n3 1 6 5\n3 2 3 7\n3 2 7 6\n3 3 0 4\n3 3 4 7\n";
+  core::Points3f wall;
+  for (int i = 0; i < 40; ++i) wall.emplace_back(2.0f, 0.05f * i - 1.0f, 0.5f);
+  InsertBinary(map, wall, Eigen::Vector3f(0.5f, 0.5f, 0.5f));
+  const int64_t ig = Upload(map, "?scale=4", cube)["id"];
+  const std::string before = Bytes(map);
+  auto merge = [&](const json& body) { return http().Put(MapPath(map, "/merge"), body.dump()); };
+
+  // A far ray origin: refused before any ray is cast (it cost ~29 GB and killed the server).
+  ExpectError(merge({{"strategy", "online"}, {"initial_guess", ig}, {"ig_origin", {1600, 1600, 1600}}}), 400,
+              "invalid_field");
+  // Two small boxes 3 km apart: the rays from their common centre are kilometres long.
+  const std::string far_apart =
+      "OFF\n16 24 0\n"
+      "-110 -110 -1500\n-107 -110 -1500\n-107 -107 -1500\n-110 -107 -1500\n"
+      "-110 -110 -1497\n-107 -110 -1497\n-107 -107 -1497\n-110 -107 -1497\n"
+      "110 110 1500\n113 110 1500\n113 113 1500\n110 113 1500\n110 110 1503\n113 110 1503\n113 113 1503\n110 113 1503\n"
+      "3 0 2 1\n3 0 3 2\n3 4 5 6\n3 4 6 7\n3 0 1 5\n3 0 5 4\n3 1 2 6\n3 1 6 5\n3 2 3 7\n3 2 7 6\n3 3 0 4\n3 3 4 7\n"
+      "3 8 10 9\n3 8 11 10\n3 12 13 14\n3 12 14 15\n3 8 9 13\n3 8 13 12\n3 9 10 14\n3 9 14 13\n3 10 11 15\n"
+      "3 10 15 14\n3 11 8 12\n3 11 12 15\n";
+  const int64_t far_ig = Upload(map, "", far_apart)["id"];
+  ExpectError(merge({{"strategy", "prior"}, {"initial_guess", far_ig}}), 413, "too_large");
+  ExpectError(merge({{"strategy", "online"}, {"initial_guess", far_ig}}), 413, "too_large");
+  EXPECT_EQ(http().Get("/healthz").status, 200);
+  EXPECT_EQ(Bytes(map), before);
+
+  // A model enclosing more than the limit is still stored; only a volume prior is refused.
+  json big = Upload(map, "?scale=14", cube);
+  EXPECT_EQ(big["enclosed_too_large"], true);
+  EXPECT_EQ(big["closed"], false);
+  ExpectError(merge({{"strategy", "prior"}, {"initial_guess", big["id"]}, {"enclosed", "occupied"}}), 413,
+              "initial_guess_too_large");
+  // Aligning 1.9 M samples point by point is refused; downsampled it runs.
+  ExpectError(http().Post(MapPath(map, "/initial-guess/" + std::to_string(big["id"].get<int64_t>()) + "/align"),
+                          json{{"downsample_m", 0}}.dump()),
+              413, "too_large");
+  // A point that overflows once scaled.
+  ExpectError(http().Post(MapPath(map, "/initial-guess?format=xyz&scale=10"), "3e38 3e38 3e38\n0 0 0\n",
+                          "application/octet-stream"),
+              400, "invalid_cloud");
+  // Two parallel faces are not a closed box (z parity alone says they are).
+  const std::string floor_and_ceiling =
+      "OFF\n8 4 0\n0 0 0\n2 0 0\n2 2 0\n0 2 0\n0 0 2\n2 0 2\n2 2 2\n0 2 2\n3 0 1 2\n3 0 2 3\n3 4 5 6\n3 4 6 7\n";
+  json slabs = Upload(map, "?translation=0.013,0.027,0.011", floor_and_ceiling);
+  EXPECT_EQ(slabs["closed"], false);
+  EXPECT_EQ(Merge(map, {{"strategy", "prior"}, {"initial_guess", slabs["id"]}})["source"]["enclosed"], "none");
+  ExpectError(merge({{"strategy", "prior"}, {"initial_guess", slabs["id"]}, {"enclosed", "occupied"}}), 400,
+              "mesh_not_closed");
+
+  // Compare against a reference of one huge pruned leaf: refused, not days of point queries.
+  core::OccupancyMap::Options o;
+  o.resolution_m = res;
+  core::OccupancyMap huge(o);
+  core::ChangeSet one;
+  one.changes.push_back({{core::MortonEncode(0x8000, 0x8000, 0x8000) & ~((uint64_t{1} << 45) - 1), 1}, {}, {true, 2.0f}});
+  huge.Apply(one);
+  const int64_t reference = CreateMap("huge", res);
+  ASSERT_EQ(http().Post(MapPath(reference, "/octomap"), BtFile(huge), "application/octet-stream").status, 200);
+  ExpectError(http().Get(MapPath(map, "/compare?reference=" + std::to_string(reference))), 413, "too_large");
+
+  // A merge would drop what is not in the log (an import): refused unless asked.
+  const int64_t imported = CreateMap("imported", res);
+  ASSERT_EQ(http().Post(MapPath(imported, "/octomap"), Bytes(map), "application/octet-stream").status, 200);
+  const int64_t imported_ig = Upload(imported, "?scale=4", cube)["id"];
+  const std::string imported_before = Bytes(imported);
+  ExpectError(http().Put(MapPath(imported, "/merge"), json{{"strategy", "online"}, {"initial_guess", imported_ig}}.dump()),
+              409, "unlogged_changes");
+  EXPECT_EQ(Bytes(imported), imported_before);
+  json dropped = Merge(imported, {{"strategy", "online"}, {"initial_guess", imported_ig}, {"discard_unlogged", true}});
+  EXPECT_EQ(dropped["source"]["discarded_unlogged_versions"], 1);
+  // After that merge the import is accounted for: the next merge needs no flag.
+  EXPECT_EQ(Merge(imported, {{"strategy", "online"}, {"initial_guess", imported_ig}})["created_version"], false);
+}
+
+// ---- merges while scans arrive ----
+
+TEST_F(MergeTest, MergesRacingWithScansLoseAndRepeatNothing) {
+  const testing::RoomSpec room;
+  const auto frames = testing::RenderDepth(room, testing::RoomTrajectory(room, 16, 8), testing::DepthCameraSpec{});
+  const std::string mesh = OffFile(testing::RoomMesh(room, 0.03));
+  const int64_t raced = CreateMap("raced", kRes);
+  const int64_t quiet = CreateMap("quiet", kRes);
+  const int64_t raced_ig = Upload(raced, "", mesh)["id"];
+  const int64_t quiet_ig = Upload(quiet, "", mesh)["id"];
+  std::thread scans([&] {
+    testing::HttpClient client(server().port());
+    for (const auto& f : frames) {
+      std::ostringstream target;
+      target.precision(9);
+      target << MapPath(raced, "/scans") << "?origin=" << f.origin_map.x() << "," << f.origin_map.y() << ","
+             << f.origin_map.z();
+      EXPECT_EQ(client.Post(target.str(), Floats(f.points_map), "application/octet-stream").status, 200);
+    }
+  });
+  int merges = 0;
+  {
+    testing::HttpClient client(server().port());
+    for (int i = 0; i < 6; ++i) {
+      const json body = {{"strategy", i % 2 ? "online" : "prior"}, {"initial_guess", raced_ig}};
+      EXPECT_EQ(client.Put(MapPath(raced, "/merge"), body.dump()).status, 200);
+      ++merges;
+    }
+  }
+  scans.join();
+  for (const auto& f : frames) InsertBinary(quiet, f.points_map, f.origin_map);
+  // Rebuilt from the log, the raced map is the quiet one: every scan logged once, in fusion order.
+  EXPECT_EQ(Merge(raced, {{"strategy", "online"}, {"initial_guess", raced_ig}})["measurements"], frames.size());
+  EXPECT_EQ(Merge(quiet, {{"strategy", "online"}, {"initial_guess", quiet_ig}})["measurements"], frames.size());
+  EXPECT_EQ(Bytes(raced), Bytes(quiet));
+  EXPECT_EQ(merges, 6);
 }
 
 // ---- bad input ----

@@ -26,6 +26,7 @@ struct Limits {
   uint64_t max_ray_voxels_per_request = 200'000'000;  ///< sum over rays of max_range / resolution
   uint64_t max_voxels_per_response = 2'000'000;
   uint64_t max_grid_cells = 64'000'000;
+  uint64_t max_compare_voxels = 50'000'000;  ///< point queries of one comparison (occupied voxels + boxes)
 };
 
 /// What a route is, for the auth hook: e.g. {"GET", "/v1/maps/{id}", "maps:read"}.

@@ -22,6 +22,9 @@ struct AlignOptions {
   double max_correspondence_m = 0.25;  ///< > 0: pairs farther apart are ignored, and are not inliers
   int max_iterations = 50;             ///< 1..1000
   double downsample_m = 0.0;  ///< voxel-grid both clouds first with this leaf (0: no; else 0.001..10)
+  /// Either cloud with more points after downsampling: Error(kPayloadTooLarge, "too_large"), before any
+  /// work (GICP's cost grows with points x iterations).
+  size_t max_points = 1'000'000;
 };
 
 /// What the alignment found.

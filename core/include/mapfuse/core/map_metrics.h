@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <vector>
 
 #include "mapfuse/core/geometry.h"
@@ -32,8 +33,10 @@ struct MapQuality {
 /// Compares `map` with `reference` (same resolution, else Error "resolution_mismatch"). A voxel
 /// belongs to a box when its centre lies in it (boundaries included); overlapping opening boxes
 /// count a voxel once per box. Const on both maps: safe alongside other const calls on them. Cost:
-/// one point query per occupied voxel of either map and per voxel of the boxes.
+/// one point query per occupied voxel of either map and per voxel of the boxes; more than max_voxels
+/// of them: Error(kPayloadTooLarge, "too_large"), checked before any.
 [[nodiscard]] MapQuality CompareMaps(const OccupancyMap& map, const OccupancyMap& reference,
-                                     const std::vector<Box3d>& openings, const Box3d& interior);
+                                     const std::vector<Box3d>& openings, const Box3d& interior,
+                                     uint64_t max_voxels = UINT64_MAX);
 
 }  // namespace mapfuse::core

@@ -103,6 +103,11 @@ class Store {
   /// Reads in chunks (memory is one chunk, not the log). kNotFound for an unknown map.
   void ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
                           const std::function<void(const core::RecordedScan&)>& f);
+  /// Versions after the map's latest merge (kind "merge") that are neither a merge nor fused from
+  /// recorded scans: imports, and versions written before schema 2. A merge rebuilds from the log and
+  /// would drop what they hold.
+  [[nodiscard]] uint64_t CountUnloggedVersions(int64_t map_id);
+
   /// Number of recorded scans and their end points.
   struct MeasurementCount {
     uint64_t scans = 0;

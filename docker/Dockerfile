@@ -24,4 +24,5 @@ EXPOSE 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
   CMD curl -fsS -o /dev/null http://127.0.0.1:8080/healthz || exit 1
 # Exec form: mapfused is PID 1 and receives SIGTERM itself.
-CMD ["/opt/mapfuse/build/server/mapfused", "--host", "0.0.0.0", "--port", "8080", "--db", "/data/mapfuse.db"]
+CMD ["/opt/mapfuse/build/server/mapfused", "--host", "0.0.0.0", "--port", "8080", "--db", "/data/mapfuse.db", \
+     "--web-root", "/opt/mapfuse/web"]

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Developer entry point: install what is missing, build, run or test.
 #   bash tools/dev.sh deps                 install missing packages only
-#   bash tools/dev.sh build                install + configure + build (Release, build/)
+#   bash tools/dev.sh build                install + configure + build (Release, build/; web/node_modules)
 #   bash tools/dev.sh run [mapfused args]  build, then start mapfused on 127.0.0.1:8080 (db: ./mapfuse.db)
 #                                          serving the web viewer (web/) at http://127.0.0.1:8080/
 #   bash tools/dev.sh test                 install test packages too, build, run ctest (viewer tests
@@ -128,6 +128,7 @@ case "$cmd" in
     ;;
   build)
     install_missing "${RUN_PACKAGES[@]}"
+    viewer_deps
     build
     ;;
   run)

@@ -16,7 +16,19 @@ json ParseJsonObject(const Request& request) {
     throw core::Error(core::ErrorCode::kUnsupportedMediaType, "unsupported_media_type",
                       "expected Content-Type application/json, got " + type);
   }
-  json body = json::parse(request.body, nullptr, /*allow_exceptions=*/false);
+  // Request bodies are shallow; a deeply nested one would recurse later (copies, dump, destruction
+  // of nlohmann values are recursive: a million levels overflow the stack). The parser itself is
+  // iterative, and discarded values are never built.
+  constexpr int kMaxDepth = 64;
+  bool too_deep = false;
+  json body = json::parse(
+      request.body,
+      [&](int depth, json::parse_event_t, json&) {
+        too_deep = too_deep || depth > kMaxDepth;
+        return !too_deep;
+      },
+      /*allow_exceptions=*/false);
+  if (too_deep) ThrowInvalid("invalid_json", "request body is nested deeper than 64 levels");
   if (body.is_discarded()) ThrowInvalid("invalid_json", "request body is not valid JSON");
   if (!body.is_object()) ThrowInvalid("invalid_json", "request body must be a JSON object");
   return body;

@@ -14,6 +14,7 @@ struct VersionFeed::Core {
     uint64_t latest_version = 0;
     uint64_t horizon = 0;  // every event of this map with a larger id is in the history
     std::deque<std::pair<uint64_t, std::shared_ptr<const std::string>>> history;  // (id, event)
+    size_t history_bytes = 0;  // of the events in history
     std::map<uint64_t, std::weak_ptr<EventSink>> watchers;                        // by subscription id
   };
 
@@ -39,8 +40,12 @@ struct VersionFeed::Core {
     const uint64_t id = next_event_id++;
     auto text = std::make_shared<const std::string>(Format(id, type, data_json));
     feed.history.emplace_back(id, text);
-    while (feed.history.size() > options.history_events) {
+    feed.history_bytes += text->size();
+    // Bounded by count and by bytes: a replay must fit a watcher's queue.
+    while (feed.history.size() > options.history_events ||
+           (feed.history.size() > 1 && feed.history_bytes > options.history_bytes)) {
       feed.horizon = feed.history.front().first;
+      feed.history_bytes -= feed.history.front().second->size();
       feed.history.pop_front();
     }
     for (auto it = feed.watchers.begin(); it != feed.watchers.end();) {
@@ -111,8 +116,16 @@ std::string VersionFeed::Format(uint64_t id, const std::string& type, const std:
 
 void VersionFeed::PublishVersion(int64_t map_id, uint64_t version, uint64_t changed_leaves,
                                  const std::string& source_json) {
+  // The source is the client's record of the request (a scan's "source" object can be large):
+  // events carry it only when small, else its kind, so an event stays small to send and to keep.
+  constexpr size_t kMaxSourceBytes = 4096;
   json source = json::parse(source_json, nullptr, false);
   if (source.is_discarded()) source = source_json;
+  if (source_json.size() > kMaxSourceBytes) {
+    json kept = {{"truncated", true}, {"bytes", source_json.size()}};
+    if (source.is_object() && source.contains("kind") && source["kind"].is_string()) kept["kind"] = source["kind"];
+    source = std::move(kept);
+  }
   const std::string data = json{
       {"map_id", map_id},
       {"version", version},

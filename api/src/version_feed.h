@@ -18,6 +18,7 @@ namespace mapfuse::api {
 
 struct VersionFeedOptions {
   size_t history_events = 256;  ///< events kept per map for reconnecting watchers
+  size_t history_bytes = 1 << 20;  ///< and at most this many bytes of them (a replay must fit a watcher's queue)
 };
 
 /// Thread safe: every method may be called from any thread.

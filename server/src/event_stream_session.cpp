@@ -100,6 +100,10 @@ class EventStreamSession final : public api::EventSink,
   void Read() {
     socket_->async_read_some(asio::buffer(read_buffer_),
                              [self = shared_from_this()](boost::system::error_code ec, size_t) {
+                               // A client that half-closes after its request (shutdown(SHUT_WR))
+                               // still reads: stop reading, keep writing; a gone client fails the
+                               // next write (at the latest the heartbeat's).
+                               if (ec == asio::error::eof) return;
                                if (ec) return self->Finish();
                                self->Read();
                              });

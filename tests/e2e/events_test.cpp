@@ -48,6 +48,8 @@ class SseClient {
     status_ = std::stoi(head_.substr(9, 3));
   }
   ~SseClient() { ::close(fd_); }
+  /// Half-closes: tells the server this client sends nothing more (it still reads).
+  void ShutdownWrite() { ::shutdown(fd_, SHUT_WR); }
 
   int status() const { return status_; }
   const std::string& head() const { return head_; }
@@ -169,9 +171,12 @@ TEST_F(MapfusedTest, EventStreamStartsWithTheStateAndAnnouncesEachNewVersion) {
     EXPECT_GT(std::stoull(e->id), std::stoull(state->id));
   }
   // A change that changes nothing makes no version and no event; the next real one comes next.
-  PostJson(MapPath(id, "/scans"), {{"origin", {0, 0, 0.5}}, {"points", json::array()}});
+  EXPECT_EQ(PostJson(MapPath(id, "/scans"), {{"origin", {0, 0, 0.5}}, {"points", json::array()}})["version"], 3);
   PostJson(MapPath(id, "/scans"), {{"origin", {0, 0, 0.5}}, {"points", {{-2.0, 0.0, 0.0}}}});
-  EXPECT_EQ(sse.NextOf("version").data["version"], 4);
+  const auto next = sse.Next();  // the very next event, not the next of its type
+  ASSERT_TRUE(next);
+  EXPECT_EQ(next->type, "version");
+  EXPECT_EQ(next->data["version"], 4);
 }
 
 TEST_F(MapfusedTest, EventStreamReplaysWhatAReconnectingWatcherMissed) {
@@ -350,6 +355,29 @@ TEST_F(MapfusedTest, LongSessionsKeepABoundedEvenlyThinnedTrajectory) {
   EXPECT_NEAR(s["pose"]["T_map_base"][1].get<double>(), 0.001 * (kFrames - 1), 1e-9);
 }
 
+TEST_F(MapfusedTest, LargeSourcesAreCutFromEventsAndAHalfClosedWatcherKeepsItsStream) {
+  const int64_t id = CreateMap("big source", kResolution);
+  SseClient sse(server().port(), EventsPath(id));
+  sse.NextOf("sessions");
+  sse.ShutdownWrite();  // as some HTTP/1.0 clients and proxies do after the request
+  // A scan's "source" is the client's; events carry at most 4 KiB of it.
+  json body = {{"origin", {0, 0, 0.5}}, {"points", {{2.0, 0.0, 0.0}}}, {"source", {{"note", std::string(100000, 'x')}}}};
+  PostJson(MapPath(id, "/scans"), body);
+  const auto e = sse.NextOf("version");
+  EXPECT_EQ(e.data["version"], 1);
+  EXPECT_EQ(e.data["source"]["truncated"], true);
+  EXPECT_EQ(e.data["source"]["kind"], "scan");
+  EXPECT_GT(e.data["source"]["bytes"].get<uint64_t>(), 100000u);
+  // The stored version keeps all of it.
+  const json versions = Json(http().Get(MapPath(id, "/versions")));
+  EXPECT_EQ(versions["versions"][1]["source"]["client"]["note"].get<std::string>().size(), 100000u);
+  // Deeply nested request bodies are refused, not recursed into.
+  std::string deep = R"({"origin":[0,0,0.5],"points":[],"source":)";
+  for (int i = 0; i < 100000; ++i) deep += "[";
+  ExpectError(http().Post(MapPath(id, "/scans"), deep), 400, "invalid_json");
+  EXPECT_EQ(http().Get("/healthz").status, 200);
+}
+
 TEST_F(MapfusedTest, IdleEventStreamsGetHeartbeatComments) {
   const int64_t id = CreateMap("quiet", kResolution);
   SseClient sse(server().port(), EventsPath(id));
@@ -362,6 +390,10 @@ TEST_F(MapfusedTest, IdleEventStreamsGetHeartbeatComments) {
 }
 
 TEST_F(MapfusedTest, ServerStopsCleanlyWithOpenEventStreams) {
+  // A shutdown that waited for the streams to end by themselves would take the full 60 s, longer
+  // than Terminate() waits before it kills (and fails).
+  server().Restart({"--shutdown-timeout-s", "60"});
+  Reconnect();
   const int64_t id = CreateMap("watched", kResolution);
   SseClient first(server().port(), EventsPath(id));
   SseClient second(server().port(), EventsPath(id));

@@ -374,10 +374,11 @@ struct Api::Impl {
 
   std::unique_ptr<EventSubscription> SubscribeEvents(const Request& r, int64_t id, std::shared_ptr<EventSink> sink) {
     VersionFeed::Start start;
-    // ?after= wins over the header EventSource sends when it reconnects.
+    // The header EventSource sends when it reconnects wins over ?after=: EventSource reconnects to
+    // the same URL, whose `after` is stale by then.
     std::string after = QueryParam(r, "after");
     const char* what = "after";
-    if (after.empty() && !r.Header("last-event-id").empty()) {
+    if (!r.Header("last-event-id").empty()) {
       after = r.Header("last-event-id");
       what = "Last-Event-ID";
     }

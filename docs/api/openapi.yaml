@@ -1701,7 +1701,7 @@ paths:
         - name: after
           in: query
           required: false
-          description: Replay the events after this id (`Last-Event-ID` takes precedence: EventSource reconnects to the same URL).
+          description: "Replay the events after this id (`Last-Event-ID` takes precedence, as EventSource reconnects to the same URL)."
           schema:
             type: integer
             format: int64

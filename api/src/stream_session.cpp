@@ -405,8 +405,7 @@ std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config)
     sessions_.emplace(id, session);
   }
   session->Start();
-  service_.feed().Publish(map_id, "sessions", SessionsJson(map_id, false).dump());
-  return session;
+  return session;  // announced by Session::Attach, once it is connected
 }
 
 std::shared_ptr<Session> StreamHub::Find(const std::string& id) {
@@ -435,6 +434,11 @@ void StreamHub::Reap() {
     maps.insert(session->map_id());
   }
   for (int64_t map_id : maps) service_.feed().Publish(map_id, "sessions", SessionsJson(map_id, false).dump());
+}
+
+void StreamHub::PublishSessions(int64_t map_id) {
+  // Never with a session's mutex held: SessionsJson takes the hub's and every session's.
+  service_.feed().Publish(map_id, "sessions", SessionsJson(map_id, false).dump());
 }
 
 json StreamHub::SessionsJson(int64_t map_id, bool with_trajectory) {
@@ -507,6 +511,11 @@ void Session::Stop() {
 }
 
 void Session::Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked) {
+  AttachLocked(std::move(sink), last_acked);
+  hub_.PublishSessions(map_id_);  // a new session, or a resumed one connected again
+}
+
+void Session::AttachLocked(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked) {
   std::lock_guard lock(mutex_);
   if (sink_ && sink_ != sink) sink_->Close(4000, "the session was resumed on another connection");
   sink_ = std::move(sink);
@@ -566,10 +575,13 @@ void Session::DetachSink() {
 }
 
 void Session::Detach(const StreamSink* sink) {
-  std::lock_guard lock(mutex_);
-  if (sink_.get() != sink) return;  // a newer connection took over
-  sink_.reset();
-  detached_at_ = Clock::now();
+  {
+    std::lock_guard lock(mutex_);
+    if (sink_.get() != sink) return;  // a newer connection took over
+    sink_.reset();
+    detached_at_ = Clock::now();
+  }
+  hub_.PublishSessions(map_id_);  // watchers see it disconnected now, not when it is reaped
 }
 
 bool Session::Expired(Clock::time_point now, double grace_s) {
@@ -705,20 +717,22 @@ void Session::Process(Item& item) {
   if (item.kind == Item::kFlush || item.kind == Item::kBye || item.kind == Item::kShutdown) {
     RetryWaiting(false);
     Commit();
-    std::lock_guard lock(mutex_);
-    if (item.kind == Item::kShutdown) {
-      Send(json{{"op", "bye"}, {"version", version_}, {"reason", "server_shutdown"}}.dump());
-      if (sink_) sink_->Close(1001, "server shutting down");
-      sink_.reset();
-      return;
-    }
-    Send(json{{"op", item.kind == Item::kBye ? "bye" : "flushed"}, {"version", version_}}.dump());
-    if (item.kind == Item::kBye) {
+    {
+      std::lock_guard lock(mutex_);
+      if (item.kind == Item::kShutdown) {
+        Send(json{{"op", "bye"}, {"version", version_}, {"reason", "server_shutdown"}}.dump());
+        if (sink_) sink_->Close(1001, "server shutting down");
+        sink_.reset();
+        return;
+      }
+      Send(json{{"op", item.kind == Item::kBye ? "bye" : "flushed"}, {"version", version_}}.dump());
+      if (item.kind != Item::kBye) return;
       if (sink_) sink_->Close(1000, "bye");
       sink_.reset();
       finished_ = true;
       stopping_ = true;
     }
+    hub_.PublishSessions(map_id_);  // finished: watchers see it now, not when it is reaped
     return;
   }
   Ready ready;

@@ -83,6 +83,8 @@ class StreamHub {
   size_t LiveSessions(int64_t map_id);
   /// {"map_id", "live_sessions", "sessions": [Session::Describe...]} of a map's sessions.
   nlohmann::json SessionsJson(int64_t map_id, bool with_trajectory);
+  /// Publishes the map's `sessions` event. Not with a session's mutex held.
+  void PublishSessions(int64_t map_id);
 
  private:
   MapService& service_;
@@ -128,6 +130,8 @@ class Session : public std::enable_shared_from_this<Session> {
   nlohmann::json Describe(bool with_trajectory);
 
  private:
+  /// Attach without the announcement (mutex_ taken inside).
+  void AttachLocked(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked);
   struct Item {
     enum Kind { kFrame, kFlush, kBye, kShutdown } kind = kFrame;
     std::string bytes;

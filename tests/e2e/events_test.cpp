@@ -319,6 +319,29 @@ TEST_F(MapfusedTest, SessionsReportPosesAndTrajectoriesAlsoAsEvents) {
   }
 }
 
+TEST_F(MapfusedTest, ASessionThatLosesItsConnectionIsAnnouncedAtOnce) {
+  const int64_t id = CreateMap("flaky link", kResolution);
+  SseClient sse(server().port(), EventsPath(id));
+  sse.NextOf("sessions");
+  {
+    testing::WsClient ws(server().port(), "/v1/maps/" + std::to_string(id) + "/stream");
+    ws.SendText(json{{"op", "hello"},
+                     {"protocol", 1},
+                     {"robot", "scout"},
+                     {"pose_source", "client"},
+                     {"sensors", json::array({{{"id", 0}, {"type", "cloud"}, {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}}}})}}
+                    .dump());
+    ReceiveOp(ws, "welcome");
+    const json started = sse.NextOf("sessions").data;
+    EXPECT_EQ(started["live_sessions"], 1);
+    EXPECT_EQ(started["sessions"][0]["connected"], true);
+  }  // the TCP connection drops without a bye
+  // Announced when the connection goes, not when the session is reaped after its resume grace.
+  const json dropped = sse.NextOf("sessions").data;
+  EXPECT_EQ(dropped["live_sessions"], 1);  // still resumable
+  EXPECT_EQ(dropped["sessions"][0]["connected"], false);
+}
+
 TEST_F(MapfusedTest, LongSessionsKeepABoundedEvenlyThinnedTrajectory) {
   const int64_t id = CreateMap("long run", kResolution);
   constexpr int kFrames = 5000;  // more poses than a trail keeps (2048)

@@ -247,6 +247,20 @@ export class LeafTable {
     return this;
   }
 
+  /** Adds `delta` to the value at `address` (0 when absent, then inserted) and returns the sum. */
+  add(address, delta) {
+    if (2 * (this.size + 1) > this.keys_.length) this.grow();
+    const keys = this.keys_;
+    let i = this.slot(address);
+    for (; keys[i] !== -1; i = (i + 1) & this.mask) {
+      if (keys[i] === address) return (this.values_[i] += delta);
+    }
+    keys[i] = address;
+    this.values_[i] = delta;
+    ++this.size;
+    return this.values_[i];
+  }
+
   delete(address) {
     let i = this.find(address);
     if (i < 0) return false;
@@ -337,8 +351,12 @@ export class LeafStore {
     return { occupied, free };
   }
 
-  /** Applies a decoded change set; returns {added, removed, changed} leaf counts. */
-  apply(diff) {
+  /**
+   * Applies a decoded change set; returns {added, removed, changed} leaf counts. `onChange(address,
+   * held, after)`, if given, is called for every entry with the log-odds held before and after it
+   * (undefined: no leaf there), e.g. to update a drawing in place.
+   */
+  apply(diff, onChange = null) {
     const { count, addresses, flags, before, after } = diff;
     if (this.leaves.size === 0 && count > this.leaves.keys_.length / 2) {
       this.leaves = new LeafTable(count); // sized once: no rehashing while a full version loads
@@ -361,6 +379,7 @@ export class LeafStore {
         this.leaves.delete(a);
         ++removed;
       }
+      if (onChange) onChange(a, held, flags[i] & 2 ? after[i] : undefined);
     }
     return { added, removed, changed };
   }

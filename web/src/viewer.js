@@ -34,6 +34,7 @@ const state = {
   showFree: false,
   showFrontier: false,
   showTrajectories: true,
+  cutZ: Infinity, // height cut: voxels whose centre is above are hidden (Infinity: off)
   tool: 'point',
   segmentStart: null,
   lastQuery: null,
@@ -41,16 +42,25 @@ const state = {
   sessions: new Map(), // id -> {robot, pose, trajectory: [[x,y,z]...]}
   events: null,
   deleted: false,
-  renders: 0, // scene rebuilds
+  renders: 0, // drawings made: rebuilds and in-place updates
   frames: 0,
   frameTimes: [], // recent requestAnimationFrame intervals, ms
   error: null,
 };
+/** How the drawing was last brought up to date: `lastRebuild` {kind: 'full' | 'partial', cells, boxes, drawn, ms}. */
+const stats = { full: 0, partial: 0, lastRebuild: null };
 window.mapfuseViewer = {
-  state, openMap, goToVersion, queryPoint, querySegment,
+  state, stats, openMap, goToVersion, queryPoint, querySegment, setCut,
   rebuild: () => rebuildScene(),
-  /** Boxes drawn per layer. */
-  scene: () => ({ mode: state.renderMode, occupied: occupiedMesh ? occupiedMesh.count : 0, free: freeMesh ? freeMesh.count : 0, frontier: frontierMesh ? frontierMesh.count : 0,
+  /** Puts the camera at `position` looking at `target` (tests). */
+  look: (position, target) => {
+    controls.target.set(...target);
+    camera.position.set(...position);
+    controls.update();
+  },
+  /** Boxes drawn per layer, and the cut each layer's shader applies. */
+  scene: () => ({ mode: state.renderMode, occupied: layers.occupied.size, free: layers.free.size, frontier: layers.frontier.size,
+    cut: Object.fromEntries(Object.entries(layers).filter(([, l]) => l.mesh).map(([k, l]) => [k, l.uniforms.cutZ.value])),
     trajectoryLines: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'Line').length : 0,
     poseMarkers: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'AxesHelper').length : 0 }),
 };
@@ -134,12 +144,17 @@ async function sync() {
       const from = state.held;
       const { diff, bytes, decodeMs } = await fetchDiff(state.map.id, from, want);
       if (state.store !== store) continue; // another map was opened meanwhile: start over for it
+      // A small diff updates the drawing in place (what it changed); a large one (the first load,
+      // a jump far back) rebuilds it whole, which is then cheaper.
+      const inPlace = layers.occupied.slots !== null && diff.count <= store.size / 4;
+      const changes = [];
       const t = performance.now();
-      store.apply(diff);
+      store.apply(diff, inPlace ? (a, held, after) => changes.push(a, held, after) : null);
       state.held = want;
       state.bytesFetched += bytes;
       state.diffRequests.push({ from, to: want, bytes, entries: diff.count, decodeMs, applyMs: performance.now() - t });
-      rebuildScene();
+      if (inPlace) updateScene(changes);
+      else rebuildScene();
       refreshGrid();
     }
     if (state.map) setStatus(state.deleted ? 'map deleted' : `version ${state.held}`);
@@ -191,6 +206,7 @@ function closeMap() {
   state.diffRequests = [];
   state.bytesFetched = 0;
   state.lastQuery = state.lastSegment = state.segmentStart = null;
+  for (const layer of Object.values(layers)) layer.clear();
 }
 
 // ---------------------------------------------------------------- live: events and sessions
@@ -253,9 +269,6 @@ let renderer = null;
 let scene;
 let camera;
 let controls;
-let occupiedMesh = null;
-let freeMesh = null;
-let frontierMesh = null;
 let trajectoryGroup;
 let segmentLine = null;
 let firstFrame = true;
@@ -305,68 +318,101 @@ function resize() {
   camera.updateProjectionMatrix();
 }
 
-/** RViz's height colouring: hue from blue (lowest z) to red (highest z), full saturation. */
-export function heightColor(t, out) {
-  const clamped = Math.min(1, Math.max(0, t));
-  return out.setHSL(((1 - clamped) * 2) / 3, 1, 0.5);
-}
+// ---------------------------------------------------------------- drawing: box layers
+
+/** The cell at `depth` a leaf is drawn in: its ancestor there, or the leaf itself if it is coarser. */
+const cellAt = (a, depth) => (depthOf(a) > depth ? ancestorOf(a, depth) : a);
 
 /**
- * Level of detail, independent of the resolution: the deepest depth at which the occupied leaves,
- * merged into their ancestors, give at most `budget` boxes. Returns {depth, cells: Map(address ->
- * count)}. Leaves already coarser than that depth are kept as they are.
+ * Level of detail, independent of the resolution: the deepest depth at which the leaves, merged
+ * into their ancestors, give at most `budget` boxes. Returns {depth, counts, finer}: `counts` maps
+ * each cell at that depth to the number of leaves in it, `finer` the same one level down; either is
+ * null where its level is 16, the leaves themselves (one each). Leaves already coarser than a level
+ * are kept as they are.
  */
-function aggregate(addresses, budget) {
+function aggregate(leaves, budget) {
   let depth = MAX_DEPTH;
-  let cells = addresses;
-  while (cells.length > budget && depth > 1) {
+  let counts = null;
+  let finer = null;
+  let n = leaves.length;
+  while (n > budget && depth > 1) {
     --depth;
-    const next = new LeafTable(cells.length / 4); // used as a set; a level up has ~1/4 the cells of a surface
-    for (let i = 0; i < cells.length; ++i) {
-      const a = cells[i];
-      next.set(depthOf(a) > depth ? ancestorOf(a, depth) : a, 0);
-    }
-    cells = next.keyArray();
+    const next = new LeafTable(n / 4); // a level up has ~1/4 the cells of a surface
+    if (counts === null) for (let i = 0; i < leaves.length; ++i) next.add(cellAt(leaves[i], depth), 1);
+    else counts.forEach((a, c) => next.add(cellAt(a, depth), c));
+    finer = counts;
+    counts = next;
+    n = next.size;
   }
-  return { depth, cells };
+  return { depth, counts, finer };
 }
 
-function instancedBoxes(addresses, resolution, colorFn, material) {
-  const mesh = new THREE.InstancedMesh(boxGeometry, material, Math.max(1, addresses.length));
-  mesh.count = addresses.length;
-  const m = new THREE.Matrix4();
-  const c = new THREE.Color();
-  const centre = [0, 0, 0];
-  for (let i = 0; i < addresses.length; ++i) {
-    const a = addresses[i];
-    centreOf(a, resolution, centre);
-    const s = sizeAt(depthOf(a), resolution);
-    m.makeScale(s, s, s);
-    m.setPosition(centre[0], centre[1], centre[2]);
-    mesh.setMatrixAt(i, m);
-    if (colorFn) mesh.setColorAt(i, colorFn(centre[2], c));
-  }
-  mesh.instanceMatrix.needsUpdate = true;
-  if (mesh.instanceColor) mesh.instanceColor.needsUpdate = true;
-  mesh.computeBoundingSphere();
-  mesh.computeBoundingBox();
-  mesh.userData.addresses = addresses;
-  return mesh;
+/** Cubes or the point/box shader for a layer of `n` boxes (the *draw as* choice). */
+function modeFor(n) {
+  return state.render === 'auto' ? (n > state.boxLimit ? 'points' : 'boxes') : state.render;
+}
+
+// The height cut (state.cutZ): every layer's shader hides the voxels whose centre is above it, and
+// picking skips them (BoxLayer.pick). "Off" is a height no map reaches.
+const CUT_OFF = 1e30;
+const cutUniform = { value: CUT_OFF };
+
+// RViz's height colouring, in the shaders: hue from blue (zRange.x) to red (zRange.x + zRange.y),
+// full saturation, as THREE.Color.setHSL(hue, 1, 0.5). A live update that moves the lowest or the
+// highest voxel changes two uniforms, not every box's colour.
+const heightGlsl = `
+  uniform vec2 zRange;
+  vec3 heightColor(float z) {
+    float t = clamp((z - zRange.x) / zRange.y, 0.0, 1.0);
+    float h = (1.0 - t) * 4.0; // hue * 6: 4 blue, 0 red
+    return clamp(abs(mod(h + vec3(0.0, 4.0, 2.0), 6.0) - 3.0) - 1.0, 0.0, 1.0);
+  }`;
+
+/**
+ * three's Lambert (occupied: lit, coloured by height) or basic (free, boundary: one translucent
+ * colour) material for instanced cubes, with the height cut: a cube whose centre (its instance's
+ * translation) is above it goes behind the far plane, whole.
+ */
+function cubeMaterial(hex, opacity, uniforms) {
+  const byHeight = hex === null;
+  const material = byHeight ? new THREE.MeshLambertMaterial({ color: 0xffffff })
+    : new THREE.MeshBasicMaterial({ color: hex, transparent: true, opacity, depthWrite: false });
+  material.onBeforeCompile = (shader) => {
+    Object.assign(shader.uniforms, uniforms);
+    shader.vertexShader = `uniform float cutZ;\n${byHeight ? `${heightGlsl}\nvarying vec3 vHeight;\n` : ''}${shader.vertexShader}`
+      .replace('#include <project_vertex>', `#include <project_vertex>
+        if (instanceMatrix[3].z > cutZ) gl_Position = vec4(0.0, 0.0, 2.0, 1.0);
+        ${byHeight ? 'vHeight = heightColor(instanceMatrix[3].z);' : ''}`);
+    if (byHeight) {
+      shader.fragmentShader = `varying vec3 vHeight;\n${shader.fragmentShader}`
+        .replace('#include <color_fragment>', '#include <color_fragment>\n  diffuseColor.rgb *= vHeight;');
+    }
+  };
+  material.customProgramCacheKey = () => (byHeight ? 'mapfuse-cubes-height' : 'mapfuse-cubes-flat');
+  return material;
 }
 
 // Square points sized to the voxel's projected edge: one vertex per voxel instead of a cube's 24,
-// which is what a software rasteriser can afford for hundreds of thousands of voxels.
+// which is what a software rasteriser can afford for hundreds of thousands of voxels. A free slot
+// (edge 0) and a voxel above the cut go behind the far plane.
 const pointVertex = `
   attribute float edge;
-  attribute vec3 color;
   uniform float projScale;
+  uniform float cutZ;
+  uniform vec3 flatColor;
+  ${heightGlsl}
   varying vec3 vColor;
   void main() {
     vec4 mv = modelViewMatrix * vec4(position, 1.0);
     gl_Position = projectionMatrix * mv;
     // A cube seen at an angle covers more than its edge: 1.25 closes the gaps between neighbours.
     gl_PointSize = clamp(1.25 * edge * projScale / -mv.z, 1.0, 128.0);
-    vColor = color;
+    if (edge == 0.0 || position.z > cutZ) gl_Position = vec4(0.0, 0.0, 2.0, 1.0);
+  #ifdef BY_HEIGHT
+    vColor = heightColor(position.z);
+  #else
+    vColor = flatColor;
+  #endif
   }`;
 const pointFragment = `
   uniform float opacity;
@@ -378,106 +424,316 @@ const pointFragment = `
     gl_FragColor = vec4(vColor * rim, opacity);
   }`;
 
-/** Voxels as sized points; `colorFn(z, color)` colours each, `opacity` < 1 makes the layer translucent. */
-function pointBoxes(addresses, resolution, colorFn, opacity = 1) {
-  const n = addresses.length;
-  const position = new Float32Array(3 * n);
-  const color = new Float32Array(3 * n);
-  const edge = new Float32Array(n);
-  const centre = [0, 0, 0];
-  const c = new THREE.Color();
-  for (let i = 0; i < n; ++i) {
-    const a = addresses[i];
-    centreOf(a, resolution, centre);
-    position.set(centre, 3 * i);
-    edge[i] = sizeAt(depthOf(a), resolution);
-    colorFn(centre[2], c);
-    color[3 * i] = c.r;
-    color[3 * i + 1] = c.g;
-    color[3 * i + 2] = c.b;
+/**
+ * One layer of boxes (occupied, free or unknown boundary) in one buffer, one slot per drawn cell:
+ * instanced cubes or the point/box shader. `build` draws a list of leaves whole (level of detail
+ * first). After that `add` and `remove` take single leaves: the cell a leaf falls in keeps a count
+ * of its leaves, and only a cell that appears or disappears writes its slot (freed slots are hidden
+ * and reused), so a live update costs what it changes. `finish` uploads the slots written, or
+ * answers null when the layer must be built whole again: the level of detail or the drawing mode
+ * would change, the buffer is full, or a quarter of it is holes.
+ */
+class BoxLayer {
+  /** `hex` null: coloured by height; else one colour at `opacity`. */
+  constructor(hex = null, opacity = 1) {
+    this.hex = hex;
+    this.opacity = opacity;
+    this.uniforms = { cutZ: cutUniform, zRange: { value: new THREE.Vector2(0, 1) }, flatColor: { value: new THREE.Color(hex ?? 0xffffff) } };
+    this.mesh = null;
+    this.slots = null; // cell address -> slot
+    this.depth = MAX_DEPTH;
+    this.mode = 'boxes';
+    this.zMin = 0;
+    this.zMax = 0;
   }
-  const g = new THREE.BufferGeometry();
-  g.setAttribute('position', new THREE.BufferAttribute(position, 3));
-  g.setAttribute('color', new THREE.BufferAttribute(color, 3));
-  g.setAttribute('edge', new THREE.BufferAttribute(edge, 1));
-  g.computeBoundingBox();
-  g.computeBoundingSphere();
-  const material = new THREE.ShaderMaterial({
-    vertexShader: pointVertex, fragmentShader: pointFragment,
-    uniforms: { projScale: { value: 1 }, opacity: { value: opacity } },
-    transparent: opacity < 1, depthWrite: opacity >= 1,
-  });
-  const points = new THREE.Points(g, material);
-  points.count = n;
-  points.boundingBox = g.boundingBox;
-  points.userData.addresses = addresses;
-  points.onBeforeRender = (r, sc, cam) => {
-    const h = r.getSize(new THREE.Vector2()).y;
-    material.uniforms.projScale.value = h / (2 * Math.tan(THREE.MathUtils.degToRad(cam.fov) / 2));
-  };
-  return points;
+
+  get size() {
+    return this.slots ? this.slots.size : 0;
+  }
+
+  build(leaves, budget) {
+    this.clear();
+    const t0 = performance.now();
+    const { depth, counts, finer } = aggregate(leaves, budget);
+    const t1 = performance.now();
+    this.depth = depth;
+    this.finer = finer; // leaf counts one level down: tells when the level of detail must change
+    this.leafCount = leaves.length;
+    const n = counts ? counts.size : leaves.length;
+    this.mode = modeFor(n);
+    this.capacity = Math.max(1024, Math.ceil(1.25 * n)); // room to grow in place
+    this.slots = new LeafTable(this.capacity);
+    this.address = new Float64Array(this.capacity).fill(-1); // slot -> cell, -1 when free
+    this.count = new Uint32Array(this.capacity); // slot -> leaves in the cell
+    this.freeSlots = [];
+    this.used = 0; // slots handed out so far (free ones included): what is drawn
+    this.zLevels = new Map(); // cell centre z -> cells there, for the colour range
+    this.createMesh();
+    this.begin();
+    if (counts) counts.forEach((a, c) => { this.count[this.insert(a)] = c; });
+    else for (let i = 0; i < n; ++i) this.count[this.insert(leaves[i])] = 1;
+    this.upload(true);
+    this.buildMs = { lod: t1 - t0, draw: performance.now() - t1 };
+    return { cells: n, boxes: n };
+  }
+
+  clear() {
+    if (this.mesh) {
+      scene.remove(this.mesh);
+      if (this.mesh.isInstancedMesh) this.mesh.dispose();
+      else this.mesh.geometry.dispose();
+      this.mesh.material.dispose();
+    }
+    this.mesh = null;
+    this.slots = null;
+    this.finer = null;
+  }
+
+  createMesh() {
+    const cap = this.capacity;
+    if (this.mode === 'boxes') {
+      this.mesh = new THREE.InstancedMesh(boxGeometry, cubeMaterial(this.hex, this.opacity, this.uniforms), cap);
+      this.attributes = [this.mesh.instanceMatrix];
+    } else {
+      const g = new THREE.BufferGeometry();
+      g.setAttribute('position', new THREE.BufferAttribute(new Float32Array(3 * cap), 3));
+      g.setAttribute('edge', new THREE.BufferAttribute(new Float32Array(cap), 1));
+      const material = new THREE.ShaderMaterial({
+        vertexShader: pointVertex, fragmentShader: pointFragment,
+        uniforms: { ...this.uniforms, projScale: { value: 1 }, opacity: { value: this.opacity } },
+        defines: this.hex === null ? { BY_HEIGHT: '' } : {},
+        transparent: this.opacity < 1, depthWrite: this.opacity >= 1,
+      });
+      this.mesh = new THREE.Points(g, material);
+      this.mesh.onBeforeRender = (r, sc, cam) => {
+        const h = r.getSize(new THREE.Vector2()).y;
+        material.uniforms.projScale.value = h / (2 * Math.tan(THREE.MathUtils.degToRad(cam.fov) / 2));
+      };
+      this.attributes = [g.attributes.position, g.attributes.edge];
+    }
+    this.mesh.frustumCulled = false; // its bounds change in place; raycasts recompute them
+    scene.add(this.mesh);
+  }
+
+  /** Starts counting what an update touches. */
+  begin() {
+    this.touched = new Set(); // cells whose leaf count changed
+    this.written = 0; // slots written
+    this.lo = Infinity; // range of slots written
+    this.hi = -1;
+    this.stale = false; // set when the layer must be built whole
+    this.zChanged = false;
+  }
+
+  /** A leaf of this layer appeared. */
+  add(leaf) {
+    if (this.stale) return;
+    ++this.leafCount;
+    if (this.finer) this.finer.add(cellAt(leaf, this.depth + 1), 1);
+    const cell = cellAt(leaf, this.depth);
+    this.touched.add(cell);
+    const s = this.slots.get(cell);
+    if (s !== undefined) {
+      ++this.count[s];
+      return;
+    }
+    const t = this.insert(cell);
+    if (t < 0) this.stale = true;
+    else this.count[t] = 1;
+  }
+
+  /** A leaf of this layer went (removed, or moved to another layer). */
+  remove(leaf) {
+    if (this.stale) return;
+    --this.leafCount;
+    if (this.finer) {
+      const f = cellAt(leaf, this.depth + 1);
+      if (this.finer.add(f, -1) === 0) this.finer.delete(f);
+    }
+    const cell = cellAt(leaf, this.depth);
+    this.touched.add(cell);
+    const s = this.slots.get(cell);
+    if (s === undefined) {
+      this.stale = true; // not drawn: the layer is out of step with the store
+      return;
+    }
+    if (--this.count[s] > 0) return;
+    this.slots.delete(cell);
+    this.address[s] = -1;
+    this.freeSlots.push(s);
+    const z = centreOf(cell, state.map.resolution_m)[2];
+    const k = this.zLevels.get(z) - 1;
+    if (k > 0) this.zLevels.set(z, k);
+    else {
+      this.zLevels.delete(z);
+      this.zChanged = true;
+    }
+    this.write(s, null, 0);
+  }
+
+  /** Puts a new cell in a free slot; returns the slot, or -1 when the buffer is full. */
+  insert(cell) {
+    const s = this.freeSlots.length ? this.freeSlots.pop() : this.used < this.capacity ? this.used++ : -1;
+    if (s < 0) return -1;
+    this.slots.set(cell, s);
+    this.address[s] = cell;
+    const centre = centreOf(cell, state.map.resolution_m);
+    const k = this.zLevels.get(centre[2]);
+    this.zLevels.set(centre[2], (k ?? 0) + 1);
+    if (k === undefined) this.zChanged = true;
+    this.write(s, centre, sizeAt(depthOf(cell), state.map.resolution_m));
+    return s;
+  }
+
+  /** Writes slot `s`: a box of `edge` at `centre`, or hidden (edge 0). */
+  write(s, centre, edge) {
+    if (this.mode === 'boxes') {
+      const m = this.attributes[0].array;
+      m.fill(0, 16 * s, 16 * s + 16);
+      m[16 * s] = m[16 * s + 5] = m[16 * s + 10] = edge; // scale 0 at the origin: no area, not drawn
+      if (centre) m.set(centre, 16 * s + 12);
+      m[16 * s + 15] = 1;
+    } else {
+      if (centre) this.attributes[0].array.set(centre, 3 * s);
+      this.attributes[1].array[s] = edge;
+    }
+    ++this.written;
+    this.lo = Math.min(this.lo, s);
+    this.hi = Math.max(this.hi, s);
+  }
+
+  /** Ends an update: {cells, boxes} it touched, or null if the layer must be built whole. */
+  finish(budget) {
+    if (this.stale) return null;
+    const n = this.slots.size;
+    // aggregate() would choose this depth again: it fits the budget and one level finer does not.
+    const finerCount = this.depth === MAX_DEPTH ? Infinity : this.finer ? this.finer.size : this.leafCount;
+    const lodHolds = (n <= budget || this.depth === 1) && finerCount > budget;
+    const holes = this.freeSlots.length;
+    if (!lodHolds || modeFor(n) !== this.mode || (holes > 1024 && 4 * holes > this.used)) return null;
+    this.upload(false);
+    return { cells: this.touched.size, boxes: this.written };
+  }
+
+  /** Sends the slots written to the GPU (all of them after a build), and the colour range. */
+  upload(whole) {
+    for (const attribute of this.attributes) {
+      attribute.clearUpdateRanges();
+      if (!whole && this.hi >= this.lo) attribute.addUpdateRange(this.lo * attribute.itemSize, (this.hi - this.lo + 1) * attribute.itemSize);
+      if (whole || this.hi >= this.lo) attribute.needsUpdate = true;
+    }
+    if (this.mesh.isInstancedMesh) {
+      this.mesh.count = this.used;
+      this.mesh.boundingSphere = this.mesh.boundingBox = null;
+    } else {
+      this.mesh.geometry.setDrawRange(0, this.used);
+      this.mesh.geometry.boundingSphere = this.mesh.geometry.boundingBox = null;
+    }
+    if (whole || this.zChanged) {
+      let zMin = Infinity;
+      let zMax = -Infinity;
+      for (const z of this.zLevels.keys()) {
+        zMin = Math.min(zMin, z);
+        zMax = Math.max(zMax, z);
+      }
+      this.zMin = zMin === Infinity ? 0 : zMin;
+      this.zMax = zMax === -Infinity ? 0 : zMax;
+      this.uniforms.zRange.value.set(this.zMin, this.zMax > this.zMin ? this.zMax - this.zMin : 1);
+    }
+  }
+
+  /** Bounds of what is drawn (for framing the camera). */
+  boundingBox() {
+    if (this.mesh.isInstancedMesh) {
+      this.mesh.computeBoundingBox();
+      return this.mesh.boundingBox;
+    }
+    this.mesh.geometry.computeBoundingBox();
+    return this.mesh.geometry.boundingBox;
+  }
+
+  /**
+   * The first box along the ray that is drawn (not a free slot, not above the height cut):
+   * {address, point} where `point` is where the ray meets a cube, or the centre of a point box.
+   */
+  pick(ray) {
+    if (!this.mesh || this.size === 0) return null;
+    const res = state.map.resolution_m;
+    if (this.mode === 'points') ray.params.Points.threshold = sizeAt(this.depth, res) / 2;
+    const cut = Math.fround(state.cutZ); // the shader compares in float32
+    const centre = [0, 0, 0];
+    for (const hit of ray.intersectObject(this.mesh, false)) {
+      const a = this.address[this.mode === 'points' ? hit.index : hit.instanceId];
+      if (a < 0) continue;
+      centreOf(a, res, centre);
+      if (Math.fround(centre[2]) > cut) continue;
+      return { address: a, point: this.mode === 'points' ? [...centre] : hit.point };
+    }
+    return null;
+  }
 }
 
-function dispose(mesh) {
-  if (!mesh) return null;
-  scene.remove(mesh);
-  if (mesh.isInstancedMesh) mesh.dispose();
-  else mesh.geometry.dispose();
-  mesh.material.dispose();
-  return null;
-}
+const layers = { occupied: new BoxLayer(), free: new BoxLayer(0x44cc66, 0.15), frontier: new BoxLayer(0xffdd33, 0.3) };
 
-/** Cubes or the point/box shader for a layer of `n` boxes (the *draw as* choice). */
-function modeFor(n) {
-  return state.render === 'auto' ? (n > state.boxLimit ? 'points' : 'boxes') : state.render;
-}
-
-/** Rebuilds the drawn boxes from the held leaves (after a diff, a toggle or a budget change). */
+/** Rebuilds every layer whole from the held leaves (first load, a toggle, a budget change, LOD). */
 function rebuildScene() {
   if (!renderer || !state.store) return;
   const t0 = performance.now();
-  const res = state.map.resolution_m;
   const { occupied, free } = state.store.split();
   const t1 = performance.now();
-  const lod = aggregate(occupied, state.budget);
-  const t2 = performance.now();
-  state.lodDepth = lod.depth;
-  let zmin = Infinity;
-  let zmax = -Infinity;
-  const centre = [0, 0, 0];
-  for (const a of lod.cells) {
-    centreOf(a, res, centre);
-    zmin = Math.min(zmin, centre[2]);
-    zmax = Math.max(zmax, centre[2]);
-  }
-  const span = zmax > zmin ? zmax - zmin : 1;
-  occupiedMesh = dispose(occupiedMesh);
-  const colour = (z, c) => heightColor((z - zmin) / span, c);
-  state.renderMode = modeFor(lod.cells.length);
-  occupiedMesh = state.renderMode === 'points' ? pointBoxes(lod.cells, res, colour)
-    : instancedBoxes(lod.cells, res, colour, new THREE.MeshLambertMaterial({ color: 0xffffff }));
-  scene.add(occupiedMesh);
-  state.drawn = lod.cells.length;
+  const done = [layers.occupied.build(occupied, state.budget)];
+  if (state.showFree) done.push(layers.free.build(free, state.budget));
+  else layers.free.clear();
+  if (state.showFrontier) done.push(layers.frontier.build(frontier(free), state.budget));
+  else layers.frontier.clear();
+  state.rebuildMs = { collect: t1 - t0, lod: layers.occupied.buildMs.lod, draw: performance.now() - t1 - layers.occupied.buildMs.lod };
+  drawn('full', done, t0);
+}
 
-  // Free space and the unknown boundary: translucent, one colour, the same LOD and mode rule.
-  const layer = (cells, hex, opacity) => {
-    const mesh = modeFor(cells.length) === 'points'
-      ? pointBoxes(cells, res, (z, c) => c.setHex(hex), opacity)
-      : instancedBoxes(cells, res, null, new THREE.MeshBasicMaterial({ color: hex, transparent: true, opacity, depthWrite: false }));
-    mesh.raycast = () => {}; // clicks go through to the occupied voxels
-    scene.add(mesh);
-    return mesh;
-  };
-  freeMesh = dispose(freeMesh);
-  if (state.showFree) freeMesh = layer(aggregate(free, state.budget).cells, 0x44cc66, 0.15);
-  frontierMesh = dispose(frontierMesh);
-  if (state.showFrontier) frontierMesh = layer(aggregate(frontier(free), state.budget).cells, 0xffdd33, 0.3);
-  if (firstFrame && lod.cells.length > 0) {
-    frameCamera(occupiedMesh.boundingBox);
+/**
+ * Updates the drawing in place after a small diff: `changes` are the store's (address, held,
+ * after) triples. Only the cells they fall in are touched; if a layer cannot stay as it is (see
+ * BoxLayer.finish), everything is rebuilt. The unknown boundary depends on neighbours, so when it
+ * is shown it is recomputed whole.
+ */
+function updateScene(changes) {
+  const t0 = performance.now();
+  const store = state.store;
+  const free = state.showFree ? layers.free : null;
+  const layerOf = (l) => (l === undefined ? null : store.isOccupied(l) ? layers.occupied : free);
+  layers.occupied.begin();
+  free?.begin();
+  for (let i = 0; i < changes.length; i += 3) {
+    const from = layerOf(changes[i + 1]);
+    const to = layerOf(changes[i + 2]);
+    if (from === to) continue; // a new value in the same layer: the same cell, the same box
+    from?.remove(changes[i]);
+    to?.add(changes[i]);
+  }
+  const done = [layers.occupied.finish(state.budget)];
+  if (free) done.push(free.finish(state.budget));
+  if (done.includes(null)) {
+    rebuildScene();
+    return;
+  }
+  if (state.showFrontier) done.push(layers.frontier.build(frontier(store.split().free), state.budget));
+  drawn('partial', done, t0);
+}
+
+/** After a rebuild or an update: the counters, the panel, and the camera on the first drawing. */
+function drawn(kind, done, t0) {
+  const occupied = layers.occupied;
+  state.lodDepth = occupied.depth;
+  state.renderMode = occupied.mode;
+  state.drawn = occupied.size;
+  if (firstFrame && occupied.size > 0) {
+    frameCamera(occupied.boundingBox());
     firstFrame = false;
   }
   ++state.renders;
-  state.rebuildMs = { collect: t1 - t0, lod: t2 - t1, draw: performance.now() - t2 };
+  ++stats[kind];
+  stats.lastRebuild = { kind, cells: done.reduce((s, d) => s + d.cells, 0), boxes: done.reduce((s, d) => s + d.boxes, 0),
+    drawn: occupied.size + layers.free.size + layers.frontier.size, ms: performance.now() - t0 };
   updatePanel();
 }
 
@@ -582,23 +838,16 @@ function onPointerUp(e) {
   }
 }
 
-/** The point just inside the first drawn box under the pixel, or null. */
+/** The point just inside the first drawn box under the pixel (not one hidden by the cut), or null. */
 function pick(clientX, clientY) {
-  if (!occupiedMesh) return null;
   const rect = renderer.domElement.getBoundingClientRect();
   const ndc = new THREE.Vector2(((clientX - rect.left) / rect.width) * 2 - 1, -((clientY - rect.top) / rect.height) * 2 + 1);
   raycaster.setFromCamera(ndc, camera);
-  if (occupiedMesh.isPoints) {
-    // The voxel whose centre passes nearest the ray (within half a voxel): its centre is the point.
-    raycaster.params.Points.threshold = sizeAt(state.lodDepth, state.map.resolution_m) / 2;
-    const hits = raycaster.intersectObject(occupiedMesh, false);
-    if (!hits.length) return null;
-    return [...centreOf(occupiedMesh.userData.addresses[hits[0].index], state.map.resolution_m)];
-  }
-  const hits = raycaster.intersectObject(occupiedMesh, false);
-  if (!hits.length) return null;
+  const hit = layers.occupied.pick(raycaster);
+  if (!hit) return null;
+  if (layers.occupied.mode === 'points') return hit.point; // the voxel's centre
   // A hair inside the box, so the point falls in the voxel that was hit, not its neighbour.
-  const p = hits[0].point.clone().addScaledVector(raycaster.ray.direction, state.map.resolution_m * 1e-3);
+  const p = hit.point.clone().addScaledVector(raycaster.ray.direction, state.map.resolution_m * 1e-3);
   return [p.x, p.y, p.z];
 }
 
@@ -671,6 +920,23 @@ function updatePanel() {
   const slider = $('version-slider');
   slider.max = state.latest;
   if (!sliderDragging) slider.value = state.follow ? state.latest : state.target ?? state.held;
+  // The cut slider spans the occupied voxels drawn, one step more at the top: "off".
+  const res = state.map ? state.map.resolution_m : 0.05;
+  const half = sizeAt(layers.occupied.depth, res) / 2;
+  const cut = $('cut-z');
+  const low = Math.floor((layers.occupied.zMin - half) / res) * res;
+  cut.step = res;
+  cut.min = low.toFixed(6);
+  cut.max = (low + Math.ceil((layers.occupied.zMax + half - low) / res + 1) * res).toFixed(6);
+  cut.value = Number.isFinite(state.cutZ) ? state.cutZ : cut.max;
+  if (document.activeElement !== $('cut-z-value')) $('cut-z-value').value = Number.isFinite(state.cutZ) ? String(state.cutZ) : '';
+}
+
+/** Hides the voxels whose centre is above `z` metres, in every layer; null (or Infinity) shows all. */
+function setCut(z) {
+  state.cutZ = z === null || !Number.isFinite(z) ? Infinity : z;
+  cutUniform.value = Number.isFinite(state.cutZ) ? state.cutZ : CUT_OFF;
+  updatePanel();
 }
 
 let sliderDragging = false;
@@ -687,6 +953,11 @@ function setupControls() {
   const toggle = (id, key) => $(id).addEventListener('change', (e) => { state[key] = e.target.checked; rebuildScene(); });
   toggle('show-free', 'showFree');
   toggle('show-frontier', 'showFrontier');
+  $('cut-z').addEventListener('input', (e) => {
+    const v = Number(e.target.value);
+    setCut(v >= Number(e.target.max) - Number(e.target.step) / 2 ? null : v);
+  });
+  $('cut-z-value').addEventListener('change', (e) => setCut(e.target.value.trim() === '' ? null : Number(e.target.value)));
   $('show-trajectories').addEventListener('change', (e) => { state.showTrajectories = e.target.checked; drawTrajectories(); });
   $('render').value = state.render;
   $('render').addEventListener('change', (e) => { state.render = e.target.value; rebuildScene(); });

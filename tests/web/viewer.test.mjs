@@ -269,12 +269,66 @@ test('a robot streaming in: versions appear live, its trajectory and pose are dr
   await robotPage.close();
 });
 
+/** A post of a few points at (x, y), seen from above the floor: a small live update. */
+const post = (x, y) => [0.15, 0.25, 0.35, 0.45].map((z) => [x, y, z]);
+
+/** Asserts that a layer updated in place draws what a rebuild from the held leaves draws. */
+async function assertSameAsRebuilt(name) {
+  const updated = await page.evaluate((n) => window.mapfuseViewer.cells(n), name);
+  await page.evaluate(() => window.mapfuseViewer.rebuild());
+  const rebuilt = await page.evaluate((n) => window.mapfuseViewer.cells(n), name);
+  assert.equal(updated.holesDrawn, 0, `${name}: freed slots are hidden`);
+  assert.equal(updated.cells.length, rebuilt.cells.length, `${name}: cells drawn`);
+  assert.deepEqual(updated.cells, rebuilt.cells, `${name}: cells, leaf counts and boxes`);
+}
+
+test('a small live update redraws only the cells it changed', async () => {
+  const before = await page.evaluate(() => ({ ...window.mapfuseViewer.stats }));
+  const next = (await insertScan(server.base, map.id, post(1, 1), [0, 0, 1])).version;
+  await waitFor(`s.held === ${next} && !s.busy`);
+  const stats = await page.evaluate(() => window.mapfuseViewer.stats);
+  assert.equal(stats.partial, before.partial + 1, 'updated in place');
+  assert.equal(stats.full, before.full, 'not rebuilt');
+  const { kind, cells, boxes } = stats.lastRebuild;
+  const drawn = await viewerState('s.drawn');
+  assert.equal(kind, 'partial');
+  assert.ok(cells > 0 && cells <= drawn / 20, `cells touched: ${cells} of ${drawn} drawn`);
+  assert.ok(boxes > 0 && boxes <= drawn / 20, `boxes written: ${boxes} of ${drawn} drawn`);
+  const occupied = await voxels(server.base, map.id, 'occupied');
+  assert.equal(Number(await text('stat-occupied')), occupied.count);
+  assert.equal(drawn, occupied.count, 'full depth: one box per occupied leaf');
+  assert.equal(await viewerState('s.store.mismatches'), 0);
+  await assertSameAsRebuilt('occupied');
+  // A level-of-detail change rebuilds everything.
+  await page.fill('#budget', '1000');
+  await page.dispatchEvent('#budget', 'change');
+  await waitFor('s.lodDepth < 16');
+  const later = (await insertScan(server.base, map.id, post(1.5, 1), [0, 0, 1])).version;
+  await waitFor(`s.held === ${later} && !s.busy`);
+  const coarse = await page.evaluate(() => window.mapfuseViewer.stats.lastRebuild);
+  assert.equal(coarse.kind, 'partial', 'the same depth still fits: in place at a coarse depth too');
+  assert.ok(coarse.boxes < (await viewerState('s.drawn')), JSON.stringify(coarse));
+  await assertSameAsRebuilt('occupied');
+  await page.fill('#budget', '200000');
+  await page.dispatchEvent('#budget', 'change');
+  await waitFor('s.lodDepth === 16');
+  assert.equal(await page.evaluate(() => window.mapfuseViewer.stats.lastRebuild.kind), 'full');
+});
+
 test('free voxels and the unknown boundary can be shown', async () => {
   await page.check('#show-free');
   await page.check('#show-frontier');
   await waitFor('s.showFree && s.showFrontier');
   const counts = await page.evaluate(() => window.mapfuseViewer.scene());
   assert.ok(counts.free > 0 && counts.frontier > 0 && counts.frontier < counts.free, JSON.stringify(counts));
+  // Live: free space is updated in place too, the boundary recomputed; both as a rebuild draws them.
+  const next = (await insertScan(server.base, map.id, post(-1, 1), [0, 0, 1])).version;
+  await waitFor(`s.held === ${next} && !s.busy`);
+  assert.equal(await page.evaluate(() => window.mapfuseViewer.stats.lastRebuild.kind), 'partial');
+  const free = await voxels(server.base, map.id, 'free');
+  assert.equal(Number(await text('stat-free')), free.count);
+  await assertSameAsRebuilt('free');
+  await assertSameAsRebuilt('frontier');
 });
 
 test('the 2D grid view shows the server\'s projection at the version held', async () => {
@@ -296,4 +350,60 @@ test('deleting the open map tells the page through the event stream', async () =
   assert.equal((await api(server.base, 'DELETE', `/v1/maps/${map.id}`)).status, 204);
   await waitFor('s.deleted');
   assert.equal(await text('status'), 'map deleted');
+});
+
+// A room seen from above: the ceiling hides the floor until the height cut takes it away.
+test('the height cut hides the ceiling, shows the floor and clicks pick the floor', async () => {
+  const room = await createMap(server.base, 'room with a ceiling', 0.1);
+  await insertScan(server.base, room.id, floor(0, 0, 4, 4, 0.05, 0), [0, 0, 1]);
+  const { version } = await insertScan(server.base, room.id, floor(0, 0, 4, 4, 0.05, 2), [0, 0, 1]);
+  await page.goto(`${server.base}/?map=${room.id}`);
+  await waitFor(`s.held === ${version} && s.renders > 0 && !s.busy`);
+  assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, room.id, 'occupied')).count);
+  await page.evaluate(() => window.mapfuseViewer.look([0, -0.5, 8], [0, 0, 1]));
+  const clickMiddle = async () => {
+    await page.evaluate(() => { window.mapfuseViewer.state.lastQuery = null; });
+    const box = await page.locator('#viewport canvas').boundingBox(); // where it is now: focusing an input may scroll
+    await page.mouse.click(box.x + box.width / 2, box.y + box.height / 2);
+    await waitFor('s.lastQuery');
+    const shown = await viewerState('s.lastQuery');
+    const rest = await api(server.base, 'POST', `/v1/maps/${room.id}/query/points`, { points: [shown.point] });
+    assert.equal(shown.state, rest.body.results[0].state);
+    assert.equal(shown.probability, rest.body.results[0].probability);
+    assert.equal(shown.state, 'occupied');
+    return shown.point;
+  };
+  for (const mode of ['boxes', 'points']) {
+    await page.selectOption('#render', mode);
+    await waitFor(`s.renderMode === '${mode}'`);
+    await page.fill('#cut-z-value', '');
+    await page.dispatchEvent('#cut-z-value', 'change');
+    await waitFor('s.cutZ === Infinity');
+    const whole = await countColours();
+    assert.ok(whole.red > whole.total / 10 && whole.blue < whole.total / 1000, `${mode}, no cut: ${JSON.stringify(whole)}`);
+    assert.ok((await clickMiddle())[2] > 1.9, `${mode}, no cut: the click picks the ceiling`);
+
+    await page.fill('#cut-z-value', '1');
+    await page.dispatchEvent('#cut-z-value', 'change');
+    await waitFor('s.cutZ === 1');
+    const cut = await countColours();
+    assert.ok(cut.blue > cut.total / 10 && cut.red < cut.total / 1000, `${mode}, cut at 1 m: ${JSON.stringify(cut)}`);
+    const point = await clickMiddle();
+    assert.ok(point[2] >= 0 && point[2] < 0.1, `${mode}, cut at 1 m: the click picks the floor voxel, got ${point}`);
+  }
+  // The slider sets the same cut; at its top it is off. The free and boundary layers get it too.
+  const top = Number(await page.getAttribute('#cut-z', 'max'));
+  assert.ok(top > 2.1, `slider top ${top}`);
+  await page.check('#show-free');
+  await page.check('#show-frontier');
+  await page.$eval('#cut-z', (el) => { el.value = '0.5'; el.dispatchEvent(new Event('input')); });
+  await waitFor('Math.abs(s.cutZ - 0.5) < 1e-9');
+  assert.equal(await page.inputValue('#cut-z-value'), '0.5');
+  const layers = await page.evaluate(() => window.mapfuseViewer.scene());
+  assert.ok(layers.free > 0 && layers.frontier > 0, JSON.stringify(layers));
+  assert.deepEqual(Object.keys(layers.cut).sort(), ['free', 'frontier', 'occupied']);
+  for (const v of Object.values(layers.cut)) assert.ok(Math.abs(v - 0.5) < 1e-9, JSON.stringify(layers.cut));
+  await page.$eval('#cut-z', (el) => { el.value = el.max; el.dispatchEvent(new Event('input')); });
+  await waitFor('s.cutZ === Infinity');
+  assert.equal(await page.inputValue('#cut-z-value'), '');
 });

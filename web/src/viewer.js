@@ -58,6 +58,23 @@ window.mapfuseViewer = {
     camera.position.set(...position);
     controls.update();
   },
+  /**
+   * What a layer draws, read back from its buffers: {cells: [[address, leaves, x, y, z, edge]...]
+   * sorted by address, holesDrawn: free slots not hidden} (tests: a layer updated in place is the
+   * one a rebuild makes).
+   */
+  cells: (name = 'occupied') => {
+    const l = layers[name];
+    const cells = [];
+    let holesDrawn = 0;
+    for (let s = 0; l.slots && s < l.used; ++s) {
+      const box = l.mode === 'boxes' ? [...l.attributes[0].array.subarray(16 * s + 12, 16 * s + 15), l.attributes[0].array[16 * s]]
+        : [...l.attributes[0].array.subarray(3 * s, 3 * s + 3), l.attributes[1].array[s]];
+      if (l.address[s] >= 0) cells.push([l.address[s], l.count[s], ...box]);
+      else if (box[3] !== 0) ++holesDrawn;
+    }
+    return { cells: cells.sort((a, b) => a[0] - b[0]), holesDrawn };
+  },
   /** Boxes drawn per layer, and the cut each layer's shader applies. */
   scene: () => ({ mode: state.renderMode, occupied: layers.occupied.size, free: layers.free.size, frontier: layers.frontier.size,
     cut: Object.fromEntries(Object.entries(layers).filter(([, l]) => l.mesh).map(([k, l]) => [k, l.uniforms.cutZ.value])),
@@ -659,7 +676,9 @@ class BoxLayer {
   pick(ray) {
     if (!this.mesh || this.size === 0) return null;
     const res = state.map.resolution_m;
-    if (this.mode === 'points') ray.params.Points.threshold = sizeAt(this.depth, res) / 2;
+    // A point box is drawn as a square around its centre: a ray through its corner is √3/2 of an
+    // edge from the centre (half an edge missed clicks between four voxels).
+    if (this.mode === 'points') ray.params.Points.threshold = (Math.sqrt(3) / 2) * sizeAt(this.depth, res);
     const cut = Math.fround(state.cutZ); // the shader compares in float32
     const centre = [0, 0, 0];
     for (const hit of ray.intersectObject(this.mesh, false)) {

@@ -87,9 +87,15 @@ for (let i = 0; i < updates; ++i) {
   const tEvent = performance.now();
   await page.waitForFunction((v) => { const s = window.mapfuseViewer.state; return s.held === v && !s.busy; }, answer.version, { timeout: 600000 });
   const seen = (performance.now() - tEvent) / 1000;
-  const d = await page.evaluate(() => ({ ...window.mapfuseViewer.state.diffRequests.at(-1), rebuild: window.mapfuseViewer.state.rebuildMs }));
+  // drawing: how the drawing caught up, {kind: partial (in place) | full, cells and boxes touched, drawn, ms}
+  // (a viewer from before in-place updates has only rebuildMs: always a full rebuild).
+  const d = await page.evaluate(() => {
+    const v = window.mapfuseViewer;
+    const parts = v.state.rebuildMs;
+    return { ...v.state.diffRequests.at(-1), drawing: v.stats ? v.stats.lastRebuild : { kind: 'full', ms: parts.collect + parts.lod + parts.draw, parts } };
+  });
   live.push({ version: answer.version, changed_leaves: answer.changed_leaves, bytes: d.bytes, decode_ms: d.decodeMs, apply_ms: d.applyMs,
-    rebuild_ms: d.rebuild, shown_after_s: seen });
+    drawing: d.drawing, shown_after_s: seen });
 }
 const memory = await page.evaluate(() => performance.memory ? performance.memory.usedJSHeapSize : null);
 const result = {

@@ -96,6 +96,22 @@ test('a diff backwards (from > to) restores the older version', async () => {
   await assertMatchesServer(store, 3);
 });
 
+test('applying a diff reports each entry\'s leaf before and after it', async () => {
+  const store = new LeafStore();
+  store.apply(await fetchDiff(0, 1));
+  const diff = await fetchDiff(1, 4);
+  const held = new Map([...store.leaves]);
+  const seen = [];
+  store.apply(diff, (a, before, after) => seen.push([a, before, after]));
+  assert.equal(seen.length, diff.count);
+  seen.forEach(([a, before, after], i) => {
+    assert.equal(a, diff.addresses[i]);
+    assert.equal(before, held.get(a));
+    assert.equal(after, store.leaves.get(a));
+  });
+  assert.equal(store.mismatches, 0);
+});
+
 test('point queries at leaf centres agree with the decoded states', async () => {
   const store = new LeafStore();
   store.apply(await fetchDiff(0, 4));
@@ -128,10 +144,15 @@ test('the leaf table behaves like a Map under random inserts and deletes', () =>
   for (let i = 0; i < 100000; ++i) {
     // Few distinct addresses, many collisions: long probe runs for the backward-shift deletion.
     const address = addressOf(Math.floor(rnd() * 64), Math.floor(rnd() * 64), 40000, 16);
-    if (rnd() < 0.6) {
+    const r = rnd();
+    if (r < 0.4) {
       const v = Math.fround(rnd() * 4 - 2);
       table.set(address, v);
       map.set(address, v);
+    } else if (r < 0.6) {
+      const sum = Math.fround((map.get(address) ?? 0) + 1);
+      assert.equal(table.add(address, 1), sum);
+      map.set(address, sum);
     } else {
       assert.equal(table.delete(address), map.delete(address));
     }

@@ -253,7 +253,10 @@ export class LeafTable {
     const keys = this.keys_;
     let i = this.slot(address);
     for (; keys[i] !== -1; i = (i + 1) & this.mask) {
-      if (keys[i] === address) return (this.values_[i] += delta);
+      if (keys[i] === address) {
+        this.values_[i] += delta;
+        return this.values_[i]; // the float32 stored, not the assignment's double
+      }
     }
     keys[i] = address;
     this.values_[i] = delta;

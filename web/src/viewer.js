@@ -163,7 +163,7 @@ async function sync() {
       if (state.store !== store) continue; // another map was opened meanwhile: start over for it
       // A small diff updates the drawing in place (what it changed); a large one (the first load,
       // a jump far back) rebuilds it whole, which is then cheaper.
-      const inPlace = layers.occupied.slots !== null && diff.count <= store.size / 4;
+      const inPlace = layers.occupied.slots !== null && (!state.showFree || layers.free.slots !== null) && diff.count <= store.size / 4;
       const changes = [];
       const t = performance.now();
       store.apply(diff, inPlace ? (a, held, after) => changes.push(a, held, after) : null);
@@ -659,14 +659,21 @@ class BoxLayer {
     }
   }
 
-  /** Bounds of what is drawn (for framing the camera). */
+  /** Bounds of the boxes drawn (for framing the camera); three's would count the unused slots. */
   boundingBox() {
-    if (this.mesh.isInstancedMesh) {
-      this.mesh.computeBoundingBox();
-      return this.mesh.boundingBox;
+    const box = new THREE.Box3();
+    const res = state.map.resolution_m;
+    const centre = [0, 0, 0];
+    const corner = new THREE.Vector3();
+    for (let s = 0; s < this.used; ++s) {
+      const a = this.address[s];
+      if (a < 0) continue;
+      centreOf(a, res, centre);
+      const half = sizeAt(depthOf(a), res) / 2;
+      box.expandByPoint(corner.set(centre[0] - half, centre[1] - half, centre[2] - half));
+      box.expandByPoint(corner.set(centre[0] + half, centre[1] + half, centre[2] + half));
     }
-    this.mesh.geometry.computeBoundingBox();
-    return this.mesh.geometry.boundingBox;
+    return box;
   }
 
   /**

@@ -66,11 +66,6 @@ Response ErrorResponse(int status, const std::string& code, const std::string& m
               "unsupported Content-Type '" + type + "'; expected " + allowed);
 }
 
-std::string QueryParam(const Request& r, const std::string& key, const std::string& fallback = {}) {
-  auto it = r.query.find(key);
-  return it == r.query.end() ? fallback : it->second;
-}
-
 bool IsOctetStream(const std::string& type) { return type == "application/octet-stream"; }
 
 // Little-endian float32 triples (x86 and ARM hosts are little-endian; checked at compile time).
@@ -137,17 +132,6 @@ struct Route {
   std::function<Response(const Request&, int64_t)> handler;
 };
 
-std::vector<std::string> Split(const std::string& path) {
-  std::vector<std::string> out;
-  size_t start = 1;
-  while (start <= path.size()) {
-    size_t slash = path.find('/', start);
-    if (slash == std::string::npos) slash = path.size();
-    out.push_back(path.substr(start, slash - start));
-    start = slash + 1;
-  }
-  return out;
-}
 
 const char* ContentTypeOfFile(const std::filesystem::path& p) {
   const std::string ext = p.extension().string();
@@ -180,7 +164,7 @@ struct Api::Impl {
 
   void Add(const std::string& method, const std::string& pattern, const std::string& scope,
            std::function<Response(const Request&, int64_t)> handler) {
-    routes.push_back({method, Split(pattern), {method, pattern, scope}, std::move(handler)});
+    routes.push_back({method, SplitPath(pattern), {method, pattern, scope}, std::move(handler)});
   }
 
   Response Handle(const Request& request) {
@@ -207,7 +191,7 @@ struct Api::Impl {
     if (request.body.size() > options.limits.max_body_bytes) {
       TooLarge("payload_too_large", "body over the limit of " + std::to_string(options.limits.max_body_bytes) + " bytes");
     }
-    const std::vector<std::string> segments = Split(request.path);
+    const std::vector<std::string> segments = SplitPath(request.path);
     std::string allowed;
     for (const Route& route : routes) {
       if (route.segments.size() != segments.size()) continue;
@@ -862,14 +846,14 @@ Response Api::Handle(const Request& request) { return impl_->Handle(request); }
 void Api::DetachStreams() { impl_->streams.DetachAll(); }
 
 bool Api::IsStreamRequest(const Request& request) {
-  const auto segments = Split(request.path);
+  const auto segments = SplitPath(request.path);
   return request.method == "GET" && segments.size() == 4 && segments[0] == "v1" && segments[1] == "maps" &&
          segments[3] == "stream";
 }
 
 Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSink> sink) {
   StreamOpen result;
-  const auto segments = Split(upgrade.path);
+  const auto segments = SplitPath(upgrade.path);
   try {
     const RouteInfo route{"GET", "/v1/maps/{id}/stream", "maps:write"};
     if (impl_->options.auth) {
@@ -908,14 +892,14 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
 }
 
 bool Api::IsEventRequest(const Request& request) {
-  const auto segments = Split(request.path);
+  const auto segments = SplitPath(request.path);
   return request.method == "GET" && segments.size() == 4 && segments[0] == "v1" && segments[1] == "maps" &&
          segments[3] == "events";
 }
 
 Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSink> sink) {
   EventsOpen result;
-  const auto segments = Split(request.path);
+  const auto segments = SplitPath(request.path);
   try {
     const RouteInfo route{"GET", "/v1/maps/{id}/events", "maps:read"};
     if (impl_->options.auth) {

@@ -27,11 +27,6 @@ using core::Error;
 using core::ErrorCode;
 using core::ThrowInvalid;
 
-std::string Param(const Request& r, const std::string& key) {
-  auto it = r.query.find(key);
-  return it == r.query.end() ? std::string() : it->second;
-}
-
 [[noreturn]] void GuessNotFound(const std::string& text, int64_t map_id) {
   throw Error(ErrorCode::kNotFound, "initial_guess_not_found",
               "map " + std::to_string(map_id) + " has no initial guess '" + text + "'");
@@ -39,14 +34,7 @@ std::string Param(const Request& r, const std::string& key) {
 
 /// The {ig} segment of /v1/maps/{id}/initial-guess/{ig}[/...].
 int64_t GuessIdOf(const Request& r, int64_t map_id) {
-  std::vector<std::string> parts;
-  size_t start = 1;
-  while (start <= r.path.size()) {
-    const size_t slash = r.path.find('/', start);
-    parts.push_back(r.path.substr(start, slash == std::string::npos ? std::string::npos : slash - start));
-    if (slash == std::string::npos) break;
-    start = slash + 1;
-  }
+  const std::vector<std::string> parts = SplitPath(r.path);
   const std::string text = parts.size() > 4 ? parts[4] : std::string();
   int64_t id = 0;
   const auto [end, ec] = std::from_chars(text.data(), text.data() + text.size(), id);
@@ -97,7 +85,7 @@ Eigen::Isometry3d TransformFromJson(const json& j, const std::string& where) {
 
 /// T_map_model from ?T_map_model=16 or 12 numbers (row-major), or ?translation=x,y,z&rpy_deg=r,p,y.
 Eigen::Isometry3d PlacementFromQuery(const Request& r) {
-  const std::string t = Param(r, "T_map_model");
+  const std::string t = QueryParam(r, "T_map_model");
   if (!t.empty()) {
     if (r.query.count("translation") || r.query.count("rpy_deg")) {
       ThrowInvalid("invalid_parameter", "give T_map_model or translation/rpy_deg, not both");
@@ -107,11 +95,11 @@ Eigen::Isometry3d PlacementFromQuery(const Request& r) {
   }
   Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
   if (r.query.count("translation")) {
-    const auto v = ParseNumberList(Param(r, "translation"), 3, "translation");
+    const auto v = ParseNumberList(QueryParam(r, "translation"), 3, "translation");
     T.translation() = Eigen::Vector3d(v[0], v[1], v[2]);
   }
   if (r.query.count("rpy_deg")) {
-    const auto a = ParseNumberList(Param(r, "rpy_deg"), 3, "rpy_deg");
+    const auto a = ParseNumberList(QueryParam(r, "rpy_deg"), 3, "rpy_deg");
     constexpr double kDeg = 3.14159265358979323846 / 180.0;
     T.linear() = (Eigen::AngleAxisd(a[2] * kDeg, Eigen::Vector3d::UnitZ()) *
                   Eigen::AngleAxisd(a[1] * kDeg, Eigen::Vector3d::UnitY()) *
@@ -130,7 +118,7 @@ bool PlyHasFaces(const std::string& bytes) {
 }
 
 std::string FormatOf(const Request& r) {
-  std::string f = Param(r, "format");
+  std::string f = QueryParam(r, "format");
   if (f.empty()) {
     const std::string type = r.ContentType();
     if (type == "model/stl" || type == "application/sla" || type == "model/x.stl-binary") f = "stl";
@@ -245,10 +233,17 @@ Enclosed EnclosedVolume(const core::TriangleMesh& mesh_map, double resolution, s
   return out;
 }
 
+/// What Place does with the volume a mesh encloses (three passes of VoxelsInside: only when used).
+enum class Volume {
+  kSkip,     ///< nothing: closed, fill and the enclosed_* info are not known
+  kMeasure,  ///< closedness, count and fill in the info
+  kKeep,     ///< and the voxel centres, for a prior
+};
+
 /// Parses the stored or uploaded file, places it with T and scale, samples it at resolution / 2 and
-/// (closed meshes) finds the enclosed voxels. Refuses what the map cannot hold.
+/// (closed meshes, per `volume`) finds the enclosed voxels. Refuses what the map cannot hold.
 Placed Place(const std::string& format, const std::string& bytes, const Eigen::Isometry3d& T, double scale,
-             double resolution, const Limits& limits, bool want_enclosed) {
+             double resolution, const Limits& limits, Volume volume) {
   Placed out;
   const double bound = resolution * 32767.0;  // the map's representable volume is +-32768 voxels
   auto check_bounds = [&](const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
@@ -286,20 +281,22 @@ Placed Place(const std::string& format, const std::string& bytes, const Eigen::I
     out.points.surface_map = core::SampleSurface(mesh_map, spacing);
     // The enclosed volume: what a prior may add to the map, so bounded by the same limit, but a
     // model too large for it is still a model (the merges that do not use the volume work).
-    try {
-      Enclosed inside = EnclosedVolume(mesh_map, resolution, limits.max_points_per_request);
-      out.closed = inside.closed;
-      out.info["enclosed_voxels"] = inside.closed ? inside.centres.size() : 0;
-      const Eigen::Vector3d extent = ((hi - lo) / resolution).array().ceil().max(1.0);
-      out.fill = inside.closed ? static_cast<double>(inside.centres.size()) / extent.prod() : 0.0;
-      out.info["enclosed_fill"] = out.fill;
-      if (want_enclosed && inside.closed) out.points.enclosed_map = std::move(inside.centres);
-    } catch (const Error& e) {
-      if (e.reason() != "initial_guess_too_large") throw;
-      out.enclosed_too_large = true;
-      out.info["enclosed_voxels"] = nullptr;
-      out.info["enclosed_too_large"] = true;
-      out.closed = false;
+    if (volume != Volume::kSkip) {
+      try {
+        Enclosed inside = EnclosedVolume(mesh_map, resolution, limits.max_points_per_request);
+        out.closed = inside.closed;
+        out.info["enclosed_voxels"] = inside.closed ? inside.centres.size() : 0;
+        const Eigen::Vector3d extent = ((hi - lo) / resolution).array().ceil().max(1.0);
+        out.fill = inside.closed ? static_cast<double>(inside.centres.size()) / extent.prod() : 0.0;
+        out.info["enclosed_fill"] = out.fill;
+        if (volume == Volume::kKeep && inside.closed) out.points.enclosed_map = std::move(inside.centres);
+      } catch (const Error& e) {
+        if (e.reason() != "initial_guess_too_large") throw;
+        out.enclosed_too_large = true;
+        out.info["enclosed_voxels"] = nullptr;
+        out.info["enclosed_too_large"] = true;
+        out.closed = false;
+      }
     }
     out.info["kind"] = "mesh";
     out.info["triangles"] = mesh_map.triangles.size();
@@ -394,17 +391,17 @@ Response InitialGuessRoutes::Upload(const Request& r, int64_t map_id) {
   }
   if (r.body.empty()) ThrowInvalid("invalid_mesh", "the body is empty: send the model file");
   const std::string format = FormatOf(r);
-  double scale = UnitScale(Param(r, "units"));
+  double scale = UnitScale(QueryParam(r, "units"));
   if (r.query.count("scale")) {
     if (r.query.count("units")) ThrowInvalid("invalid_parameter", "give units or scale, not both");
-    scale = ParseFiniteDouble(Param(r, "scale"), "scale");
+    scale = ParseFiniteDouble(QueryParam(r, "scale"), "scale");
     if (!(scale > 0)) ThrowInvalid("invalid_parameter", "scale must be > 0");
   }
   const Eigen::Isometry3d T = PlacementFromQuery(r);
-  std::string name = Param(r, "name");
+  std::string name = QueryParam(r, "name");
   if (name.empty()) name = "initial guess";
   if (name.size() > 200) ThrowInvalid("invalid_name", "name must have 1 to 200 bytes");
-  const Placed placed = Place(format, r.body, T, scale, map.resolution_m, limits_, false);
+  const Placed placed = Place(format, r.body, T, scale, map.resolution_m, limits_, Volume::kMeasure);
 
   storage::InitialGuessRecord record;
   record.map_id = map_id;
@@ -464,8 +461,9 @@ Response InitialGuessRoutes::Align(const Request& r, int64_t map_id) {
   }
   const storage::InitialGuessRecord g = service_.store().GetInitialGuess(map_id, ig_id);
   const Eigen::Isometry3d T = TransformFromJson(json::parse(g.transform_json), "T_map_model");
+  const std::string file = service_.store().LoadInitialGuessFile(map_id, ig_id);
   const Placed placed =
-      Place(g.format, service_.store().LoadInitialGuessFile(map_id, ig_id), T, g.scale_to_m, map.resolution_m, limits_, false);
+      Place(g.format, file, T, g.scale_to_m, map.resolution_m, limits_, Volume::kSkip);
 
   // The measured cloud: the centres of every recorded end-point voxel, each once.
   std::vector<uint64_t> codes;
@@ -502,8 +500,7 @@ Response InitialGuessRoutes::Align(const Request& r, int64_t map_id) {
     if (!result.converged) {
       throw Error(ErrorCode::kConflict, "alignment_failed", "the alignment did not converge; nothing was applied");
     }
-    const Placed moved = Place(g.format, service_.store().LoadInitialGuessFile(map_id, ig_id), aligned, g.scale_to_m,
-                               map.resolution_m, limits_, false);
+    const Placed moved = Place(g.format, file, aligned, g.scale_to_m, map.resolution_m, limits_, Volume::kMeasure);
     json info = moved.info;
     info["alignment"] = {{"method", out["method"]}, {"fitness_m2", result.fitness_m2},
                          {"inlier_ratio", result.inlier_ratio}, {"correction", out["correction"]}};
@@ -560,9 +557,11 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
     if (!enclosed) ThrowInvalid("invalid_field", "enclosed must be none, occupied or free");
   }
   const Eigen::Isometry3d T = TransformFromJson(json::parse(g.transform_json), "T_map_model");
-  const bool want_enclosed = options.strategy == core::MergeStrategy::kPrior && enclosed != core::EnclosedPrior::kNone;
+  // Only a prior uses the volume; iterative and online merges skip computing it.
+  const bool uses_volume = options.strategy == core::MergeStrategy::kPrior && enclosed != core::EnclosedPrior::kNone;
+  const Volume volume = uses_volume ? Volume::kKeep : Volume::kSkip;
   const Placed placed = Place(g.format, service_.store().LoadInitialGuessFile(map_id, ig_id), T, g.scale_to_m,
-                              map.resolution_m, limits_, want_enclosed);
+                              map.resolution_m, limits_, volume);
   if (options.strategy == core::MergeStrategy::kPrior) {
     const bool explicit_volume = enclosed && *enclosed != core::EnclosedPrior::kNone;
     if (explicit_volume && placed.enclosed_too_large) {
@@ -692,17 +691,17 @@ Response InitialGuessRoutes::Compare(const Request& r, int64_t map_id) {
     }
   }
   if (!r.query.count("reference")) ThrowInvalid("invalid_parameter", "reference={map id} is required");
-  const std::string ref_text = Param(r, "reference");
+  const std::string ref_text = QueryParam(r, "reference");
   int64_t reference = 0;
   const auto [end, ec] = std::from_chars(ref_text.data(), ref_text.data() + ref_text.size(), reference);
   if (ec != std::errc() || end != ref_text.data() + ref_text.size() || reference <= 0) {
     throw Error(ErrorCode::kNotFound, "map_not_found", "reference map '" + ref_text + "' not found");
   }
-  const std::vector<core::Box3d> openings = ParseBoxes(Param(r, "openings"), "openings");
-  const std::vector<core::Box3d> interior = ParseBoxes(Param(r, "interior"), "interior");
+  const std::vector<core::Box3d> openings = ParseBoxes(QueryParam(r, "openings"), "openings");
+  const std::vector<core::Box3d> interior = ParseBoxes(QueryParam(r, "interior"), "interior");
   if (interior.size() > 1) ThrowInvalid("invalid_parameter", "interior is one box");
   std::optional<uint64_t> ref_version;
-  if (r.query.count("reference_version")) ref_version = ParseUnsigned(Param(r, "reference_version"), "reference_version");
+  if (r.query.count("reference_version")) ref_version = ParseUnsigned(QueryParam(r, "reference_version"), "reference_version");
   core::MapQuality q;
   uint64_t version = 0, reference_version = 0;
   version = service_.Read(map_id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {

@@ -34,6 +34,23 @@ json ParseJsonObject(const Request& request) {
   return body;
 }
 
+std::string QueryParam(const Request& r, const std::string& key, const std::string& fallback) {
+  auto it = r.query.find(key);
+  return it == r.query.end() ? fallback : it->second;
+}
+
+std::vector<std::string> SplitPath(const std::string& path) {
+  std::vector<std::string> out;
+  size_t start = 1;
+  while (start <= path.size()) {
+    size_t slash = path.find('/', start);
+    if (slash == std::string::npos) slash = path.size();
+    out.push_back(path.substr(start, slash - start));
+    start = slash + 1;
+  }
+  return out;
+}
+
 void RejectUnknownKeys(const json& object, std::initializer_list<const char*> allowed, const std::string& where) {
   for (const auto& item : object.items()) {
     bool known = false;

@@ -8,6 +8,7 @@
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "mapfuse/api/http.h"
 #include "mapfuse/core/sensor_model.h"
@@ -44,6 +45,11 @@ core::SensorModel SensorModelFromJson(const json& value);
 json ToJson(const core::SensorModel& model);
 json ToJson(const storage::MapRecord& record);
 std::string IsoTime(int64_t ms);
+
+/// A query parameter's value, or `fallback` when absent.
+std::string QueryParam(const Request& r, const std::string& key, const std::string& fallback = {});
+/// "/v1/maps/3/x" -> {"v1", "maps", "3", "x"}.
+std::vector<std::string> SplitPath(const std::string& path);
 
 /// Response helpers.
 Response JsonResponse(int status, const json& body);

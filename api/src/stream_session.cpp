@@ -433,7 +433,7 @@ void StreamHub::Reap() {
     session->Stop();
     maps.insert(session->map_id());
   }
-  for (int64_t map_id : maps) service_.feed().Publish(map_id, "sessions", SessionsJson(map_id, false).dump());
+  for (int64_t map_id : maps) PublishSessions(map_id);
 }
 
 void StreamHub::PublishSessions(int64_t map_id) {

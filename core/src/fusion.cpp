@@ -329,16 +329,9 @@ octomap::point3d CheckedOrigin(const octomap::OcTree& tree, const Eigen::Vector3
 }
 
 // Ray casting (computeUpdate) from `origin` to the centres of the end point voxels: the flagged
-// codes of the scan's free and occupied voxels, sorted, one per voxel. With cast_rays false only the
-// end points (an update without free space).
+// codes of the scan's free and occupied voxels, sorted, one per voxel.
 std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::point3d& origin,
-                                const std::vector<uint64_t>& endpoints, double max_range_m, bool cast_rays = true) {
-  if (!cast_rays) {
-    std::vector<uint64_t> codes;
-    codes.reserve(endpoints.size());
-    for (uint64_t code : endpoints) codes.push_back((code << 1) | 1);
-    return codes;  // already sorted and unique
-  }
+                                const std::vector<uint64_t>& endpoints, double max_range_m) {
   octomap::OcTreeKey origin_key;
   tree.coordToKeyChecked(origin, origin_key);
   // The bitmap box: origin and every ray end, one voxel of margin.
@@ -501,15 +494,14 @@ RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vecto
   return {origin_map, max_range_m, EndpointCodes(*tree_, points_map)};
 }
 
-ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights,
-                                         bool cast_rays) {
+ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights) {
   Tree& tree = *tree_;
   const UpdateWeights w = weights.value_or(DefaultWeights(tree));
   CheckWeights(w);
   std::vector<uint64_t> all;
   for (const RecordedScan& scan : scans) {
     const octomap::point3d origin = CheckedOrigin(tree, scan.origin_map);
-    const std::vector<uint64_t> codes = ScanCodes(tree, origin, scan.endpoints, scan.max_range_m, cast_rays);
+    const std::vector<uint64_t> codes = ScanCodes(tree, origin, scan.endpoints, scan.max_range_m);
     all.insert(all.end(), codes.begin(), codes.end());
     // Keep the union compact: most voxels are seen by many scans.
     if (all.size() > (size_t{1} << 24)) SortUniqueOccupiedWins(all);

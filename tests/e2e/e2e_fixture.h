@@ -114,6 +114,12 @@ inline std::string ReadFile(const std::filesystem::path& path) {
   return std::string(std::istreambuf_iterator<char>(in), {});
 }
 
+/// The unit cube [0, 1]^3 as an ASCII OFF file (12 outward triangles): a small initial guess.
+inline std::string UnitCubeOff() {
+  return "OFF\n8 12 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n0 0 1\n1 0 1\n1 1 1\n0 1 1\n"
+         "3 0 2 1\n3 0 3 2\n3 4 5 6\n3 4 6 7\n3 0 1 5\n3 0 5 4\n3 1 2 6\n3 1 6 5\n3 2 3 7\n3 2 7 6\n3 3 0 4\n3 3 4 7\n";
+}
+
 /// A deterministic synthetic scan of a 6 x 5 x 3 m room seen from `origin`.
 core::Points3f RoomScan(int seed, const Eigen::Vector3f& origin, int n);
 

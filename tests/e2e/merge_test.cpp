@@ -265,9 +265,7 @@ TEST_F(MergeTest, OnlineMergeFirstAndStreamingAfterEqualsStreamingFirstAndMergin
 TEST_F(MergeTest, CostlyOrLossyMergesAreRefused) {
   const double res = 0.05;
   const int64_t map = CreateMap("guarded", res);
-  const std::string cube =
-      "OFF\n8 12 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n0 0 1\n1 0 1\n1 1 1\n0 1 1\n"
-      "3 0 2 1\n3 0 3 2\n3 4 5 6\n3 4 6 7\n3 0 1 5\n3 0 5 4\n3 1 2 6\n3 1 6 5\n3 2 3 7\n3 2 7 6\n3 3 0 4\n3 3 4 7\n";
+  const std::string cube = UnitCubeOff();
   core::Points3f wall;
   for (int i = 0; i < 40; ++i) wall.emplace_back(2.0f, 0.05f * i - 1.0f, 0.5f);
   InsertBinary(map, wall, Eigen::Vector3f(0.5f, 0.5f, 0.5f));
@@ -387,9 +385,7 @@ TEST_F(MergeTest, BadModelsAndMergesAreRefusedAndChangeNothing) {
   core::Points3f wall;
   for (int i = 0; i < 20; ++i) wall.emplace_back(1.05f, 0.1f * i - 1.0f, 0.5f);
   InsertBinary(map, wall, Eigen::Vector3f(0.05f, 0.05f, 0.05f));
-  const std::string cube =
-      "OFF\n8 12 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n0 0 1\n1 0 1\n1 1 1\n0 1 1\n"
-      "3 0 2 1\n3 0 3 2\n3 4 5 6\n3 4 6 7\n3 0 1 5\n3 0 5 4\n3 1 2 6\n3 1 6 5\n3 2 3 7\n3 2 7 6\n3 3 0 4\n3 3 4 7\n";
+  const std::string cube = UnitCubeOff();
   const int64_t ig = Upload(map, "", cube)["id"];
   const int64_t others_ig = Upload(other, "", cube)["id"];
   const std::string before = Bytes(map);

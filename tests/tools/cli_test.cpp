@@ -631,6 +631,16 @@ TEST_F(CliTest, InitialGuessMergeAndCompare) {
   EXPECT_EQ(list.status, 0);
   EXPECT_NE(list.output.find(ig + "\tcube room\tmesh\toff"), std::string::npos) << list.output;
 
+  // Alignment to the measured wall: a probe (not applied) leaves the stored placement as it was.
+  const CliRun align = Cli(server_url_ + " initial-guess align" + map + " --ig " + ig + " --method icp", true);
+  ASSERT_EQ(align.status, 0) << align.output;
+  const json aligned = json::parse(align.output);
+  EXPECT_EQ(aligned["applied"], false);
+  EXPECT_EQ(aligned["method"], "icp");
+  EXPECT_EQ(aligned["target_points"], 20);  // the wall's 20 voxels
+  const json stored = json::parse(server_.Client().Get("/v1/maps/" + std::to_string(id) + "/initial-guess/" + ig).body);
+  EXPECT_EQ(stored["T_map_model"], aligned["T_map_model_before"]);
+
   const CliRun merge =
       Cli(server_url_ + " merge" + map + " --ig " + ig + " --strategy prior --enclosed free", /*stdout_only=*/true);
   ASSERT_EQ(merge.status, 0) << merge.output;

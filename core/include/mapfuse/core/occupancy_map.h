@@ -128,9 +128,8 @@ class OccupancyMap {
 
   /// Inserts several scans as one cloud, as when the accumulated cloud of a whole SLAM run is
   /// inserted at once: every voxel is updated at most once, occupied if any scan ends in it, else
-  /// free if any ray crosses it. cast_rays false: end points only (no free space).
-  ChangeSet InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights = std::nullopt,
-                             bool cast_rays = true);
+  /// free if any ray crosses it.
+  ChangeSet InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights = std::nullopt);
 
   /// Adds occupied_log_odds once to every voxel containing a point of occupied_map, and free_log_odds
   /// once to every other voxel containing a point of free_map (clamped like any update). On an

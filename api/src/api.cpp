@@ -46,6 +46,14 @@ int StatusOf(ErrorCode code) {
       return 413;
     case ErrorCode::kUnsupportedMediaType:
       return 415;
+    case ErrorCode::kUnprocessable:
+      return 422;
+    case ErrorCode::kTooManyRequests:
+      return 429;
+    case ErrorCode::kUnavailable:
+      return 503;
+    case ErrorCode::kInsufficientStorage:
+      return 507;
     case ErrorCode::kStorage:
     case ErrorCode::kInternal:
       break;

@@ -5,6 +5,7 @@ add_library(mapfuse_core
   src/sensor_model.cpp
   src/change_set.cpp
   src/occupancy_map.cpp
+  src/octomap_io.cpp
   src/fusion.cpp
   src/recorded_scan.cpp
   src/queries.cpp

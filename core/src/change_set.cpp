@@ -40,7 +40,9 @@ void PutVarint(std::string& out, uint64_t v) {
   out.push_back(static_cast<char>(v));
 }
 
-[[noreturn]] void Malformed(const std::string& what) { ThrowInvalid("invalid_diff", "malformed diff: " + what); }
+[[noreturn]] void Malformed(const std::string& what) {
+  ThrowInvalid("invalid_diff", "malformed diff: " + what);
+}
 
 struct Reader {
   std::string_view in;
@@ -141,8 +143,9 @@ ChangeSet ComposeAll(const std::vector<ChangeSet>& sequence) {
 
 void Normalize(ChangeSet& changes) {
   auto& v = changes.changes;
-  std::stable_sort(v.begin(), v.end(),
-                   [](const LeafChange& x, const LeafChange& y) { return x.address.Packed() < y.address.Packed(); });
+  std::stable_sort(v.begin(), v.end(), [](const LeafChange& x, const LeafChange& y) {
+    return x.address.Packed() < y.address.Packed();
+  });
   for (size_t i = 1; i < v.size(); ++i) {
     if (v[i].address == v[i - 1].address) {
       throw Error(ErrorCode::kInternal, "internal", "duplicate address in change set", "Normalize");
@@ -163,7 +166,8 @@ std::string Encode(const ChangeSet& changes) {
     PutVarint(out, packed - previous);
     previous = packed;
   }
-  for (const auto& c : v) out.push_back(static_cast<char>((c.before.is_leaf ? 1 : 0) | (c.after.is_leaf ? 2 : 0)));
+  for (const auto& c : v)
+    out.push_back(static_cast<char>((c.before.is_leaf ? 1 : 0) | (c.after.is_leaf ? 2 : 0)));
   for (const auto& c : v)
     if (c.before.is_leaf) PutFloat(out, c.before.log_odds);
   for (const auto& c : v)
@@ -175,8 +179,9 @@ ChangeSet Decode(std::string_view bytes) {
   if (bytes.size() < 12 || std::memcmp(bytes.data(), kMagic, 4) != 0) Malformed("bad magic or header");
   uint64_t count = 0;
   for (int i = 0; i < 8; ++i) count |= uint64_t{static_cast<uint8_t>(bytes[4 + i])} << (8 * i);
-  // Every change takes at least 2 bytes (varint + flags): bound the allocation by the input.
-  if (count > (bytes.size() - 12) / 2) Malformed("count larger than the data");
+  // Every change takes at least 6 bytes (varint, flags, and a float: a change without a leaf on
+  // either side is a no-op, refused): bound the allocation (32 bytes a change) by the input.
+  if (count > (bytes.size() - 12) / 6) Malformed("count larger than the data");
   Reader r{bytes, 12};
   ChangeSet out;
   out.changes.resize(count);

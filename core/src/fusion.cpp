@@ -10,10 +10,12 @@
 #include <cstdlib>
 #include <exception>
 #include <limits>
+#include <string>
 #include <thread>
 
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/occupancy_map.h"
+#include "ray_walk.h"
 #include "tree.h"
 
 namespace mapfuse::core {
@@ -24,6 +26,7 @@ using detail::ChildOf;
 using detail::HasChildren;
 using detail::Node;
 using detail::StateOf;
+using detail::TraceRay;
 
 namespace {
 
@@ -84,58 +87,6 @@ class KeyBitmap {
   std::vector<uint64_t> overflow_;
 };
 
-// OcTreeBaseImpl::computeRayKeys with the same floating-point operations in the same order (so the
-// same keys), visiting each key instead of storing it in a KeyRay. Returns false when an end is out
-// of the tree's bounds (stock skips such a ray).
-template <class Visit>
-bool TraceRay(const octomap::OcTree& tree, const octomap::point3d& origin, const octomap::point3d& end, Visit&& visit) {
-  octomap::OcTreeKey key_origin, key_end;
-  if (!tree.coordToKeyChecked(origin, key_origin) || !tree.coordToKeyChecked(end, key_end)) return false;
-  if (key_origin == key_end) return true;
-  visit(key_origin);
-  octomap::point3d direction = (end - origin);
-  const float length = static_cast<float>(direction.norm());
-  direction /= length;
-  const double resolution = tree.getResolution();
-  int step[3];
-  double t_max[3];
-  double t_delta[3];
-  octomap::OcTreeKey current = key_origin;
-  for (unsigned i = 0; i < 3; ++i) {
-    if (direction(i) > 0.0) {
-      step[i] = 1;
-    } else if (direction(i) < 0.0) {
-      step[i] = -1;
-    } else {
-      step[i] = 0;
-    }
-    if (step[i] != 0) {
-      double voxel_border = tree.keyToCoord(current[i]);
-      voxel_border += static_cast<float>(step[i] * resolution * 0.5);
-      t_max[i] = (voxel_border - origin(i)) / direction(i);
-      t_delta[i] = resolution / std::fabs(direction(i));
-    } else {
-      t_max[i] = std::numeric_limits<double>::max();
-      t_delta[i] = std::numeric_limits<double>::max();
-    }
-  }
-  for (;;) {
-    unsigned dim;
-    if (t_max[0] < t_max[1]) {
-      dim = t_max[0] < t_max[2] ? 0 : 2;
-    } else {
-      dim = t_max[1] < t_max[2] ? 1 : 2;
-    }
-    current[dim] = static_cast<octomap::key_type>(current[dim] + step[dim]);
-    t_max[dim] += t_delta[dim];
-    if (current == key_end) break;
-    const double dist_from_origin = std::min(std::min(t_max[0], t_max[1]), t_max[2]);
-    if (dist_from_origin > length) break;
-    visit(current);
-  }
-  return true;
-}
-
 // LSD radix sort of 49-bit codes (Morton << 1 | hit), 7 passes of 7 bits.
 void RadixSort(std::vector<uint64_t>& v) {
   if (v.size() < 2) return;
@@ -164,11 +115,12 @@ class BatchUpdater {
   // `entry` receives the index of the node's own entry in out_ (or -1).
   // `from_expansion`: the node was made by expanding its parent during this update, so it was not
   // there before (its before state is "not a leaf") although it behaves as an existing leaf.
-  bool Update(Node* node, bool just_created, bool from_expansion, int depth, uint64_t morton, const uint64_t* b,
-              const uint64_t* e, long& entry) {
+  bool Update(Node* node, bool just_created, bool from_expansion, int depth, uint64_t morton,
+              const uint64_t* b, const uint64_t* e, long& entry) {
     entry = static_cast<long>(out_.size());
     out_.push_back({{morton, static_cast<uint8_t>(depth)},
-                    just_created || from_expansion ? LeafState{} : StateOf(node), {}});
+                    just_created || from_expansion ? LeafState{} : StateOf(node),
+                    {}});
 
     if (depth == kTreeDepth) return UpdateLeaf(node, just_created, (*b & 1) ? hit_ : miss_, entry);
 
@@ -231,7 +183,8 @@ class BatchUpdater {
       for (unsigned i = 0; i < 8; ++i) {
         if (child_entry[i] < 0) {
           late_.push_back({{ChildMorton(morton, depth, i), static_cast<uint8_t>(depth + 1)},
-                           StateOf(ChildOf(node, i)), {}});
+                           StateOf(ChildOf(node, i)),
+                           {}});
         }
       }
     }
@@ -248,7 +201,9 @@ class BatchUpdater {
   void Finish() {
     std::erase_if(out_, [](const LeafChange& c) { return c.before == c.after; });
     if (late_.empty()) return;
-    auto by_address = [](const LeafChange& a, const LeafChange& b) { return a.address.Packed() < b.address.Packed(); };
+    auto by_address = [](const LeafChange& a, const LeafChange& b) {
+      return a.address.Packed() < b.address.Packed();
+    };
     std::sort(late_.begin(), late_.end(), by_address);
     const auto middle = static_cast<std::ptrdiff_t>(out_.size());
     out_.insert(out_.end(), late_.begin(), late_.end());
@@ -330,8 +285,10 @@ octomap::point3d CheckedOrigin(const octomap::OcTree& tree, const Eigen::Vector3
 
 // Ray casting (computeUpdate) from `origin` to the centres of the end point voxels: the flagged
 // codes of the scan's free and occupied voxels, sorted, one per voxel.
+// max_ray_voxels > 0 refuses a scan whose rays would cross more voxels, before any is cast.
 std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::point3d& origin,
-                                const std::vector<uint64_t>& endpoints, double max_range_m) {
+                                const std::vector<uint64_t>& endpoints, double max_range_m,
+                                uint64_t max_ray_voxels = 0) {
   octomap::OcTreeKey origin_key;
   tree.coordToKeyChecked(origin, origin_key);
   // The bitmap box: origin and every ray end, one voxel of margin.
@@ -363,6 +320,12 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
     }
     rays.push_back(ray);
   }
+  if (max_ray_voxels > 0 && steps > max_ray_voxels) {
+    throw Error(ErrorCode::kPayloadTooLarge, "scan_too_expensive",
+                "the scan's rays would cross " + std::to_string(steps) +
+                    " voxels; the limit per request is " + std::to_string(max_ray_voxels) +
+                    " (sensor origin far from the points, or max_range_m too large)");
+  }
   for (int i = 0; i < 3; ++i) {
     if (lo[i] > 0) --lo[i];
     if (hi[i] < 0xFFFF) ++hi[i];
@@ -392,12 +355,14 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
       if (dense) {
         TraceRay(tree, origin, ray.end, [&](const octomap::OcTreeKey& k) { part.bitmap.Add(k); });
       } else {
-        TraceRay(tree, origin, ray.end,
-                 [&](const octomap::OcTreeKey& k) { part.codes.push_back(MortonEncode(k[0], k[1], k[2]) << 1); });
+        TraceRay(tree, origin, ray.end, [&](const octomap::OcTreeKey& k) {
+          part.codes.push_back(MortonEncode(k[0], k[1], k[2]) << 1);
+        });
       }
       if (ray.occupied) {
         octomap::OcTreeKey k;
-        if (tree.coordToKeyChecked(ray.end, k)) part.occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
+        if (tree.coordToKeyChecked(ray.end, k))
+          part.occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
       }
     }
   };
@@ -449,27 +414,38 @@ ChangeSet ApplyCodes(detail::Tree& tree, const std::vector<uint64_t>& codes, flo
   }
   BatchUpdater updater(tree, result.changes, hit, miss);
   long root_entry = -1;
-  if (updater.Update(tree.root_node(), created, false, 0, 0, codes.data(), codes.data() + codes.size(), root_entry)) {
+  if (updater.Update(tree.root_node(), created, false, 0, 0, codes.data(), codes.data() + codes.size(),
+                     root_entry)) {
     result.changes[root_entry].after = StateOf(tree.root_node());
   }
   updater.Finish();
   return result;
 }
 
-UpdateWeights DefaultWeights(const octomap::OcTree& tree) { return {tree.getProbHitLog(), tree.getProbMissLog()}; }
+UpdateWeights DefaultWeights(const octomap::OcTree& tree) {
+  return {tree.getProbHitLog(), tree.getProbMissLog()};
+}
 
 void CheckWeights(const UpdateWeights& w) {
-  if (!std::isfinite(w.hit) || !std::isfinite(w.miss)) ThrowInvalid("invalid_parameter", "update weights must be finite");
+  if (!std::isfinite(w.hit) || !std::isfinite(w.miss))
+    ThrowInvalid("invalid_parameter", "update weights must be finite");
 }
 
 }  // namespace
 
 ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
-                                         double max_range_m, RecordedScan* record) {
+                                         double max_range_m, RecordedScan* record,
+                                         const FusionBudget& budget) {
   Tree& tree = *tree_;
   const octomap::point3d origin = CheckedOrigin(tree, origin_map);
   std::vector<uint64_t> endpoints = EndpointCodes(tree, points_map);
-  const std::vector<uint64_t> codes = ScanCodes(tree, origin, endpoints, max_range_m);
+  const std::vector<uint64_t> codes = ScanCodes(tree, origin, endpoints, max_range_m, budget.max_ray_voxels);
+  // Every updated voxel in unknown space becomes a leaf: refuse before the tree changes.
+  if (budget.max_updated_voxels > 0 && codes.size() > budget.max_updated_voxels) {
+    throw Error(ErrorCode::kUnprocessable, "too_many_new_leaves",
+                "the scan would update " + std::to_string(codes.size()) +
+                    " voxels; the limit per request is " + std::to_string(budget.max_updated_voxels));
+  }
   const UpdateWeights w = DefaultWeights(tree);
   ChangeSet result = ApplyCodes(tree, codes, w.hit, w.miss);
   if (record != nullptr) {
@@ -494,7 +470,8 @@ RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vecto
   return {origin_map, max_range_m, EndpointCodes(*tree_, points_map)};
 }
 
-ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights) {
+ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans,
+                                         std::optional<UpdateWeights> weights) {
   Tree& tree = *tree_;
   const UpdateWeights w = weights.value_or(DefaultWeights(tree));
   CheckWeights(w);
@@ -510,8 +487,8 @@ ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans,
   return ApplyCodes(tree, all, w.hit, w.miss);
 }
 
-ChangeSet OccupancyMap::UpdateVoxels(const Points3f& occupied_map, float occupied_log_odds, const Points3f& free_map,
-                                     float free_log_odds) {
+ChangeSet OccupancyMap::UpdateVoxels(const Points3f& occupied_map, float occupied_log_odds,
+                                     const Points3f& free_map, float free_log_odds) {
   Tree& tree = *tree_;
   CheckWeights({occupied_log_odds, free_log_odds});
   std::vector<uint64_t> codes;

@@ -1,12 +1,12 @@
 #include "mapfuse/core/occupancy_map.h"
 
-#include <octomap/AbstractOcTree.h>
-
 #include <cmath>
 #include <istream>
-#include <sstream>
+#include <iterator>
+#include <string>
 
 #include "mapfuse/core/error.h"
+#include "octomap_io.h"
 #include "tree.h"
 
 namespace mapfuse::core {
@@ -29,8 +29,8 @@ void ConfigureTree(octomap::OcTree& tree, const SensorModel& model) {
 }
 
 // Returns true if `node` must be removed by its parent. See docs/formats/diff.md for the semantics.
-bool ApplyRecurs(detail::Tree& tree, Node* node, bool created, int depth, uint64_t morton, const LeafChange* b,
-                 const LeafChange* e) {
+bool ApplyRecurs(detail::Tree& tree, Node* node, bool created, int depth, uint64_t morton,
+                 const LeafChange* b, const LeafChange* e) {
   const LeafChange* self = nullptr;
   if (b != e && b->address.depth == depth) self = b++;
   if (self != nullptr && self->after.is_leaf) {
@@ -65,7 +65,8 @@ void SnapshotRecurs(const Node* node, int depth, uint64_t morton, std::vector<Le
     return;
   }
   for (unsigned i = 0; i < 8; ++i) {
-    if (const Node* child = ChildOf(node, i)) SnapshotRecurs(child, depth + 1, ChildMorton(morton, depth, i), out);
+    if (const Node* child = ChildOf(node, i))
+      SnapshotRecurs(child, depth + 1, ChildMorton(morton, depth, i), out);
   }
 }
 
@@ -146,24 +147,16 @@ ChangeSet OccupancyMap::DiffTo(const OccupancyMap& other) const {
   return out;
 }
 
-ChangeSet OccupancyMap::ChangesToReplaceWith(std::istream& in, bool binary_bt) const {
+ChangeSet OccupancyMap::ChangesToReplaceWith(std::string_view file, OctomapFormat format,
+                                             const OctomapImportOptions& options) const {
   OccupancyMap incoming(options_);
-  if (binary_bt) {
-    if (!incoming.tree_->readBinary(in)) ThrowInvalid("invalid_octomap", "not a readable OctoMap .bt file");
-  } else {
-    std::unique_ptr<octomap::AbstractOcTree> read(octomap::AbstractOcTree::read(in));
-    auto* tree = dynamic_cast<octomap::OcTree*>(read.get());
-    if (tree == nullptr) ThrowInvalid("invalid_octomap", "not a readable OctoMap .ot file of type OcTree");
-    incoming.tree_ = std::make_unique<Tree>(*tree);  // deep copy into a tree of ours
-    ConfigureTree(*incoming.tree_, options_.sensor_model);
-  }
-  if (std::abs(incoming.tree_->getResolution() - options_.resolution_m) > 1e-9) {
-    std::ostringstream msg;
-    msg << "file resolution " << incoming.tree_->getResolution() << " m differs from the map's "
-        << options_.resolution_m << " m";
-    ThrowInvalid("resolution_mismatch", msg.str());
-  }
+  detail::ReadOctomap(file, format, options.max_nodes, *incoming.tree_);
   return DiffTo(incoming);
+}
+
+ChangeSet OccupancyMap::ChangesToReplaceWith(std::istream& in, bool binary_bt) const {
+  const std::string file{std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+  return ChangesToReplaceWith(file, binary_bt ? OctomapFormat::kBinary : OctomapFormat::kFull);
 }
 
 size_t OccupancyMap::NumLeaves() const { return tree_->root_node() ? tree_->getNumLeafNodes() : 0; }

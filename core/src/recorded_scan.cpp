@@ -1,6 +1,7 @@
 // The stored form of a RecordedScan ("MFS1"): magic, origin (3 x float32 LE), max range (float64 LE),
 // end point count (varint), then the sorted Morton codes as varint deltas (the first from 0). Sorted
 // codes of a scan's surface are close together, so most deltas take one or two bytes before zstd.
+#include <cmath>
 #include <cstring>
 #include <string>
 
@@ -20,7 +21,9 @@ void PutVarint(std::string& out, uint64_t v) {
   out.push_back(static_cast<char>(v));
 }
 
-[[noreturn]] void Corrupt(const char* what) { ThrowInvalid("invalid_measurement", std::string("corrupt recorded scan: ") + what); }
+[[noreturn]] void Corrupt(const char* what) {
+  ThrowInvalid("invalid_measurement", std::string("corrupt recorded scan: ") + what);
+}
 
 uint64_t GetVarint(std::string_view in, size_t& pos) {
   uint64_t v = 0;
@@ -66,7 +69,8 @@ std::string EncodeRecordedScan(const RecordedScan& scan) {
 }
 
 RecordedScan DecodeRecordedScan(std::string_view bytes) {
-  if (bytes.size() < sizeof(kMagic) || std::memcmp(bytes.data(), kMagic, sizeof(kMagic)) != 0) Corrupt("bad magic");
+  if (bytes.size() < sizeof(kMagic) || std::memcmp(bytes.data(), kMagic, sizeof(kMagic)) != 0)
+    Corrupt("bad magic");
   size_t pos = sizeof(kMagic);
   RecordedScan scan;
   for (int i = 0; i < 3; ++i) scan.origin_map[i] = GetRaw<float>(bytes, pos);
@@ -84,6 +88,8 @@ RecordedScan DecodeRecordedScan(std::string_view bytes) {
   }
   if (pos != bytes.size()) Corrupt("trailing bytes");
   if (!scan.origin_map.allFinite()) Corrupt("non-finite origin");
+  // -1 (or any negative value) means unlimited; NaN would silently mean the same.
+  if (std::isnan(scan.max_range_m)) Corrupt("NaN max range");
   return scan;
 }
 

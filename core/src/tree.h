@@ -157,6 +157,8 @@ namespace mapfuse::core {
 class OccupancyMap::Tree : public detail::Tree {
  public:
   using detail::Tree::Tree;
+  /// octomap's castRay without its warnings on stderr (queries.cpp).
+  bool CastRayQuiet(const octomap::point3d& origin, const octomap::point3d& direction, octomap::point3d& end,
+                    bool ignore_unknown, double max_range) const;
 };
 }  // namespace mapfuse::core
-

@@ -41,7 +41,7 @@ struct RayResult {
   bool hit = false;
   Eigen::Vector3d point_map = Eigen::Vector3d::Zero();  ///< centre of the hit voxel, or where the ray stopped
   double distance_m = 0.0;                              ///< origin to point_map
-  VoxelState stopped_by = VoxelState::kUnknown;         ///< kOccupied on a hit; kUnknown or kFree (range) otherwise
+  VoxelState stopped_by = VoxelState::kUnknown;  ///< kOccupied on a hit; kUnknown or kFree (range) otherwise
 };
 
 struct SegmentResult {
@@ -90,6 +90,34 @@ struct UpdateWeights {
   float miss = 0.0f;
 };
 
+/// Bounds on the work of one InsertPointCloud call, checked before the tree changes, so a refused
+/// call leaves the map as it was. 0 means no limit.
+struct FusionBudget {
+  /// DDA steps summed over the rays (voxels crossed: the L1 key distance from the origin to each
+  /// unique end point voxel, rays cut at max range). Over it: Error(kPayloadTooLarge,
+  /// "scan_too_expensive").
+  uint64_t max_ray_voxels = 0;
+  /// Distinct voxels the scan updates (free and occupied): an upper bound of the leaves it creates
+  /// at full depth. Over it: Error(kUnprocessable, "too_many_new_leaves").
+  uint64_t max_updated_voxels = 0;
+};
+
+/// Which of OctoMap's two file formats a stream holds.
+enum class OctomapFormat {
+  kBinary,  ///< .bt: "# Octomap OcTree binary file", 2 bits per child, max-likelihood
+  kFull,    ///< .ot: "# Octomap OcTree file", a float log-odds and a child byte per node
+};
+
+/// Bounds for reading an OctoMap file.
+struct OctomapImportOptions {
+  /// Nodes (the header's `size`) a file may declare; over it: Error(kUnprocessable,
+  /// "map_too_large"), before any node is built.
+  uint64_t max_nodes = 20'000'000;
+};
+
+/// Default bound of ProjectToGrid's cells (width x height).
+inline constexpr uint64_t kDefaultMaxGridCells = 64'000'000;
+
 /// Not thread safe: one writer or any number of concurrent const readers, synchronised by the owner
 /// (SharedMap). Copy is explicit (Clone) because a map can hold millions of nodes.
 class OccupancyMap {
@@ -115,8 +143,10 @@ class OccupancyMap {
   /// exactly the tree of octomap's insertPointCloud(points, origin, max_range, lazy_eval=false,
   /// discretize=true). Points must be finite; max_range_m < 0 means unlimited. Returns what changed.
   /// If `record` is given it receives the scan as the map recorded it (see RecordedScan).
+  /// `budget` bounds the work (see FusionBudget); a refused call changes nothing.
   ChangeSet InsertPointCloud(const Points3f& points_map, const Eigen::Vector3f& origin_map,
-                             double max_range_m = -1.0, RecordedScan* record = nullptr);
+                             double max_range_m = -1.0, RecordedScan* record = nullptr,
+                             const FusionBudget& budget = {});
 
   /// The record InsertPointCloud would produce, without inserting. Same validation.
   [[nodiscard]] RecordedScan Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,
@@ -129,7 +159,8 @@ class OccupancyMap {
   /// Inserts several scans as one cloud, as when the accumulated cloud of a whole SLAM run is
   /// inserted at once: every voxel is updated at most once, occupied if any scan ends in it, else
   /// free if any ray crosses it.
-  ChangeSet InsertAsOneCloud(const std::vector<RecordedScan>& scans, std::optional<UpdateWeights> weights = std::nullopt);
+  ChangeSet InsertAsOneCloud(const std::vector<RecordedScan>& scans,
+                             std::optional<UpdateWeights> weights = std::nullopt);
 
   /// Adds occupied_log_odds once to every voxel containing a point of occupied_map, and free_log_odds
   /// once to every other voxel containing a point of free_map (clamped like any update). On an
@@ -151,8 +182,14 @@ class OccupancyMap {
   /// The change set that turns this map into `other` (same resolution). Walks both trees.
   [[nodiscard]] ChangeSet DiffTo(const OccupancyMap& other) const;
 
-  /// Reads a .bt (binary=true) or .ot stream. Throws Error(kInvalidArgument, "invalid_octomap" or
-  /// "resolution_mismatch"). Returns the change set that replaces this map's content by the file's.
+  /// Reads a whole .bt or .ot file strictly (core/src/octomap_io.cpp): the header, every node to
+  /// depth 16 at most, the node count the header declares, no trailing bytes; .ot log-odds must be
+  /// finite and are clamped to this map's sensor model bounds. Throws Error(kInvalidArgument,
+  /// "invalid_octomap" with the byte offset, or "resolution_mismatch") or Error(kUnprocessable,
+  /// "map_too_large"). Returns the change set that replaces this map's content by the file's.
+  [[nodiscard]] ChangeSet ChangesToReplaceWith(std::string_view file, OctomapFormat format,
+                                               const OctomapImportOptions& options = {}) const;
+  /// The same, reading the stream to its end first.
   [[nodiscard]] ChangeSet ChangesToReplaceWith(std::istream& in, bool binary_bt) const;
 
   // ---- queries (const, safe to run concurrently with other const calls) ----
@@ -160,13 +197,17 @@ class OccupancyMap {
   /// Batch form over xyz triples; out must hold n results.
   void QueryPoints(const float* xyz, size_t n, PointResult* out) const;
   [[nodiscard]] RayResult CastRay(const RayQuery& query, bool ignore_unknown) const;
-  [[nodiscard]] SegmentResult QuerySegment(const Eigen::Vector3d& from_map, const Eigen::Vector3d& to_map) const;
+  [[nodiscard]] SegmentResult QuerySegment(const Eigen::Vector3d& from_map,
+                                           const Eigen::Vector3d& to_map) const;
   /// Leaves intersecting the box; stops after `limit` and returns false if more remained.
   bool LeavesInBox(const Box3d& box_map, std::optional<VoxelState> state, size_t limit,
                    std::vector<LeafInfo>& out) const;
   /// Projects voxels with z in [z_min, z_max] onto the xy plane: occupied if any occupied voxel in the
-  /// column, free if any free and none occupied. Covers the map's known extent.
-  [[nodiscard]] Grid2d ProjectToGrid(double z_min_m, double z_max_m) const;
+  /// column, free if any free and none occupied. Covers the map's known extent, whose cells are
+  /// counted from the keys before anything is allocated: over `max_cells`, Error(kPayloadTooLarge,
+  /// "grid_too_large") naming the limit.
+  [[nodiscard]] Grid2d ProjectToGrid(double z_min_m, double z_max_m,
+                                     uint64_t max_cells = kDefaultMaxGridCells) const;
 
   [[nodiscard]] size_t NumLeaves() const;
   [[nodiscard]] size_t NumNodes() const;

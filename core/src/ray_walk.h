@@ -1,0 +1,80 @@
+// Private: the 3D DDA of Amanatides & Woo (1987) as OctoMap's OcTreeBaseImpl::computeRayKeys computes
+// it — the same floating-point operations in the same order, so the same keys — but visiting each key
+// instead of storing it in OctoMap's fixed 100 000-key KeyRay (which a ray longer than 100 000 voxels
+// overflows: stock only asserts). Used by fusion (free space along rays) and segment queries.
+#pragma once
+
+#include <octomap/OcTree.h>
+
+#include <cmath>
+#include <cstdint>
+#include <cstdlib>
+#include <limits>
+
+namespace mapfuse::core::detail {
+
+/// Upper bound of the keys TraceRay visits between two keys: the DDA takes one step per key
+/// boundary crossed, so at most the L1 distance of the keys.
+inline uint64_t RaySteps(const octomap::OcTreeKey& a, const octomap::OcTreeKey& b) {
+  uint64_t steps = 0;
+  for (int i = 0; i < 3; ++i) steps += static_cast<uint64_t>(std::abs(int{a[i]} - int{b[i]}));
+  return steps;
+}
+
+/// Visits the keys computeRayKeys(origin, end) would store, in the same order: the origin's key
+/// first, then every key crossed up to but excluding the end's key. Returns false when an end is
+/// out of the tree's bounds (stock returns false; nothing is visited). Unlike stock, a step that
+/// would leave the key range [0, 65535] ends the walk (stock wraps around there: an assert only).
+template <class Visit>
+bool TraceRay(const octomap::OcTree& tree, const octomap::point3d& origin, const octomap::point3d& end,
+              Visit&& visit) {
+  octomap::OcTreeKey key_origin, key_end;
+  if (!tree.coordToKeyChecked(origin, key_origin) || !tree.coordToKeyChecked(end, key_end)) return false;
+  if (key_origin == key_end) return true;
+  visit(key_origin);
+  octomap::point3d direction = (end - origin);
+  const float length = static_cast<float>(direction.norm());
+  direction /= length;
+  const double resolution = tree.getResolution();
+  int step[3];
+  double t_max[3];
+  double t_delta[3];
+  octomap::OcTreeKey current = key_origin;
+  for (unsigned i = 0; i < 3; ++i) {
+    if (direction(i) > 0.0) {
+      step[i] = 1;
+    } else if (direction(i) < 0.0) {
+      step[i] = -1;
+    } else {
+      step[i] = 0;
+    }
+    if (step[i] != 0) {
+      double voxel_border = tree.keyToCoord(current[i]);
+      voxel_border += static_cast<float>(step[i] * resolution * 0.5);
+      t_max[i] = (voxel_border - origin(i)) / direction(i);
+      t_delta[i] = resolution / std::fabs(direction(i));
+    } else {
+      t_max[i] = std::numeric_limits<double>::max();
+      t_delta[i] = std::numeric_limits<double>::max();
+    }
+  }
+  for (;;) {
+    unsigned dim;
+    if (t_max[0] < t_max[1]) {
+      dim = t_max[0] < t_max[2] ? 0 : 2;
+    } else {
+      dim = t_max[1] < t_max[2] ? 1 : 2;
+    }
+    const int next = int{current[dim]} + step[dim];
+    if (next < 0 || next > 0xFFFF) break;
+    current[dim] = static_cast<octomap::key_type>(next);
+    t_max[dim] += t_delta[dim];
+    if (current == key_end) break;
+    const double dist_from_origin = std::min(std::min(t_max[0], t_max[1]), t_max[2]);
+    if (dist_from_origin > length) break;
+    visit(current);
+  }
+  return true;
+}
+
+}  // namespace mapfuse::core::detail

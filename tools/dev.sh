@@ -16,10 +16,12 @@ RUN_PACKAGES=(
   libeigen3-dev libopencv-dev libopencv-contrib-dev libzstd-dev libsqlite3-dev libgtest-dev
   libceres-dev ninja-build ccache cmake g++ pkg-config octomap-tools
   zlib1g-dev  # tools/: the CLI reads gzip-compressed CARMEN logs
+  libssl-dev  # server/: HTTPS and WSS (--tls-cert/--tls-key) through Asio's SSL over OpenSSL
 )
 TEST_PACKAGES=(
   wrk  # bench/ load tests
   chromium  # tests/web: the viewer in headless Chromium (playwright-core drives /usr/bin/chromium)
+  openssl  # tests/e2e/transport_test: makes a self-signed certificate at test time (openssl req -x509)
 )
 # The viewer's npm packages (web/package-lock.json) need Node.js and npm, for run and test. The
 # machines may have them from another source than Debian's packages (NodeSource's nodejs brings its

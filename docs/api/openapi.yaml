@@ -88,6 +88,10 @@ info:
     | 413 | `too_large` | the request needed more memory than the server could allocate |
     | 415 | `unsupported_media_type` | a `Content-Type` the route does not accept |
     | 431 | `headers_too_large` | answered by the HTTP server: request header over `--max-header-bytes` (default 64 KiB) |
+    | 400 | `tls_required` | answered by the HTTP server: a plain-HTTP request to a server started with `--tls-cert`/`--tls-key` (use `https://`/`wss://`); the connection is then closed |
+    | 503 | `too_many_connections` | answered by the HTTP server at accept, before reading a request: the client address holds `--max-connections-per-address` (64) connections, or the server `--max-connections` (1024); `Retry-After: 1`, then closed. Over TLS the connection is closed without an answer |
+    | 503 | `too_many_watchers` | `GET /v1/maps/{id}/events` when the client address watches `--max-event-watchers-per-address` (16) streams, or the server `--max-event-watchers` (256); `Retry-After: 5`, the connection stays usable |
+    | 503 | `shutting_down` | the server reached its `--shutdown-timeout-s` (10 s) while this request's handler still ran; the request may or may not have taken effect |
     | 500 | `storage_error` | the store failed; nothing was changed (`"the store failed; nothing was changed"`) |
     | 500 | `internal` | a bug; details go to the server log only |
 

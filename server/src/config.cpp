@@ -45,7 +45,25 @@ po::options_description SettingOptions() {
     ("read-header-timeout-s", text("10", "S"), "from a request's first byte to the end of its header")
     ("read-body-timeout-s", text("300", "S"), "to receive one request body")
     ("write-timeout-s", text("300", "S"), "to send one response")
-    ("shutdown-timeout-s", text("10", "S"), "on SIGTERM/SIGINT, wait this long for in-flight requests")
+    ("shutdown-timeout-s", text("10", "S"),
+       "on SIGTERM/SIGINT, wait this long for in-flight requests; then those still running are "
+       "answered 503 shutting_down, streams closed with 1001, and the process exits (within ~3 s)")
+    ("tls-cert", text("", "FILE"), "PEM certificate chain; with --tls-key the port serves HTTPS/WSS only "
+       "(plain HTTP gets 400 tls_required). Both or neither")
+    ("tls-key", text("", "FILE"), "PEM private key of --tls-cert")
+    ("max-connections", text(std::to_string(server.max_connections), "N"),
+       "open connections in total (HTTP, streams, event watchers); beyond, 503 too_many_connections and "
+       "close. Held below the open-file limit (raised to its hard limit at start). 0: no cap")
+    ("max-connections-per-address", text(std::to_string(server.max_connections_per_address), "N"),
+       "open connections per client address (IPv6: per /64); beyond, 503 too_many_connections. 0: no cap")
+    ("min-body-bytes-per-s", text(std::to_string(server.min_body_bytes_per_s), "SIZE"),
+       "after the first read-header-timeout-s of a request body, a slower average closes the "
+       "connection (0: only read-body-timeout-s)")
+    ("max-event-watchers", text(std::to_string(server.max_event_watchers), "N"),
+       "event streams (GET .../events) in total; beyond, 503 too_many_watchers. 0: no cap")
+    ("max-event-watchers-per-address", text(std::to_string(server.max_event_watchers_per_address), "N"),
+       "event streams per client address; beyond, 503 too_many_watchers. 0: no cap")
+    ("event-write-timeout-s", text("30", "S"), "drop an event watcher whose connection takes no data this long")
     ("db", text(store.path, "FILE"), "SQLite database (created if absent)")
     ("sync", text("full", "full|normal"),
        "full: a version survives power loss; normal: survives a process crash only")
@@ -160,6 +178,21 @@ DaemonOptions Build(const po::variables_map& vm) {
   s.read_body_timeout_s = ParseSeconds("read-body-timeout-s", get("read-body-timeout-s"));
   s.write_timeout_s = ParseSeconds("write-timeout-s", get("write-timeout-s"));
   s.shutdown_timeout_s = ParseSeconds("shutdown-timeout-s", get("shutdown-timeout-s"));
+  s.tls_cert_file = get("tls-cert");
+  s.tls_key_file = get("tls-key");
+  if (s.tls_cert_file.empty() != s.tls_key_file.empty()) {
+    const char* missing = s.tls_cert_file.empty() ? "tls-cert" : "tls-key";
+    throw ConfigError(missing, std::string("TLS needs both --tls-cert and --tls-key; '") + missing + "' is missing");
+  }
+  constexpr uint64_t kMaxCap = 1u << 24;
+  s.max_connections = ParseUnsigned("max-connections", get("max-connections"), 0, kMaxCap);
+  s.max_connections_per_address =
+      ParseUnsigned("max-connections-per-address", get("max-connections-per-address"), 0, kMaxCap);
+  s.min_body_bytes_per_s = ParseBytes("min-body-bytes-per-s", get("min-body-bytes-per-s"), 0, 1ull << 40);
+  s.max_event_watchers = ParseUnsigned("max-event-watchers", get("max-event-watchers"), 0, kMaxCap);
+  s.max_event_watchers_per_address =
+      ParseUnsigned("max-event-watchers-per-address", get("max-event-watchers-per-address"), 0, kMaxCap);
+  s.event_write_timeout_s = ParseSeconds("event-write-timeout-s", get("event-write-timeout-s"));
   s.log_level = ParseLogLevel("log-level", get("log-level"));
 
   o.store.path = get("db");

@@ -10,6 +10,7 @@
 namespace mapfuse::server {
 
 namespace asio = boost::asio;
+namespace beast = boost::beast;
 using tcp = asio::ip::tcp;
 
 namespace {
@@ -31,8 +32,18 @@ class EventStreamSession final : public api::EventSink,
   }
 
   // On the strand.
-  void Start(tcp::socket socket, std::unique_ptr<api::EventSubscription> subscription) {
-    socket_.emplace(std::move(socket));
+  template <class Stream>
+  void Start(Stream stream, Slot connection_slot, Slot watcher_slot,
+             std::unique_ptr<api::EventSubscription> subscription) {
+    if constexpr (kIsTls<Stream>) {
+      tls_.emplace(std::move(stream));
+    } else {
+      plain_.emplace(std::move(stream));
+    }
+    started_ = true;
+    connection_slot_ = std::move(connection_slot);
+    watcher_slot_ = std::move(watcher_slot);
+    Lowest().expires_never();
     subscription_ = std::move(subscription);
     if (!state_.connections.Add(this, weak_from_this())) return Finish();
     registered_ = true;
@@ -69,8 +80,11 @@ class EventStreamSession final : public api::EventSink,
   }
 
  private:
+  // The TCP layer, where the timeouts and the socket are.
+  beast::tcp_stream& Lowest() { return tls_ ? beast::get_lowest_layer(*tls_) : *plain_; }
+
   void Queue(std::shared_ptr<const std::string> text) {
-    if (finished_ || !socket_) return;
+    if (finished_ || !started_) return;
     if (queue_.size() >= kMaxQueuedEvents || queued_bytes_ + text->size() > kMaxQueuedBytes) {
       state_.logger.Log(LogLevel::kWarn, "event stream to " + remote_ + " fell behind; closing it");
       return Finish();
@@ -80,15 +94,25 @@ class EventStreamSession final : public api::EventSink,
     if (!writing_) WriteNext();
   }
 
+  // Each write has a deadline: a watcher that stops reading fills the socket buffers, then its
+  // write stalls and it is dropped (it reconnects with Last-Event-ID once it reads again).
   void WriteNext() {
     writing_ = true;
-    asio::async_write(
-        *socket_, asio::buffer(*queue_.front()),
-        [self = shared_from_this()](boost::system::error_code ec, size_t) { self->OnWrite(ec); });
+    Lowest().expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+        std::chrono::duration<double>(state_.options.event_write_timeout_s)));
+    auto done = [self = shared_from_this()](boost::system::error_code ec, size_t) { self->OnWrite(ec); };
+    if (tls_) {
+      asio::async_write(*tls_, asio::buffer(*queue_.front()), std::move(done));
+    } else {
+      asio::async_write(*plain_, asio::buffer(*queue_.front()), std::move(done));
+    }
   }
 
   void OnWrite(boost::system::error_code ec) {
     writing_ = false;
+    if (ec == beast::error::timeout) {
+      state_.logger.Log(LogLevel::kWarn, "event stream to " + remote_ + " does not read; closing it");
+    }
     if (ec) return Finish();
     queued_bytes_ -= queue_.front()->size();
     queue_.pop_front();
@@ -98,15 +122,19 @@ class EventStreamSession final : public api::EventSink,
 
   // The client sends nothing; a read tells when it has gone.
   void Read() {
-    socket_->async_read_some(asio::buffer(read_buffer_),
-                             [self = shared_from_this()](boost::system::error_code ec, size_t) {
-                               // A client that half-closes after its request (shutdown(SHUT_WR))
-                               // still reads: stop reading, keep writing; a gone client fails the
-                               // next write (at the latest the heartbeat's).
-                               if (ec == asio::error::eof) return;
-                               if (ec) return self->Finish();
-                               self->Read();
-                             });
+    auto done = [self = shared_from_this()](boost::system::error_code ec, size_t) {
+      // A client that half-closes after its request (shutdown(SHUT_WR)) still reads: stop reading,
+      // keep writing; a gone client fails the next write (at the latest the heartbeat's). Over TLS
+      // a half-close is a close_notify (ssl::error::stream_truncated without one).
+      if (ec == asio::error::eof || ec == asio::ssl::error::stream_truncated) return;
+      if (ec) return self->Finish();
+      self->Read();
+    };
+    if (tls_) {
+      tls_->async_read_some(asio::buffer(read_buffer_), std::move(done));
+    } else {
+      plain_->async_read_some(asio::buffer(read_buffer_), std::move(done));
+    }
   }
 
   void ArmHeartbeat() {
@@ -125,17 +153,24 @@ class EventStreamSession final : public api::EventSink,
     finished_ = true;
     subscription_.reset();  // no more events
     heartbeat_.cancel();
-    if (socket_) {
+    if (started_) {
       boost::system::error_code ignored;
-      socket_->shutdown(tcp::socket::shutdown_both, ignored);
-      socket_->close(ignored);
+      Lowest().socket().shutdown(tcp::socket::shutdown_both, ignored);
+      Lowest().socket().close(ignored);
     }
+    // The slots are freed now, not when the last pending handler lets go of the session.
+    connection_slot_ = {};
+    watcher_slot_ = {};
   }
 
   SharedState& state_;
   const std::string remote_;
   const asio::any_io_executor executor_;
-  std::optional<tcp::socket> socket_;
+  std::optional<PlainStream> plain_;  // one of the two, from Start()
+  std::optional<TlsStream> tls_;
+  bool started_ = false;
+  Slot connection_slot_;
+  Slot watcher_slot_;
   std::unique_ptr<api::EventSubscription> subscription_;
   asio::steady_timer heartbeat_;
   std::deque<std::shared_ptr<const std::string>> queue_;
@@ -156,9 +191,18 @@ std::shared_ptr<api::EventSink> AsEventSink(const std::shared_ptr<EventStreamSes
   return session;
 }
 
-void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session, tcp::socket socket,
+void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session, PlainStream stream,
+                             Slot connection_slot, Slot watcher_slot,
                              std::unique_ptr<api::EventSubscription> subscription) {
-  session->Start(std::move(socket), std::move(subscription));
+  session->Start(std::move(stream), std::move(connection_slot), std::move(watcher_slot),
+                 std::move(subscription));
+}
+
+void StartEventStreamSession(const std::shared_ptr<EventStreamSession>& session, TlsStream stream,
+                             Slot connection_slot, Slot watcher_slot,
+                             std::unique_ptr<api::EventSubscription> subscription) {
+  session->Start(std::move(stream), std::move(connection_slot), std::move(watcher_slot),
+                 std::move(subscription));
 }
 
 }  // namespace mapfuse::server

@@ -3,20 +3,32 @@
 // the worker pool so a large insertion never blocks the io threads.
 //
 // Phases of a connection, each with its own deadline on the stream:
+//   [TLS: telling TLS from plain HTTP, and the TLS handshake, from accept]  read_header_timeout_s
 //   idle (keep-alive, waiting for the next request's first byte)  keep_alive_timeout_s
 //   reading the header (from the first byte; on a new connection from accept)  read_header_timeout_s
 //   [writing "100 Continue"]  write_timeout_s
-//   reading the body  read_body_timeout_s
-//   handling (worker pool, no deadline: a handler is never interrupted)
+//   reading the body  read_body_timeout_s, and once read_header_timeout_s has passed, at least
+//     min_body_bytes_per_s on average (a slow client must not hold its connection slot for long)
+//   handling (worker pool, no deadline: a handler is never interrupted; at the shutdown deadline
+//     the client gets 503 shutting_down and the handler's late response is dropped)
 //   writing the response  write_timeout_s
 // After an error response the connection is closed the "lingering" way: stop sending, discard what
-// the client still sends for a moment, then close, so it reads the response instead of a reset.
+// the client still sends for a moment, then close, so it reads the response instead of a reset. Over
+// TLS, closing sends close_notify and waits as long for the client's.
+//
+// The session is a template over its transport (stream_types.h: plain TCP or TLS); when it hands the
+// connection to a WebSocket or event-stream session it moves the whole stream, TLS state included.
+// On a TLS port a TlsDetector looks at the first bytes: a ClientHello starts an HttpSession<TlsStream>,
+// anything else an HttpSession<PlainStream> that answers each request 400 tls_required.
 #include "http_session.h"
 
+#include <algorithm>
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/ssl/error.hpp>
 #include <boost/asio/write.hpp>
 #include <boost/beast/core.hpp>
+#include <boost/beast/core/detect_ssl.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket/rfc6455.hpp>
 #include <cctype>
@@ -28,9 +40,12 @@
 #include <string_view>
 #include <utility>
 
+#include "connection_limits.h"
+#include "event_stream_session.h"
 #include "mapfuse/api/api.h"
 #include "mapfuse/api/http.h"
-#include "event_stream_session.h"
+#include "stream_types.h"
+#include "tls.h"
 #include "websocket_session.h"
 
 namespace mapfuse::server {
@@ -46,6 +61,8 @@ using Clock = std::chrono::steady_clock;
 constexpr size_t kReadChunkBytes = 64 << 10;
 constexpr size_t kQuickBodyBytes = 4 << 10;  // a few hundred points
 constexpr auto kLingerTime = std::chrono::seconds(2);
+// To write the 503 shutting_down answer at the shutdown deadline: the process is about to exit.
+constexpr double kShutdownAnswerTimeoutS = 1;
 constexpr std::string_view kContinue = "HTTP/1.1 100 Continue\r\n\r\n";
 
 Clock::duration Seconds(double s) {
@@ -111,23 +128,38 @@ bool IsFramingHeader(beast::string_view name) {
 bool IsDisconnect(const beast::error_code& ec) {
   return ec == http::error::end_of_stream || ec == http::error::partial_message || ec == asio::error::eof ||
          ec == asio::error::connection_reset || ec == asio::error::broken_pipe ||
-         ec == asio::error::connection_aborted || ec == asio::error::not_connected;
+         ec == asio::error::connection_aborted || ec == asio::error::not_connected ||
+         ec == asio::ssl::error::stream_truncated;
 }
 
-class HttpSession final : public Connection, public std::enable_shared_from_this<HttpSession> {
+/// "ip" and "ip:port" ("[ip]:port" for IPv6) of the peer, "-" if unknown.
+void DescribePeer(const tcp::socket& socket, std::string* ip, std::string* ip_port) {
+  beast::error_code ec;
+  const tcp::endpoint peer = socket.remote_endpoint(ec);
+  if (ec) {
+    *ip = *ip_port = "-";
+    return;
+  }
+  *ip = peer.address().to_string();
+  *ip_port = (peer.address().is_v6() ? "[" + *ip + "]" : *ip) + ":" + std::to_string(peer.port());
+}
+
+template <class Stream>
+class HttpSession final : public Connection, public std::enable_shared_from_this<HttpSession<Stream>> {
  public:
-  HttpSession(tcp::socket&& socket, SharedState& state)
-      : state_(state), executor_(socket.get_executor()), stream_(std::move(socket)) {
+  /// `buffer` holds bytes already read from the connection (by the TLS detector). With
+  /// `refuse_plain`, a plain-HTTP connection to a TLS port: every request is answered 400.
+  HttpSession(Stream&& stream, beast::flat_buffer&& buffer, Slot slot, SharedState& state, bool refuse_plain)
+      : state_(state),
+        executor_(stream.get_executor()),
+        stream_(std::move(stream)),
+        buffer_(std::move(buffer)),
+        slot_(std::move(slot)),
+        refuse_plain_(refuse_plain) {
     beast::error_code ec;
-    stream_.socket().set_option(tcp::no_delay(true), ec);
-    const tcp::endpoint peer = stream_.socket().remote_endpoint(ec);
-    if (ec) {
-      remote_ = remote_ip_ = "-";
-    } else {
-      remote_ip_ = peer.address().to_string();
-      remote_ =
-          (peer.address().is_v6() ? "[" + remote_ip_ + "]" : remote_ip_) + ":" + std::to_string(peer.port());
-    }
+    Lowest().socket().set_option(tcp::no_delay(true), ec);
+    DescribePeer(Lowest().socket(), &remote_ip_, &remote_);
+    client_key_ = ClientKey(remote_ip_);
   }
 
   ~HttpSession() override {
@@ -135,22 +167,36 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   }
 
   void Start() {
-    if (!state_.connections.Add(this, weak_from_this())) return;  // shutting down: the socket closes here
+    if (!state_.connections.Add(this, this->weak_from_this())) return;  // shutting down: closes here
     registered_ = true;
-    asio::dispatch(executor_, [self = shared_from_this()] { self->ReadRequest(/*first=*/true); });
+    asio::dispatch(executor_, [self = this->shared_from_this()] {
+      if constexpr (kIsTls<Stream>) {
+        self->Handshake();
+      } else {
+        self->ReadRequest(/*first=*/true);
+      }
+    });
   }
 
   void Shutdown() override {
-    asio::post(executor_, [self = shared_from_this()] { self->OnShutdown(); });
+    asio::post(executor_, [self = this->shared_from_this()] { self->OnShutdown(); });
   }
 
+  /// At the shutdown deadline: a request still in its handler is answered 503 shutting_down now;
+  /// anything else is closed.
   void Close() override {
-    asio::post(executor_, [self = shared_from_this()] { self->CloseNow(); });
+    asio::post(executor_, [self = this->shared_from_this()] {
+      if (self->phase_ == Phase::kHandling) return self->AnswerShuttingDown();
+      self->CloseNow();
+    });
   }
 
  private:
+  using std::enable_shared_from_this<HttpSession<Stream>>::shared_from_this;
+
   enum class Phase {
     kNew,
+    kHandshake,
     kIdle,
     kReadingHeader,
     kContinue,
@@ -160,6 +206,29 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     kLingering,
     kClosed
   };
+
+  // The TCP layer, where the timeouts and the socket are.
+  beast::tcp_stream& Lowest() { return beast::get_lowest_layer(stream_); }
+
+  // ---- TLS -----------------------------------------------------------------------------------
+
+  // The TLS handshake, bounded like a request header. The bytes the detector read are the
+  // ClientHello's first.
+  void Handshake() {
+    if constexpr (kIsTls<Stream>) {
+      phase_ = Phase::kHandshake;
+      Lowest().expires_after(Seconds(state_.options.read_header_timeout_s));
+      stream_.async_handshake(asio::ssl::stream_base::server, buffer_.data(),
+                              [self = shared_from_this()](beast::error_code ec, size_t used) {
+                                if (ec) {
+                                  self->LogDebug("TLS handshake failed: " + ec.message());
+                                  return self->CloseNow();
+                                }
+                                self->buffer_.consume(used);
+                                self->ReadRequest(/*first=*/true);
+                              });
+    }
+  }
 
   // ---- reading -------------------------------------------------------------------------------
 
@@ -175,7 +244,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     close_after_write_ = false;
     if (first || buffer_.size() > 0) return ReadHeader();
     phase_ = Phase::kIdle;
-    stream_.expires_after(Seconds(state_.options.keep_alive_timeout_s));
+    Lowest().expires_after(Seconds(state_.options.keep_alive_timeout_s));
     stream_.async_read_some(buffer_.prepare(kReadChunkBytes),
                             [self = shared_from_this()](beast::error_code ec, size_t n) {
                               if (ec) return self->OnReadError(ec);
@@ -187,7 +256,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   void ReadHeader() {
     phase_ = Phase::kReadingHeader;
     start_ = Clock::now();
-    stream_.expires_after(Seconds(state_.options.read_header_timeout_s));
+    Lowest().expires_after(Seconds(state_.options.read_header_timeout_s));
     http::async_read_header(
         stream_, buffer_, *parser_,
         [self = shared_from_this()](beast::error_code ec, size_t) { self->OnHeader(ec); });
@@ -200,11 +269,16 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     }
     if (ec) return OnReadError(ec);
     CaptureRequestLine();
+    if (refuse_plain_) {
+      status_ = 400;
+      return RespondError(ErrorResponse(
+          400, "tls_required", "this port serves HTTPS only (TLS is required): use https:// or wss://"));
+    }
     if (parser_->is_done()) return OnRequest();
     const auto& header = parser_->get();
     if (header.version() >= 11 && beast::iequals(header[http::field::expect], "100-continue")) {
       phase_ = Phase::kContinue;
-      stream_.expires_after(Seconds(state_.options.write_timeout_s));
+      Lowest().expires_after(Seconds(state_.options.write_timeout_s));
       asio::async_write(stream_, asio::buffer(kContinue.data(), kContinue.size()),
                         [self = shared_from_this()](beast::error_code write_ec, size_t) {
                           if (write_ec) return self->OnReadError(write_ec);
@@ -217,12 +291,33 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
 
   void ReadBody() {
     phase_ = Phase::kReadingBody;
-    stream_.expires_after(Seconds(state_.options.read_body_timeout_s));
-    http::async_read(stream_, buffer_, *parser_, [self = shared_from_this()](beast::error_code ec, size_t) {
-      if (ec == http::error::body_limit) return self->RespondTooLarge();
-      if (ec) return self->OnReadError(ec);
-      self->OnRequest();
-    });
+    body_start_ = Clock::now();
+    body_bytes_read_ = 0;
+    ReadSomeBody();
+  }
+
+  // The body in pieces, each with the deadline the bytes so far earn (BodyDeadline()).
+  void ReadSomeBody() {
+    Lowest().expires_at(BodyDeadline());
+    http::async_read_some(stream_, buffer_, *parser_,
+                          [self = shared_from_this()](beast::error_code ec, size_t n) {
+                            if (ec == http::error::body_limit) return self->RespondTooLarge();
+                            if (ec) return self->OnReadError(ec);
+                            self->body_bytes_read_ += n;
+                            if (self->parser_->is_done()) return self->OnRequest();
+                            self->ReadSomeBody();
+                          });
+  }
+
+  // read_body_timeout_s for the whole body; within it, after a grace of read_header_timeout_s, the
+  // next byte is due when the average rate would fall below min_body_bytes_per_s.
+  Clock::time_point BodyDeadline() const {
+    const Clock::time_point whole = body_start_ + Seconds(state_.options.read_body_timeout_s);
+    const uint64_t rate = state_.options.min_body_bytes_per_s;
+    if (rate == 0) return whole;
+    const double earned_s = state_.options.read_header_timeout_s +
+                            static_cast<double>(body_bytes_read_ + 1) / static_cast<double>(rate);
+    return std::min(whole, body_start_ + Seconds(earned_s));
   }
 
   void CaptureRequestLine() {
@@ -236,7 +331,14 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     if (parser_ && method_.empty()) CaptureRequestLine();  // for the log, when the request line parsed
     if (ec == asio::error::operation_aborted || phase_ == Phase::kClosed) return CloseNow();  // our own close
     if (ec == beast::error::timeout) {  // the stream has closed the socket already
-      LogDebug(phase_ == Phase::kIdle ? "idle connection timed out" : "timed out reading a request");
+      if (phase_ == Phase::kReadingBody) {
+        state_.logger.Log(LogLevel::kInfo, remote_ + " " + method_ + " " + target_ +
+                                               ": request body too slow or timed out after " +
+                                               std::to_string(body_bytes_read_) +
+                                               " bytes; connection closed");
+      } else {
+        LogDebug(phase_ == Phase::kIdle ? "idle connection timed out" : "timed out reading a request");
+      }
       return CloseNow();
     }
     if (IsDisconnect(ec)) {
@@ -328,10 +430,29 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     asio::post(state_.workers, [self = shared_from_this(), request = std::move(request)]() mutable {
       api::Response response = self->Handle(request);
       --self->state_.handlers_running;
-      asio::post(self->executor_, [self, response = std::move(response)]() mutable {
-        self->WriteResponse(std::move(response));
-      });
+      asio::post(self->executor_,
+                 [self, response = std::move(response)]() mutable { self->OnHandled(std::move(response)); });
     });
+  }
+
+  void OnHandled(api::Response&& response) {
+    if (answered_shutting_down_) {  // the client has had its 503 at the shutdown deadline
+      status_ = response.status;
+      LogRequest(0, "response dropped: answered 503 shutting_down before the handler finished");
+      return;
+    }
+    WriteResponse(std::move(response));
+  }
+
+  // The shutdown deadline has come while the handler runs: the client is told now (the process
+  // exits soon after) instead of waiting for a handler that may be cancelled or cut off.
+  void AnswerShuttingDown() {
+    answered_shutting_down_ = true;
+    keep_alive_ = false;
+    WriteResponse(ErrorResponse(503, "shutting_down",
+                                "the server shut down before this request finished; it may or may not "
+                                "have taken effect: check, then retry"),
+                  kShutdownAnswerTimeoutS);
   }
 
   // GET /v1/maps/{id}/stream with an upgrade: the API decides (auth, map, subprotocol); on yes the
@@ -346,8 +467,8 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     status_ = 101;
     LogRequest(0, "upgraded to a stream");
     phase_ = Phase::kClosed;
-    stream_.expires_never();
-    StartWebSocketSession(ws, stream_.release_socket(), request, std::move(open.connection));
+    handed_over_ = true;
+    StartWebSocketSession(ws, std::move(stream_), std::move(slot_), request, std::move(open.connection));
   }
 
   // GET /v1/maps/{id}/events: the API checks and subscribes; on yes the socket moves to an event
@@ -356,11 +477,26 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     auto events = MakeEventStreamSession(state_, remote_, executor_);
     api::Api::EventsOpen open = state_.api.OpenEvents(request, AsEventSink(events));
     if (open.rejection) return RespondKeepingAlive(std::move(*open.rejection));
+    SlotCounter::Refusal refusal{};
+    Slot watcher = state_.watcher_slots->TryAcquire(client_key_, &refusal);
+    if (!watcher) {
+      open.subscription.reset();
+      const bool mine = refusal == SlotCounter::Refusal::kPerClient;
+      api::Response busy = ErrorResponse(
+          503, "too_many_watchers",
+          mine ? "this client already watches " + std::to_string(state_.watcher_slots->max_per_client()) +
+                     " event streams (the per-address limit)"
+               : "the server already serves " + std::to_string(state_.watcher_slots->max_total()) +
+                     " event streams (the total limit)");
+      busy.headers.emplace_back("Retry-After", "5");
+      return RespondKeepingAlive(std::move(busy));
+    }
     status_ = 200;
     LogRequest(0, "event stream");
     phase_ = Phase::kClosed;
-    stream_.expires_never();
-    StartEventStreamSession(events, stream_.release_socket(), std::move(open.subscription));
+    handed_over_ = true;
+    StartEventStreamSession(events, std::move(stream_), std::move(slot_), std::move(watcher),
+                            std::move(open.subscription));
   }
 
   // Requests that are cheap by construction and run on the io thread: health, and point, ray and
@@ -406,7 +542,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   // An error in a well-framed request: the connection can carry on.
   void RespondKeepingAlive(api::Response response) { WriteResponse(std::move(response)); }
 
-  void WriteResponse(api::Response&& from_api) {
+  void WriteResponse(api::Response&& from_api, double timeout_s = 0) {
     if (phase_ == Phase::kClosed) {  // force-closed while the handler ran
       status_ = from_api.status;
       LogRequest(0, "connection closed before the response");
@@ -446,7 +582,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     }
 
     phase_ = Phase::kWriting;
-    stream_.expires_after(Seconds(state_.options.write_timeout_s));
+    Lowest().expires_after(Seconds(timeout_s > 0 ? timeout_s : state_.options.write_timeout_s));
     http::async_write(stream_, response_,
                       [self = shared_from_this()](beast::error_code ec, size_t) { self->OnWrite(ec); });
   }
@@ -457,10 +593,12 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     const bool keep_alive = response_.keep_alive();
     response_ = {};  // release the body now, not at the next response
     if (close_after_write_) return LingerThenClose();
-    if (!keep_alive || stopping_) {
+    if (!keep_alive || stopping_ || answered_shutting_down_) {
+      if constexpr (kIsTls<Stream>) return CloseTls();
       beast::error_code ignored;
-      stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+      Lowest().socket().shutdown(tcp::socket::shutdown_send, ignored);
       phase_ = Phase::kClosed;
+      slot_ = {};
       return;  // the socket closes with the session, now
     }
     ReadRequest(/*first=*/false);
@@ -469,12 +607,23 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   // ---- closing -------------------------------------------------------------------------------
 
   void LingerThenClose() {
+    if constexpr (kIsTls<Stream>) return CloseTls();
     phase_ = Phase::kLingering;
     beast::error_code ignored;
-    stream_.socket().shutdown(tcp::socket::shutdown_send, ignored);
+    Lowest().socket().shutdown(tcp::socket::shutdown_send, ignored);
     buffer_.clear();
-    stream_.expires_after(kLingerTime);
+    Lowest().expires_after(kLingerTime);
     Drain();
+  }
+
+  // TLS's orderly close: close_notify, then the client's (or kLingerTime), then the socket.
+  void CloseTls() {
+    if constexpr (kIsTls<Stream>) {
+      phase_ = Phase::kLingering;
+      buffer_.clear();
+      Lowest().expires_after(kLingerTime);
+      stream_.async_shutdown([self = shared_from_this()](beast::error_code) { self->CloseNow(); });
+    }
   }
 
   void Drain() {
@@ -490,6 +639,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   void OnShutdown() {
     stopping_ = true;
     switch (phase_) {
+      case Phase::kHandshake:
       case Phase::kIdle:
       case Phase::kReadingHeader:
       case Phase::kLingering:
@@ -505,11 +655,13 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   }
 
   void CloseNow() {
-    if (phase_ == Phase::kClosed && !stream_.socket().is_open()) return;
+    if (handed_over_) return;  // the stream now belongs to a WebSocket or event-stream session
+    slot_ = {};
+    if (phase_ == Phase::kClosed && !Lowest().socket().is_open()) return;
     phase_ = Phase::kClosed;
     beast::error_code ignored;
-    stream_.socket().shutdown(tcp::socket::shutdown_both, ignored);
-    stream_.close();
+    Lowest().socket().shutdown(tcp::socket::shutdown_both, ignored);
+    Lowest().close();
   }
 
   // ---- logging -------------------------------------------------------------------------------
@@ -545,8 +697,11 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
 
   SharedState& state_;
   const asio::any_io_executor executor_;  // the connection's strand; copied once, read from any thread
-  beast::tcp_stream stream_;
+  Stream stream_;                         // moved out (handed_over_) on an upgrade or an event stream
   beast::flat_buffer buffer_;
+  Slot slot_;  // this connection's place under the connection caps; freed at close or moved on
+  const bool refuse_plain_;
+  std::string client_key_;  // remote_ip_ as counted by the caps
   std::optional<http::request_parser<http::string_body>> parser_;
   http::response<http::string_body> response_;
   std::string remote_ip_;  // for api::Request::remote
@@ -563,16 +718,62 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   int status_ = 0;
   size_t body_bytes_ = 0;
   Clock::time_point start_ = Clock::now();
+  Clock::time_point body_start_ = Clock::now();
+  uint64_t body_bytes_read_ = 0;
 
   Phase phase_ = Phase::kNew;
   bool stopping_ = false;
   bool registered_ = false;
+  bool handed_over_ = false;
+  bool answered_shutting_down_ = false;
+};
+
+// On a TLS port: reads the first bytes (beast::async_detect_ssl) to tell a TLS ClientHello from
+// plain text, then starts the matching session. Bounded by read_header_timeout_s; not registered
+// for shutdown (it lives at most that long, and dies with the io context).
+class TlsDetector final : public std::enable_shared_from_this<TlsDetector> {
+ public:
+  TlsDetector(tcp::socket&& socket, Slot slot, SharedState& state)
+      : state_(state), stream_(std::move(socket)), slot_(std::move(slot)) {}
+
+  void Start() {
+    stream_.expires_after(Seconds(state_.options.read_header_timeout_s));
+    beast::async_detect_ssl(stream_, buffer_, [self = shared_from_this()](beast::error_code ec, bool tls) {
+      self->OnDetect(ec, tls);
+    });
+  }
+
+ private:
+  void OnDetect(beast::error_code ec, bool tls) {
+    if (ec) return;  // closed or timed out before a byte: nothing to answer; the socket closes here
+    if (tls) {
+      std::make_shared<HttpSession<TlsStream>>(TlsStream(std::move(stream_), state_.tls->native()),
+                                               std::move(buffer_), std::move(slot_), state_,
+                                               /*refuse_plain=*/false)
+          ->Start();
+    } else {
+      std::make_shared<HttpSession<PlainStream>>(std::move(stream_), std::move(buffer_), std::move(slot_),
+                                                 state_, /*refuse_plain=*/true)
+          ->Start();
+    }
+  }
+
+  SharedState& state_;
+  PlainStream stream_;
+  beast::flat_buffer buffer_;
+  Slot slot_;
 };
 
 }  // namespace
 
-void StartHttpSession(tcp::socket socket, SharedState& state) {
-  std::make_shared<HttpSession>(std::move(socket), state)->Start();
+void StartHttpSession(tcp::socket socket, Slot slot, SharedState& state) {
+  if (state.tls != nullptr) {
+    std::make_shared<TlsDetector>(std::move(socket), std::move(slot), state)->Start();
+    return;
+  }
+  std::make_shared<HttpSession<PlainStream>>(PlainStream(std::move(socket)), beast::flat_buffer(),
+                                             std::move(slot), state, /*refuse_plain=*/false)
+      ->Start();
 }
 
 }  // namespace mapfuse::server

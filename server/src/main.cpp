@@ -2,6 +2,7 @@
 // Exit codes: 0 after a clean shutdown (and for --help/--version), 1 when startup fails (database,
 // address in use...), 2 for a bad configuration.
 #include <cstdio>
+#include <cstdlib>
 #include <exception>
 #include <string>
 
@@ -50,6 +51,14 @@ int main(int argc, char** argv) {
     stage = "cannot start the server";
     server::Server server(options.server, api);
     server.Run();
+    if (const int left = server.handlers_left(); left > 0) {
+      // Waiting would break the shutdown bound, and destroying the API under running handlers is not
+      // safe: leave now, as after kill -9 (each acknowledged version is durable; their clients were
+      // answered 503 shutting_down).
+      std::fprintf(stderr, "mapfused: exiting with %d request handlers still running\n", left);
+      std::fflush(nullptr);
+      std::_Exit(0);
+    }
   } catch (const core::Error& e) {
     std::fprintf(stderr, "mapfused: %s: %s (%s%s%s)\n", stage.c_str(), e.what(), e.reason().c_str(),
                  e.detail().empty() ? "" : "; ", e.detail().c_str());

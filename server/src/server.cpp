@@ -21,9 +21,11 @@
 #include <thread>
 #include <vector>
 
+#include "connection_limits.h"
 #include "listener.h"
 #include "log.h"
 #include "shared_state.h"
+#include "tls.h"
 
 namespace mapfuse::server {
 namespace {
@@ -55,9 +57,9 @@ void WritePortFile(const std::string& path, uint16_t port) {
   }
 }
 
-std::string Url(const std::string& host, uint16_t port) {
+std::string Url(const std::string& host, uint16_t port, bool tls) {
   const bool v6 = host.find(':') != std::string::npos;
-  return "http://" + (v6 ? "[" + host + "]" : host) + ":" + std::to_string(port);
+  return (tls ? "https://" : "http://") + (v6 ? "[" + host + "]" : host) + ":" + std::to_string(port);
 }
 
 std::string FormatSeconds(double s) {
@@ -66,17 +68,56 @@ std::string FormatSeconds(double s) {
   return text;
 }
 
+// Past the shutdown timeout: for the 503/1001 answers to get out, then for handlers to end.
+constexpr auto kShutdownMargin = std::chrono::seconds(1);
+// File descriptors kept apart from the connection cap: the database and its WAL, the listener,
+// logs, the io context, lingering refusals of over-cap connections.
+constexpr size_t kReservedFiles = 128;
+
+// The total connection cap that fits the open-file limit (raised to the hard limit first).
+size_t ConnectionCap(const ServerOptions& options, Logger& logger) {
+  std::string note;
+  const size_t files = RaiseOpenFileLimit(&note);
+  if (!note.empty()) logger.Log(LogLevel::kInfo, note);
+  if (files == 0) return options.max_connections;
+  const size_t fits = files > kReservedFiles + 16 ? files - kReservedFiles : 16;
+  if (options.max_connections == 0 || options.max_connections > fits) {
+    logger.Log(LogLevel::kWarn, "the open-file limit (" + std::to_string(files) + ") allows " + std::to_string(fits) +
+                                    " connections, not " +
+                                    (options.max_connections == 0 ? std::string("unlimited")
+                                                                  : std::to_string(options.max_connections)) +
+                                    ": capped at " + std::to_string(fits) + " (raise `ulimit -n`)");
+    return fits;
+  }
+  return options.max_connections;
+}
+
+std::unique_ptr<TlsContext> LoadTls(const ServerOptions& options) {
+  if (options.tls_cert_file.empty() != options.tls_key_file.empty()) {
+    throw std::invalid_argument("TLS needs both a certificate file and a key file (--tls-cert and --tls-key)");
+  }
+  if (options.tls_cert_file.empty()) return nullptr;
+  return std::make_unique<TlsContext>(options.tls_cert_file, options.tls_key_file);
+}
+
 }  // namespace
 
 struct Server::Impl {
   Impl(ServerOptions server_options, api::Api& api_ref)
       : options(std::move(server_options)),
         logger(options.log_level),
+        tls(LoadTls(options)),
+        connection_slots(ConnectionCap(options, logger), options.max_connections_per_address),
+        watcher_slots(options.max_event_watchers, options.max_event_watchers_per_address),
         state{options, api_ref, logger, workers, connections, "mapfused/" + std::string(Version())},
         ioc(options.io_threads),
         workers(static_cast<size_t>(options.worker_threads)),
         signals(ioc),
-        listener(std::make_shared<Listener>(ioc, ParseEndpoint(options), state)) {}
+        listener(std::make_shared<Listener>(ioc, ParseEndpoint(options), state)) {
+    state.tls = tls.get();
+    state.connection_slots = &connection_slots;
+    state.watcher_slots = &watcher_slots;
+  }
 
   void Serve();
   void ShutDown();
@@ -87,6 +128,9 @@ struct Server::Impl {
   // own sockets of the io_context.
   const ServerOptions options;
   Logger logger;
+  std::unique_ptr<TlsContext> tls;  // null: plain HTTP
+  SlotCounter connection_slots;     // outlive the sessions holding slots
+  SlotCounter watcher_slots;
   ConnectionRegistry connections;
   SharedState state;  // refers to `workers` before it is constructed; uses it only later
   asio::io_context ioc;
@@ -99,6 +143,7 @@ struct Server::Impl {
   std::condition_variable stop_requested_cv;
   bool stop_requested = false;
   bool ran = false;
+  int handlers_left = 0;  // set by ShutDown() when it gave up waiting for handlers
 };
 
 void Server::Impl::OnSignal(const boost::system::error_code& ec, int signal) {
@@ -123,10 +168,12 @@ void Server::Impl::Serve() {
   }
   listener->Start();
   logger.Log(LogLevel::kInfo, "mapfused " + std::string(Version()) + " listening on " +
-                                  Url(options.host, listener->port()) + " (io threads " +
+                                  Url(options.host, listener->port(), tls != nullptr) + " (io threads " +
                                   std::to_string(options.io_threads) + ", worker threads " +
                                   std::to_string(options.worker_threads) + ", max body " +
-                                  std::to_string(options.max_body_bytes) + " B)");
+                                  std::to_string(options.max_body_bytes) + " B, max connections " +
+                                  std::to_string(connection_slots.max_total()) + " total / " +
+                                  std::to_string(connection_slots.max_per_client()) + " per address)");
 
   // Keeps the io threads running while handlers finish during shutdown, when no socket op is pending.
   auto work = asio::make_work_guard(ioc);
@@ -163,10 +210,12 @@ void Server::Impl::ShutDown() {
                                              std::chrono::duration<double>(options.shutdown_timeout_s));
   if (!connections.WaitUntilEmpty(deadline)) {
     logger.Log(LogLevel::kWarn, std::to_string(connections.size()) + " connections still open after " +
-                                    FormatSeconds(options.shutdown_timeout_s) + "; closing them");
+                                    FormatSeconds(options.shutdown_timeout_s) +
+                                    "; closing them (requests still in a handler are answered 503 "
+                                    "shutting_down, streams closed with 1001)");
     connections.CloseAll();
-    // A moment for the closes to run on the io threads before they stop.
-    (void)connections.WaitUntilEmpty(std::chrono::steady_clock::now() + std::chrono::milliseconds(200));
+    // A moment for those answers and closes to go out on the io threads before they stop.
+    (void)connections.WaitUntilEmpty(std::chrono::steady_clock::now() + kShutdownMargin);
   }
   // Streaming sessions outlive their sockets (they commit what they hold when the Api goes):
   // cut them off from the connections before the io_context, which their sinks post to, stops.
@@ -174,9 +223,21 @@ void Server::Impl::ShutDown() {
   ioc.stop();
   for (auto& thread : io_threads) thread.join();
   io_threads.clear();
-  // Handlers cannot be interrupted safely (one may be committing a version): wait for them.
+  // Handlers cannot be interrupted safely (one may be committing a version), and their clients have
+  // had their answer: wait for them a little, not past the timeout and its margins.
+  const auto handlers_deadline = deadline + 2 * kShutdownMargin;
   if (const int running = state.handlers_running.load(); running > 0) {
     logger.Log(LogLevel::kWarn, "waiting for " + std::to_string(running) + " running handlers to finish");
+  }
+  while (state.handlers_running.load() > 0 && std::chrono::steady_clock::now() < handlers_deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  if (const int running = state.handlers_running.load(); running > 0) {
+    handlers_left = running;
+    logger.Log(LogLevel::kWarn, std::to_string(running) +
+                                    " handlers still running past the shutdown timeout; not waiting for "
+                                    "them (their clients were answered 503 shutting_down)");
+    return;
   }
   workers.join();
   logger.Log(LogLevel::kInfo, "stopped");
@@ -218,5 +279,7 @@ void Server::Stop() {
 }
 
 uint16_t Server::port() const { return impl_->listener->port(); }
+
+int Server::handlers_left() const { return impl_->handlers_left; }
 
 }  // namespace mapfuse::server

@@ -21,6 +21,9 @@ class Api;
 
 namespace mapfuse::server {
 
+class SlotCounter;
+class TlsContext;
+
 /// What the server needs from a live connection when it shuts down (implemented by HttpSession).
 class Connection {
  public:
@@ -67,6 +70,9 @@ struct SharedState {
   ConnectionRegistry& connections;
   const std::string server_header;        ///< "mapfused/<version>"
   std::atomic<int> handlers_running = 0;  ///< requests inside api::Api::Handle now
+  TlsContext* tls = nullptr;              ///< set: the port serves TLS only (owned by the server)
+  SlotCounter* connection_slots = nullptr;  ///< connection caps (owned by the server, always set)
+  SlotCounter* watcher_slots = nullptr;     ///< event-stream watcher caps (idem)
 };
 
 }  // namespace mapfuse::server

@@ -1,14 +1,17 @@
 // WebSocket session, after Boost.Beast's websocket chat-multi example: one strand per connection,
 // one read loop, a write queue of shared messages with a bound (a client that stops reading is
-// closed, never allowed to grow the server's memory), close codes from the protocol.
+// closed, never allowed to grow the server's memory), close codes from the protocol. The same class
+// serves ws:// and wss://: it holds a websocket stream over one of the two transports.
 #include "websocket_session.h"
 
+#include <algorithm>
 #include <boost/asio/dispatch.hpp>
 #include <boost/asio/post.hpp>
 #include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
+#include <boost/beast/websocket/ssl.hpp>
 #include <chrono>
 #include <deque>
 #include <optional>
@@ -23,8 +26,16 @@ using tcp = asio::ip::tcp;
 
 namespace {
 constexpr size_t kMaxQueuedMessages = 65536;
-constexpr auto kCloseGrace = std::chrono::seconds(8);  // below the server's shutdown timeout
+// On shutdown a session first commits what it holds; if that has not ended it by this share of the
+// server's shutdown timeout, the server closes it with 1001 itself (the rest is for the handshake).
+constexpr double kCloseGraceShare = 0.8;
+// How long the closing handshake may take once the server has run out of patience.
+constexpr auto kForcedCloseTimeout = std::chrono::seconds(1);
+
+std::chrono::steady_clock::duration Seconds(double s) {
+  return std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(s));
 }
+}  // namespace
 
 class WebSocketSession final : public api::StreamSink,
                                public Connection,
@@ -36,10 +47,19 @@ class WebSocketSession final : public api::StreamSink,
     if (registered_) state_.connections.Remove(this);
   }
 
-  void Start(tcp::socket socket, const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection) {
+  template <class Stream>
+  void Start(Stream stream, Slot slot, const api::Request& upgrade,
+             std::shared_ptr<api::StreamConnection> connection) {
     connection_ = std::move(connection);
-    executor_.emplace(socket.get_executor());
-    ws_.emplace(std::move(socket));
+    slot_ = std::move(slot);
+    executor_.emplace(stream.get_executor());
+    // Beast's websocket runs its own timeouts: none on the TCP layer under it.
+    beast::get_lowest_layer(stream).expires_never();
+    if constexpr (kIsTls<Stream>) {
+      tls_ws_.emplace(std::move(stream));
+    } else {
+      plain_ws_.emplace(std::move(stream));
+    }
     if (!state_.connections.Add(this, weak_from_this())) {
       connection_->OnClosed();
       return;
@@ -51,13 +71,16 @@ class WebSocketSession final : public api::StreamSink,
     request.target(upgrade.path);
     request.version(11);
     for (const auto& [name, value] : upgrade.headers) request.set(name, value);
-    ws_->set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
-    ws_->set_option(websocket::stream_base::decorator([server = state_.server_header](websocket::response_type& r) {
-      r.set(http::field::server, server);
-      r.set(http::field::sec_websocket_protocol, std::string(api::kStreamSubprotocol));
-    }));
-    ws_->read_message_max(api::kMaxStreamMessageBytes);
-    ws_->async_accept(request, [self = shared_from_this()](beast::error_code ec) { self->OnAccept(ec); });
+    WithWs([&](auto& ws) {
+      ws.set_option(websocket::stream_base::timeout::suggested(beast::role_type::server));
+      ws.set_option(
+          websocket::stream_base::decorator([server = state_.server_header](websocket::response_type& r) {
+            r.set(http::field::server, server);
+            r.set(http::field::sec_websocket_protocol, std::string(api::kStreamSubprotocol));
+          }));
+      ws.read_message_max(api::kMaxStreamMessageBytes);
+      ws.async_accept(request, [self = shared_from_this()](beast::error_code ec) { self->OnAccept(ec); });
+    });
   }
 
   // ---- api::StreamSink (any thread) ----
@@ -76,8 +99,9 @@ class WebSocketSession final : public api::StreamSink,
   }
 
   // ---- Connection (shutdown) ----
-  /// Going away: the session commits and acknowledges what it has, then closes with 1001; the
-  /// socket is closed for good if that has not happened within kCloseGrace.
+  /// Going away: the session commits and acknowledges what it has, then closes with 1001. If that
+  /// has not happened within kCloseGraceShare of the shutdown timeout (a commit waiting behind a
+  /// merge), the server sends 1001 itself, dropping what was still queued.
   void Shutdown() override {
     Post([self = shared_from_this()] {
       if (self->connection_ && self->accepted_ && !self->finished_) {
@@ -86,22 +110,62 @@ class WebSocketSession final : public api::StreamSink,
         self->Close(1001, "server shutting down");
       }
       self->shutdown_timer_.emplace(*self->executor_);
-      self->shutdown_timer_->expires_after(kCloseGrace);
+      self->shutdown_timer_->expires_after(
+          Seconds(self->state_.options.shutdown_timeout_s * kCloseGraceShare));
       self->shutdown_timer_->async_wait([self](beast::error_code ec) {
-        if (ec) return;
-        beast::error_code ignored;
-        if (self->ws_) beast::get_lowest_layer(*self->ws_).socket().close(ignored);
+        if (!ec) self->ForceClose();
       });
     });
   }
+  /// At the shutdown deadline: 1001 now if no close was sent yet, else drop the socket.
   void Close() override {
     Post([self = shared_from_this()] {
-      beast::error_code ec;
-      if (self->ws_) beast::get_lowest_layer(*self->ws_).socket().close(ec);
+      if (self->close_sent_ || !self->accepted_ || self->finished_) return self->CloseSocket();
+      self->ForceClose();
     });
   }
 
  private:
+  // Runs `f` on the websocket stream, whichever transport it is on.
+  template <class F>
+  void WithWs(F&& f) {
+    if (tls_ws_) {
+      f(*tls_ws_);
+    } else if (plain_ws_) {
+      f(*plain_ws_);
+    }
+  }
+
+  void CloseSocket() {
+    WithWs([](auto& ws) {
+      beast::error_code ignored;
+      beast::get_lowest_layer(ws).socket().close(ignored);
+    });
+  }
+
+  // Sends 1001 as soon as the write under way (if any) ends, with a short closing handshake; the
+  // socket is closed if even that stalls.
+  void ForceClose() {
+    if (finished_) return;
+    if (!accepted_ || close_sent_) return CloseSocket();
+    state_.logger.Log(LogLevel::kInfo, remote_ + " stream closed by the server's shutdown (1001)");
+    close_code_ = 1001;
+    close_reason_ = "server shutting down";
+    closing_ = true;
+    queue_.erase(queue_.begin() + (writing_ ? 1 : 0), queue_.end());
+    WithWs([](auto& ws) {
+      websocket::stream_base::timeout timeout =
+          websocket::stream_base::timeout::suggested(beast::role_type::server);
+      timeout.handshake_timeout = kForcedCloseTimeout;
+      ws.set_option(timeout);
+    });
+    if (!writing_) DoClose();
+    if (!shutdown_timer_) shutdown_timer_.emplace(*executor_);
+    shutdown_timer_->expires_after(2 * kForcedCloseTimeout);
+    shutdown_timer_->async_wait([self = shared_from_this()](beast::error_code ec) {
+      if (!ec) self->CloseSocket();
+    });
+  }
   template <class F>
   void Post(F&& f) {
     if (executor_) {
@@ -134,7 +198,9 @@ class WebSocketSession final : public api::StreamSink,
   }
 
   void Read() {
-    ws_->async_read(buffer_, [self = shared_from_this()](beast::error_code ec, size_t) { self->OnRead(ec); });
+    WithWs([&](auto& ws) {
+      ws.async_read(buffer_, [self = shared_from_this()](beast::error_code ec, size_t) { self->OnRead(ec); });
+    });
   }
 
   void OnRead(beast::error_code ec) {
@@ -149,7 +215,9 @@ class WebSocketSession final : public api::StreamSink,
     if (finished_ || !connection_) return;  // a failed write ended the session meanwhile
     const auto data = buffer_.cdata();
     const std::string_view bytes(static_cast<const char*>(data.data()), data.size());
-    if (ws_->got_text()) {
+    bool text = true;
+    WithWs([&](auto& ws) { text = ws.got_text(); });
+    if (text) {
       connection_->OnText(bytes);
     } else {
       connection_->OnBinary(bytes);
@@ -166,8 +234,7 @@ class WebSocketSession final : public api::StreamSink,
       state_.logger.Log(LogLevel::kWarn, remote_ + " does not read its stream; dropping it");
       closing_ = true;
       queue_.erase(queue_.begin() + (writing_ ? 1 : 0), queue_.end());
-      beast::error_code ignored;
-      beast::get_lowest_layer(*ws_).socket().close(ignored);
+      CloseSocket();
       return;
     }
     queue_.push_back(std::move(message));
@@ -176,13 +243,16 @@ class WebSocketSession final : public api::StreamSink,
 
   void Write() {
     writing_ = true;
-    ws_->text(true);
-    ws_->async_write(asio::buffer(*queue_.front()), [self = shared_from_this()](beast::error_code ec, size_t) {
-      self->writing_ = false;
-      if (ec) return self->Finish();
-      self->queue_.pop_front();
-      if (!self->queue_.empty()) return self->Write();
-      if (self->closing_) self->DoClose();
+    WithWs([&](auto& ws) {
+      ws.text(true);
+      ws.async_write(asio::buffer(*queue_.front()),
+                     [self = shared_from_this()](beast::error_code ec, size_t) {
+                       self->writing_ = false;
+                       if (ec) return self->Finish();
+                       self->queue_.pop_front();
+                       if (!self->queue_.empty()) return self->Write();
+                       if (self->closing_) self->DoClose();
+                     });
     });
   }
 
@@ -190,7 +260,9 @@ class WebSocketSession final : public api::StreamSink,
     if (!accepted_ || close_sent_) return;
     close_sent_ = true;
     websocket::close_reason reason(static_cast<websocket::close_code>(close_code_), close_reason_);
-    ws_->async_close(reason, [self = shared_from_this()](beast::error_code) { self->Finish(); });
+    WithWs([&](auto& ws) {
+      ws.async_close(reason, [self = shared_from_this()](beast::error_code) { self->Finish(); });
+    });
   }
 
   void Finish() {
@@ -200,13 +272,16 @@ class WebSocketSession final : public api::StreamSink,
     // session is destroyed (and unregistered) once its last operation completes.
     if (auto connection = std::move(connection_)) connection->OnClosed();
     if (shutdown_timer_) shutdown_timer_->cancel();
+    slot_ = {};
     state_.logger.Log(LogLevel::kInfo, remote_ + " stream closed");
   }
 
   SharedState& state_;
   const std::string remote_;
   std::optional<asio::any_io_executor> executor_;
-  std::optional<websocket::stream<beast::tcp_stream>> ws_;
+  std::optional<websocket::stream<PlainStream>> plain_ws_;  // one of the two, from Start()
+  std::optional<websocket::stream<TlsStream>> tls_ws_;
+  Slot slot_;
   std::optional<asio::steady_timer> shutdown_timer_;
   std::shared_ptr<api::StreamConnection> connection_;
   beast::flat_buffer buffer_;
@@ -225,9 +300,14 @@ std::shared_ptr<WebSocketSession> MakeWebSocketSession(SharedState& state, std::
 
 std::shared_ptr<api::StreamSink> AsSink(const std::shared_ptr<WebSocketSession>& session) { return session; }
 
-void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, tcp::socket socket,
+void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, PlainStream stream, Slot slot,
                            const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection) {
-  session->Start(std::move(socket), upgrade, std::move(connection));
+  session->Start(std::move(stream), std::move(slot), upgrade, std::move(connection));
+}
+
+void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, TlsStream stream, Slot slot,
+                           const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection) {
+  session->Start(std::move(stream), std::move(slot), upgrade, std::move(connection));
 }
 
 }  // namespace mapfuse::server

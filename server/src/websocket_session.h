@@ -3,13 +3,14 @@
 // StreamConnection and writes the session's answers. Beast stays in websocket_session.cpp.
 #pragma once
 
-#include <boost/asio/ip/tcp.hpp>
 #include <memory>
 #include <string>
 
+#include "connection_limits.h"
 #include "mapfuse/api/http.h"
 #include "mapfuse/api/stream.h"
 #include "shared_state.h"
+#include "stream_types.h"
 
 namespace mapfuse::server {
 
@@ -20,9 +21,12 @@ class WebSocketSession;
 std::shared_ptr<WebSocketSession> MakeWebSocketSession(SharedState& state, std::string remote);
 std::shared_ptr<api::StreamSink> AsSink(const std::shared_ptr<WebSocketSession>& session);
 
-/// Accepts the upgrade on `socket` (whose executor is the connection's strand) with the raw request
-/// bytes already read (`request_head`: method line and headers as received), then serves messages.
-void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, boost::asio::ip::tcp::socket socket,
+/// Accepts the upgrade `upgrade` (as the HTTP session parsed it) on `stream` (plain or TLS, its
+/// executor the connection's strand), then serves messages. The session holds the connection's
+/// slot until it ends.
+void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, PlainStream stream, Slot slot,
+                           const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection);
+void StartWebSocketSession(const std::shared_ptr<WebSocketSession>& session, TlsStream stream, Slot slot,
                            const api::Request& upgrade, std::shared_ptr<api::StreamConnection> connection);
 
 }  // namespace mapfuse::server

@@ -39,6 +39,23 @@ struct ServerOptions {
   double read_body_timeout_s = 300;             ///< to read one request body
   double write_timeout_s = 300;                 ///< to write one response
   double shutdown_timeout_s = 10;               ///< how long Run() waits for in-flight exchanges on Stop()
+  /// PEM certificate chain and private key: both set, the port serves HTTPS and WSS only (plain
+  /// HTTP is answered 400 tls_required); both empty, plain HTTP. Bad files fail the constructor.
+  std::string tls_cert_file;
+  std::string tls_key_file;
+  /// Open connections (any kind: HTTP, WebSocket, event stream) in total and per client address
+  /// (IPv6: per /64); beyond, a new connection is answered 503 too_many_connections and closed.
+  /// 0: no cap. The total is also held below the open-file limit.
+  size_t max_connections = 1024;
+  size_t max_connections_per_address = 64;
+  /// After the first read_header_timeout_s of a body, a slower average than this closes the
+  /// connection (0: only read_body_timeout_s applies).
+  uint64_t min_body_bytes_per_s = 1024;
+  /// Event-stream watchers (GET /v1/maps/{id}/events) in total and per client address; beyond, 503
+  /// too_many_watchers. 0: no cap.
+  size_t max_event_watchers = 256;
+  size_t max_event_watchers_per_address = 16;
+  double event_write_timeout_s = 30;  ///< a watcher whose socket takes no data this long is dropped
   LogLevel log_level = LogLevel::kInfo;
   /// Run() also stops on SIGINT and SIGTERM. Not a config key: mapfused sets it, in-process tests
   /// leave it off.
@@ -65,8 +82,15 @@ class Server {
 
   /// Serves until Stop() (or a signal, with handle_signals), then shuts down gracefully: stops
   /// accepting, closes idle connections, lets running handlers finish and their responses be written
-  /// (up to shutdown_timeout_s), and returns once no handler runs any more. Call at most once.
+  /// (up to shutdown_timeout_s). Past it, requests still in a handler are answered 503
+  /// shutting_down, streams are closed with 1001, and Run() returns at most about 3 s later even if
+  /// handlers still run (see handlers_left()). Call at most once.
   void Run();
+
+  /// After Run(): handlers still running when it returned (0 after a clean stop). The destructor
+  /// waits for them; a process that wants to exit at once may _exit instead (nothing acknowledged
+  /// is lost: their clients were told shutting_down, and each commit is one transaction).
+  [[nodiscard]] int handlers_left() const;
 
   /// Asks Run() to shut down; returns at once. Before Run(), makes Run() return immediately.
   void Stop();

@@ -3,16 +3,31 @@
 #include <sqlite3.h>
 
 #include <cassert>
+#include <cerrno>
 #include <utility>
 
 #include "mapfuse/core/error.h"
 
 namespace mapfuse::storage::sqlite {
 
+bool IsDiskFull(sqlite3* db, int rc) {
+  // The unix VFS turns ENOSPC on write into SQLITE_FULL; an fsync or truncate that hits it comes
+  // back as an SQLITE_IOERR_* whose errno says so.
+  const int primary = rc & 0xff;
+  return primary == SQLITE_FULL || (primary == SQLITE_IOERR && db != nullptr && sqlite3_system_errno(db) == ENOSPC);
+}
+
 void ThrowError(sqlite3* db, int rc, std::string_view message) {
   std::string detail = "sqlite extended code " + std::to_string(rc) + ": ";
   // sqlite3_errmsg describes the last call on `db`; without a handle only the code's text exists.
   detail += db != nullptr ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
+  if (IsDiskFull(db, rc)) {
+    // The statement's transaction is rolled back (by SQLite or by Transaction's destructor): what
+    // the caller asked for did not happen, and the next write succeeds once there is space again.
+    throw core::Error(core::ErrorCode::kInsufficientStorage, "insufficient_storage",
+                      "the disk holding the database is full; nothing was changed", std::move(detail) + " (" +
+                                                                                          std::string(message) + ")");
+  }
   throw core::Error(core::ErrorCode::kStorage, "storage_error", std::string(message), std::move(detail));
 }
 

@@ -1,7 +1,8 @@
 // A thin RAII layer over the SQLite C API, private to mapfuse_storage: an owning connection with a
 // cache of prepared statements, statements checked out of that cache, and scoped transactions.
 // Every SQLite failure becomes core::Error(kStorage, "storage_error") with SQLite's extended result
-// code and message in detail(). None of these types are thread safe: the Store serialises use.
+// code and message in detail(), except a full disk: core::Error(kInsufficientStorage,
+// "insufficient_storage"). None of these types are thread safe: the Store serialises use.
 #pragma once
 
 #include <cstdint>
@@ -15,8 +16,13 @@ struct sqlite3_stmt;
 namespace mapfuse::storage::sqlite {
 
 /// Throws core::Error(kStorage, "storage_error", message) with `rc` and the connection's last
-/// error text in detail. `db` may be null (e.g. when opening failed before a handle existed).
+/// error text in detail; SQLITE_FULL (or an I/O error with errno ENOSPC) throws
+/// core::Error(kInsufficientStorage, "insufficient_storage") instead. `db` may be null (e.g. when
+/// opening failed before a handle existed).
 [[noreturn]] void ThrowError(sqlite3* db, int rc, std::string_view message);
+
+/// True when `rc` (an extended result code of a call on `db`) means the disk is full.
+[[nodiscard]] bool IsDiskFull(sqlite3* db, int rc);
 
 class Connection;
 

@@ -15,6 +15,7 @@
 #include <mutex>
 #include <utility>
 
+#include "db_lock.h"
 #include "mapfuse/core/error.h"
 #include "migrations.h"
 #include "sqlite.h"
@@ -79,7 +80,9 @@ core::ChangeSet DecodeStored(const std::string& compressed, int64_t map_id, uint
   try {
     return core::Decode(Store::Decompress(compressed));
   } catch (const core::Error& error) {
-    throw core::Error(core::ErrorCode::kStorage, "storage_error", "a stored change set is corrupt",
+    throw core::Error(core::ErrorCode::kStorage, "storage_error",
+                      std::string("a stored change set is corrupt (") + what + " of version " +
+                          std::to_string(version) + ")",
                       std::string(what) + " of map " + std::to_string(map_id) + " version " + std::to_string(version) +
                           ": " + error.what() + " " + error.detail());
   }
@@ -93,10 +96,17 @@ core::ChangeSet DecodeStored(const std::string& compressed, int64_t map_id, uint
   return true;
 }
 
+std::unique_ptr<DatabaseLock> LockFor(const StoreOptions& options) {
+  if (!options.exclusive_lock || options.path == ":memory:" || options.path.empty()) return nullptr;
+  return std::make_unique<DatabaseLock>(options.path);
+}
+
 }  // namespace
 
 struct Store::Impl {
-  explicit Impl(const StoreOptions& options) : options(options), db(options.path) {
+  // The lock before the connection: a second server must not even open the file (opening a WAL
+  // database may run recovery on it).
+  explicit Impl(const StoreOptions& options) : options(options), lock(LockFor(options)), db(options.path) {
     sqlite3_busy_timeout(db.handle(), std::max(0, options.busy_timeout_ms));
     // Before anything writes to the file (journal_mode does), so a newer database is left untouched.
     CheckSchemaNotTooNew(ReadSchemaVersion(db));
@@ -115,6 +125,12 @@ struct Store::Impl {
     // In WAL mode NORMAL syncs only at checkpoints: a commit survives a process crash, not power loss.
     db.Exec(options.sync == SyncMode::kFull ? "PRAGMA synchronous = FULL" : "PRAGMA synchronous = NORMAL");
     Migrate(db);
+    if (options.max_db_bytes > 0) {
+      const int64_t page_size = std::stoll(QueryText("PRAGMA page_size"));
+      const uint64_t pages = std::max<uint64_t>(1, options.max_db_bytes / static_cast<uint64_t>(page_size));
+      // SQLite keeps the limit at or above the current page count.
+      db.Exec("PRAGMA max_page_count = " + std::to_string(std::min<uint64_t>(pages, 0xfffffffe)));
+    }
   }
 
   std::string QueryText(std::string_view sql) {
@@ -168,7 +184,8 @@ struct Store::Impl {
   }
 
   const StoreOptions options;
-  std::mutex mutex;  ///< guards db and every transaction on it
+  std::unique_ptr<DatabaseLock> lock;  ///< null when not locking (":memory:", or exclusive_lock off)
+  std::mutex mutex;                    ///< guards db and every transaction on it
   Connection db;
 };
 

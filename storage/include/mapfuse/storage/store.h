@@ -29,6 +29,13 @@ struct StoreOptions {
 struct MapRecord {
   int64_t id = 0;
   std::string name;
+  /// Hold an exclusive lock (flock on `<path>.lock`) while open: a second Store (a second mapfused)
+  /// on the same file throws "database_locked". Ignored for ":memory:".
+  bool exclusive_lock = true;
+  /// 0: no limit. Otherwise the database may grow to about this many bytes (SQLite's
+  /// max_page_count; never below its size when opened): writes beyond get "insufficient_storage"
+  /// as on a full disk. For tests and for capping a database on a shared disk.
+  uint64_t max_db_bytes = 0;
   double resolution_m = 0.05;
   core::SensorModel sensor_model;
   uint64_t version = 0;  ///< latest committed version (0 = empty map as created)
@@ -68,10 +75,13 @@ struct InitialGuessRecord {
 
 /// Thread safe: every public method may be called from any thread; writes are serialised inside.
 /// Throws core::Error: kNotFound ("map_not_found", "version_not_found"), kConflict
-/// ("version_conflict") and kStorage ("storage_error", detail carries SQLite's extended code).
+/// ("version_conflict"), kInsufficientStorage ("insufficient_storage": the disk is full, the call
+/// changed nothing) and kStorage ("storage_error", detail carries SQLite's extended code;
+/// "database_locked" from the constructor when another Store holds the file).
 class Store {
  public:
-  /// Opens or creates the database, runs migrations; refuses a schema newer than this code.
+  /// Takes the database's exclusive lock (StoreOptions::exclusive_lock), opens or creates the
+  /// database, runs migrations; refuses a schema newer than this code.
   explicit Store(const StoreOptions& options);
   ~Store();
   Store(const Store&) = delete;

@@ -19,6 +19,12 @@ endif()
 
 option(MAPFUSE_BUILD_TESTS "Build the test suite" ON)
 option(MAPFUSE_BUILD_BENCH "Build the benchmarks" ON)
+# A separate build (tests/fuzz/run.sh, docs/fuzzing.md): with CC=clang-14 CXX=clang++-14, only core,
+# storage, api and the libFuzzer targets, instrumented with ASan + UBSan.
+option(MAPFUSE_FUZZ "Build only the libFuzzer targets (clang)" OFF)
+if(MAPFUSE_FUZZ)
+  include(tests/fuzz/FuzzFlags.cmake)
+endif()
 
 find_package(Threads REQUIRED)
 find_package(octomap REQUIRED)
@@ -39,6 +45,10 @@ add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 add_subdirectory(core)
 add_subdirectory(storage)
 add_subdirectory(api)
+if(MAPFUSE_FUZZ)
+  add_subdirectory(tests/fuzz)
+  return()
+endif()
 add_subdirectory(server)
 add_subdirectory(tools)
 

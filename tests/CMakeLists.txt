@@ -28,3 +28,4 @@ add_subdirectory(storage)
 add_subdirectory(e2e)
 add_subdirectory(tools)
 add_subdirectory(web)
+add_subdirectory(fuzz)  # registers tests/fuzz/run.sh (fuzz_smoke); the targets are built by MAPFUSE_FUZZ

@@ -385,7 +385,7 @@ Response InitialGuessRoutes::Upload(const Request& r, int64_t map_id) {
   const storage::MapRecord map = service_.Get(map_id);
   for (const auto& [key, value] : r.query) {
     static const char* const kKnown[] = {"format", "name", "units", "scale", "T_map_model", "translation", "rpy_deg"};
-    if (std::find_if(std::begin(kKnown), std::end(kKnown), [&](const char* k) { return key == k; }) == std::end(kKnown)) {
+    if (std::find_if(std::begin(kKnown), std::end(kKnown), [&name = key](const char* k) { return name == k; }) == std::end(kKnown)) {
       ThrowInvalid("invalid_parameter", "unknown parameter '" + key + "'");
     }
   }

@@ -1,0 +1,48 @@
+# libFuzzer targets (docs/fuzzing.md).
+#  - In the fuzz build (cmake -DMAPFUSE_FUZZ=ON with clang, as tests/fuzz/run.sh configures it) the
+#    top-level CMakeLists.txt adds this directory after core, storage and api and nothing else: the
+#    targets below link the same libraries the server runs, instrumented (FuzzFlags.cmake).
+#  - In the normal build (tests/CMakeLists.txt) it only registers run.sh as the ctest test
+#    `fuzz_smoke`, which builds the fuzz build in build-fuzz/ and runs each target for a bounded time;
+#    it is skipped (exit 77) with a message when clang-14 or libFuzzer is missing.
+if(NOT MAPFUSE_FUZZ)
+  add_test(NAME fuzz_smoke COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/run.sh 15)
+  set_tests_properties(fuzz_smoke PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1800 LABELS fuzz)
+  return()
+endif()
+
+find_package(PCL 1.10 REQUIRED COMPONENTS common io)
+find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+
+# mapfuse_api's private headers (cloud_io.h, stream_codec.h, stream_session.h) for the targets that
+# call its decoders directly: the library's own object code, nothing compiled twice.
+add_library(mapfuse_api_private INTERFACE)
+target_include_directories(mapfuse_api_private INTERFACE ${PROJECT_SOURCE_DIR}/api/src)
+target_link_libraries(mapfuse_api_private INTERFACE mapfuse_api nlohmann_json::nlohmann_json)
+
+set(MAPFUSE_FUZZ_TARGETS)
+function(mapfuse_fuzzer name)
+  add_executable(${name} ${name}.cpp)
+  target_link_options(${name} PRIVATE -fsanitize=fuzzer)
+  target_link_libraries(${name} PRIVATE ${ARGN})
+  set(MAPFUSE_FUZZ_TARGETS ${MAPFUSE_FUZZ_TARGETS} ${name} PARENT_SCOPE)
+endfunction()
+
+mapfuse_fuzzer(octomap_fuzz mapfuse_core)
+mapfuse_fuzzer(change_set_fuzz mapfuse_core)
+mapfuse_fuzzer(recorded_scan_fuzz mapfuse_core)
+mapfuse_fuzzer(stored_blob_fuzz mapfuse_storage mapfuse_core)
+mapfuse_fuzzer(mesh_fuzz mapfuse_core)
+mapfuse_fuzzer(cloud_fuzz mapfuse_api_private)
+mapfuse_fuzzer(stream_frame_fuzz mapfuse_api_private mapfuse_core)
+mapfuse_fuzzer(hello_fuzz mapfuse_api_private mapfuse_core)
+mapfuse_fuzzer(api_fuzz mapfuse_api mapfuse_storage nlohmann_json::nlohmann_json)
+
+# Writes the generated seed corpora (run.sh): not a fuzzer, so it has a main of its own.
+add_executable(make_seeds make_seeds.cpp)
+target_include_directories(make_seeds SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+target_compile_definitions(make_seeds PRIVATE ${PCL_DEFINITIONS})
+target_link_libraries(make_seeds PRIVATE mapfuse_api_private mapfuse_storage mapfuse_core ${PCL_LIBRARIES}
+                      ${OpenCV_LIBS} PkgConfig::ZSTD)
+
+add_custom_target(fuzz_all DEPENDS ${MAPFUSE_FUZZ_TARGETS} make_seeds)

@@ -2,6 +2,8 @@
 // changes nothing, online backup and restore. Each test works in its own mkdtemp directory.
 #include <gtest/gtest.h>
 #include <sqlite3.h>
+#include <sys/wait.h>
+#include <unistd.h>
 
 #include <cstdlib>
 #include <filesystem>
@@ -206,9 +208,24 @@ TEST(BackupTest, RestoreReplacesTheDatabaseEvenWithAStaleWal) {
     for (uint64_t v = 1; v <= 3; ++v)
       store.CommitVersion(id, v, kTimeMs, kSource, NewLeaves(v, 300), nullptr);
     (void)BackupDatabase(path, backup);
-    for (uint64_t v = 4; v <= 8; ++v)
-      store.CommitVersion(id, v, kTimeMs, kSource, NewLeaves(v, 300), nullptr);
   }
+  // A writer that dies without closing (as under kill -9) leaves its versions in the -wal file.
+  const pid_t child = fork();
+  ASSERT_GE(child, 0);
+  if (child == 0) {
+    try {
+      Store store(OptionsFor(path));
+      for (uint64_t v = 4; v <= 8; ++v)
+        store.CommitVersion(id, v, kTimeMs, kSource, NewLeaves(v, 300), nullptr);
+      _exit(0);  // with `store` open: no checkpoint, the WAL stays
+    } catch (...) {
+      _exit(2);
+    }
+  }
+  int status = 0;
+  ASSERT_EQ(waitpid(child, &status, 0), child);
+  ASSERT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0);
+  ASSERT_TRUE(std::filesystem::exists(path + "-wal"));
   const BackupReport restored = RestoreDatabase(backup, path);
   EXPECT_EQ(restored.maps, 1u);
   Store store(OptionsFor(path));

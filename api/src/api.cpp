@@ -161,6 +161,7 @@ struct Api::Impl {
         service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}),
         streams(service),
         guesses(service, options.limits) {
+    streams.SetFusionBudget({options.limits.max_scan_ray_voxels, options.limits.max_scan_updated_voxels});
     AddRoutes();
   }
 
@@ -393,7 +394,11 @@ struct Api::Impl {
                                 {"max_rays_per_request", l.max_rays_per_request},
                                 {"max_ray_voxels_per_request", l.max_ray_voxels_per_request},
                                 {"max_voxels_per_response", l.max_voxels_per_response},
-                                {"max_grid_cells", l.max_grid_cells}}},
+                                {"max_grid_cells", l.max_grid_cells},
+                                {"max_json_grid_cells", l.max_json_grid_cells},
+                                {"max_scan_ray_voxels", l.max_scan_ray_voxels},
+                                {"max_scan_updated_voxels", l.max_scan_updated_voxels},
+                                {"max_import_nodes", l.max_import_nodes}}},
                               {"resolution_m", {{"min", 0.001}, {"max", 10.0}}}});
   }
 
@@ -479,7 +484,10 @@ struct Api::Impl {
     std::vector<core::RecordedScan> measured(1);
     const auto result = service.Modify(
         id, source.dump(),
-        [&](core::OccupancyMap& map) { return map.InsertPointCloud(points, origin, max_range, &measured[0]); },
+        [&](core::OccupancyMap& map) {
+          return map.InsertPointCloud(points, origin, max_range, &measured[0],
+                                      {options.limits.max_scan_ray_voxels, options.limits.max_scan_updated_voxels});
+        },
         &measured);
     return JsonResponse(200, {{"version", result.version},
                               {"changed_leaves", result.changed_leaves},
@@ -626,6 +634,14 @@ struct Api::Impl {
     const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
       const double resolution = map.options().resolution_m;
       const double bound = resolution * 32767.0;
+      // The walks cross at most the L1 distance in voxels (+1 per axis): bound the request's total.
+      double walk = 0;
+      for (const auto& [from, to] : list) walk += (to - from).lpNorm<1>() / resolution + 3;
+      if (walk > static_cast<double>(options.limits.max_ray_voxels_per_request)) {
+        TooLarge("query_too_expensive", "the segments would cross more than " +
+                                            std::to_string(options.limits.max_ray_voxels_per_request) +
+                                            " voxels; send shorter or fewer segments");
+      }
       for (const auto& [from, to] : list) {
         if (from.cwiseAbs().maxCoeff() >= bound || to.cwiseAbs().maxCoeff() >= bound) {
           ThrowInvalid("out_of_bounds", "segment end outside the map's representable volume");
@@ -708,13 +724,11 @@ struct Api::Impl {
       ThrowInvalid("invalid_parameter", "format must be json, pgm, png or yaml");
     }
     core::Grid2d grid;
+    // JSON costs far more per cell than an image (core counts the cells exactly before allocating).
+    const uint64_t max_cells = format == "json" ? std::min(options.limits.max_json_grid_cells, options.limits.max_grid_cells)
+                                                : options.limits.max_grid_cells;
     const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
-      if (const auto bounds = map.KnownBounds()) {
-        const double cells = (bounds->max.x() - bounds->min.x()) * (bounds->max.y() - bounds->min.y()) /
-                             (map.options().resolution_m * map.options().resolution_m);
-        if (cells > static_cast<double>(options.limits.max_grid_cells)) TooLarge("grid_too_large", "grid too large");
-      }
-      grid = map.ProjectToGrid(z_min, z_max);
+      grid = map.ProjectToGrid(z_min, z_max, max_cells);
       return v;
     });
     Response response;
@@ -804,8 +818,8 @@ struct Api::Impl {
     }
     const json source = {{"kind", "import"}, {"format", binary ? "bt" : "ot"}, {"bytes", r.body.size()}, {"remote", r.remote}};
     const auto result = service.Modify(id, source.dump(), [&](core::OccupancyMap& map) {
-      std::istringstream in(r.body);
-      core::ChangeSet changes = map.ChangesToReplaceWith(in, binary);
+      core::ChangeSet changes = map.ChangesToReplaceWith(
+          r.body, binary ? core::OctomapFormat::kBinary : core::OctomapFormat::kFull, {options.limits.max_import_nodes});
       map.Apply(changes);
       return changes;
     });

@@ -895,6 +895,7 @@ void Session::Commit() {
   uint64_t version;
   bool any = false;
   for (const auto& r : batch) any = any || r.fuses;
+  std::vector<std::pair<uint64_t, core::Error>> refused;  // frames over the fusion budget
   if (any) {
     const json source = {{"kind", "stream"},
                          {"robot", config_.robot},
@@ -909,11 +910,21 @@ void Session::Commit() {
           [&](core::OccupancyMap& map) {
             core::ChangeSet all;
             measured.clear();  // (a retry after a throw starts afresh)
+            refused.clear();
             for (const auto& r : batch) {
               if (!r.fuses) continue;
-              // Bounds and values were checked in Prepare, so this cannot throw half-way.
-              core::ChangeSet changes =
-                  map.InsertPointCloud(r.points_map, r.origin_map, r.max_range_m, &measured.emplace_back());
+              // Bounds and values were checked in Prepare, so only the fusion budget can refuse a
+              // frame here, and it does so before the frame changes the map: the others still fuse.
+              core::ChangeSet changes;
+              try {
+                changes = map.InsertPointCloud(r.points_map, r.origin_map, r.max_range_m, &measured.emplace_back(),
+                                               hub_.fusion_budget());
+              } catch (const core::Error& e) {
+                if (e.code() != core::ErrorCode::kPayloadTooLarge && e.code() != core::ErrorCode::kUnprocessable) throw;
+                measured.pop_back();
+                refused.emplace_back(r.seq, e);
+                continue;
+              }
               all = all.empty() ? std::move(changes) : core::Compose(all, changes);
             }
             return all;
@@ -939,10 +950,15 @@ void Session::Commit() {
       version = version_;
     }
   }
+  for (const auto& [seq, error] : refused) SendError(seq, error.reason(), error.what());
+  auto was_refused = [&](uint64_t seq) {
+    return std::any_of(refused.begin(), refused.end(), [&](const auto& f) { return f.first == seq; });
+  };
   PublishPose();
   std::lock_guard lock(mutex_);
   version_ = std::max(version_, version);
   for (const auto& r : batch) {
+    if (was_refused(r.seq)) continue;
     fused_ += r.fuses;
     SendAck(r.seq, version, r.arrived);
   }

@@ -71,6 +71,9 @@ class StreamHub {
 
   MapService& service() { return service_; }
   double resume_grace_s() const { return resume_grace_s_; }
+  /// Bounds the fusion of each frame (api::Limits' scan budgets). Before any Connect.
+  void SetFusionBudget(const core::FusionBudget& budget) { fusion_budget_ = budget; }
+  const core::FusionBudget& fusion_budget() const { return fusion_budget_; }
   std::shared_ptr<Session> Create(int64_t map_id, SessionConfig config);
   std::shared_ptr<Session> Find(const std::string& id);
   /// Ends sessions whose connection has been gone longer than the grace period.
@@ -89,6 +92,7 @@ class StreamHub {
  private:
   MapService& service_;
   double resume_grace_s_;
+  core::FusionBudget fusion_budget_;
   std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   uint64_t next_id_ = 1;

@@ -70,7 +70,7 @@ info:
     | 400 | `invalid_binary` | an `application/octet-stream` body is not a whole number of 12-byte float32 triples |
     | 400 | `invalid_parameter` | a query parameter is malformed or out of range (`version`, `limit`, `from`, `to`, `bbox`, `state`, `z_min`, `z_max`, `format`, `origin`), a binary scan without `origin`, a diff without `to` |
     | 400 | `invalid_cloud` | PCL cannot read the PCD / PLY file (or it is empty) |
-    | 400 | `invalid_octomap` | an imported file is neither an OctoMap `.bt` nor a readable `.ot` of type `OcTree` |
+    | 400 | `invalid_octomap` | an imported file is not a well-formed OctoMap `.bt`/`.ot` of type `OcTree`; the message names what is wrong and the byte offset: header (`id OcTree`, `size`, `res` finite > 0, `data`, each once), a tree deeper than 16 levels, a NaN or infinite `.ot` value, a node count other than the header's `size`, a truncated file or trailing bytes (`.ot` values are clamped to the map's sensor-model bounds) |
     | 400 | `resolution_mismatch` | an imported OctoMap's resolution differs from the map's |
     | 400 | `invalid_diff` | reserved: raised by the diff decoder; no current route decodes client-supplied diffs |
     | 401, 403 | (set by the deployment) | only when an authentication hook is installed (`ApiOptions::auth`); `mapfused` installs none |
@@ -84,8 +84,12 @@ info:
     | 413 | `too_many_rays` | a ray query over `max_rays_per_request` rays |
     | 413 | `too_many_segments` | a segment query over `max_rays_per_request` segments |
     | 413 | `segment_too_long` | a segment crossing more voxels than `max_points_per_request` |
-    | 413 | `grid_too_large` | the map's xy extent has more cells than `max_grid_cells` |
+    | 413 | `grid_too_large` | the map's xy extent (width × height, counted from the voxel keys) has more cells than `max_grid_cells` (64000000) for PGM/PNG/YAML, or than `max_json_grid_cells` (`--max-json-grid-cells`, 4000000) for `format=json`; the message gives the limit |
+    | 413 | `query_too_expensive` | a ray query whose rays' `max_range_m` / resolution, or a segment query whose segments' voxels crossed, sum to more than `max_ray_voxels_per_request` (200000000) |
+    | 413 | `scan_too_expensive` | a scan or streamed frame whose rays (origin to each end point voxel, cut at `max_range_m`) cross more than `max_scan_ray_voxels` voxels (`--max-scan-ray-voxels`, 500000000); refused before any ray is cast, nothing changed |
     | 413 | `too_large` | the request needed more memory than the server could allocate |
+    | 422 | `too_many_new_leaves` | a scan or streamed frame that would update more than `max_scan_updated_voxels` distinct voxels (`--max-scan-updated-voxels`, 8000000: an upper bound of the leaves it creates); refused before the map changes. A streamed frame gets it as its frame error; the batch's other frames are fused |
+    | 422 | `map_too_large` | an imported `.bt`/`.ot` whose header declares more than `max_import_nodes` nodes (`--max-import-nodes`, 20000000); refused before any node is read |
     | 415 | `unsupported_media_type` | a `Content-Type` the route does not accept |
     | 431 | `headers_too_large` | answered by the HTTP server: request header over `--max-header-bytes` (default 64 KiB) |
     | 400 | `tls_required` | answered by the HTTP server: a plain-HTTP request to a server started with `--tls-cert`/`--tls-key` (use `https://`/`wss://`); the connection is then closed |
@@ -103,7 +107,12 @@ info:
     | `max_points_per_request` | 20000000 |
     | `max_rays_per_request` | 1000000 (rays, and segments) |
     | `max_voxels_per_response` | 2000000 |
-    | `max_grid_cells` | 64000000 |
+    | `max_grid_cells` | 64000000 (PGM, PNG, YAML grids) |
+    | `max_json_grid_cells` | 4000000 (`format=json` grids; `--max-json-grid-cells`) |
+    | `max_ray_voxels_per_request` | 200000000 (ray and segment queries) |
+    | `max_scan_ray_voxels` | 500000000 (per scan or streamed frame; `--max-scan-ray-voxels`) |
+    | `max_scan_updated_voxels` | 8000000 (per scan or streamed frame; `--max-scan-updated-voxels`) |
+    | `max_import_nodes` | 20000000 (per `.bt`/`.ot` import; `--max-import-nodes`) |
 
     ## Static viewer
 
@@ -913,7 +922,8 @@ paths:
         none occupied, unknown otherwise. The grid covers the map's known xy extent (the whole
         tree, whatever the slab), one cell per voxel at the map's resolution; an empty map gives
         a 0 × 0 grid. Refused with `413 grid_too_large` when that extent has more than
-        `max_grid_cells` cells.
+        `max_grid_cells` cells (`max_json_grid_cells`, 4000000, for `format=json`), counted
+        before anything is built.
 
         Formats (ROS `map_server` conventions):
 
@@ -2190,6 +2200,21 @@ components:
               type: integer
               format: int64
             max_grid_cells:
+              type: integer
+              format: int64
+            max_json_grid_cells:
+              type: integer
+              format: int64
+            max_ray_voxels_per_request:
+              type: integer
+              format: int64
+            max_scan_ray_voxels:
+              type: integer
+              format: int64
+            max_scan_updated_voxels:
+              type: integer
+              format: int64
+            max_import_nodes:
               type: integer
               format: int64
         resolution_m:

@@ -67,6 +67,15 @@ po::options_description SettingOptions() {
     ("db", text(store.path, "FILE"), "SQLite database (created if absent)")
     ("sync", text("full", "full|normal"),
        "full: a version survives power loss; normal: survives a process crash only")
+    ("max-scan-ray-voxels", text(std::to_string(api.limits.max_scan_ray_voxels), "N"),
+       "per scan or streamed frame: voxels its rays may cross; above: 413 scan_too_expensive")
+    ("max-scan-updated-voxels", text(std::to_string(api.limits.max_scan_updated_voxels), "N"),
+       "per scan or streamed frame: distinct voxels it may update (bounds new leaves); above: 422 "
+       "too_many_new_leaves")
+    ("max-import-nodes", text(std::to_string(api.limits.max_import_nodes), "N"),
+       "per .bt/.ot import: nodes the file may declare; above: 422 map_too_large")
+    ("max-json-grid-cells", text(std::to_string(api.limits.max_json_grid_cells), "N"),
+       "per grid?format=json: cells (width x height); above: 413 grid_too_large (PGM/PNG: 64 M)")
     ("snapshot-every-changed-leaves", text(std::to_string(api.snapshot_every_changed_leaves), "N"),
        "store a full snapshot of a map once this many leaves changed since the last one")
     ("web-root", text(api.web_root, "DIR"), "directory of the static viewer served at /; empty: none")
@@ -199,6 +208,11 @@ DaemonOptions Build(const po::variables_map& vm) {
   RequireNonEmpty("db", o.store.path);
   o.store.sync = ParseSync("sync", get("sync"));
 
+  o.api.limits.max_scan_ray_voxels = ParseUnsigned("max-scan-ray-voxels", get("max-scan-ray-voxels"), 1, 1ull << 40);
+  o.api.limits.max_scan_updated_voxels =
+      ParseUnsigned("max-scan-updated-voxels", get("max-scan-updated-voxels"), 1, 1ull << 40);
+  o.api.limits.max_import_nodes = ParseUnsigned("max-import-nodes", get("max-import-nodes"), 1, 0xFFFFFFFFull);
+  o.api.limits.max_json_grid_cells = ParseUnsigned("max-json-grid-cells", get("max-json-grid-cells"), 1, 1ull << 40);
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());
   o.api.web_root = get("web-root");

@@ -15,6 +15,9 @@ mapfuse_test(core_test
   align_test.cpp
   map_metrics_test.cpp
   merge_test.cpp
+  octomap_io_test.cpp
+  queries_test.cpp
+  fusion_budget_test.cpp
   ../testing/room_sim.cpp
 )
 target_include_directories(core_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})

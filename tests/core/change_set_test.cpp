@@ -2,9 +2,12 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <limits>
 #include <random>
 
 #include "mapfuse/core/error.h"
+#include "mapfuse/core/occupancy_map.h"
 
 namespace mapfuse::core {
 namespace {
@@ -62,7 +65,8 @@ TEST(ChangeSetTest, ComposeChainsAndDropsNoOps) {
 }
 
 TEST(ChangeSetTest, NormalizeSortsPreOrder) {
-  ChangeSet cs{{Leaf(8, 16, std::nullopt, 1.0f), Leaf(0, 15, 1.0f, std::nullopt), Leaf(0, 16, std::nullopt, 1.0f)}};
+  ChangeSet cs{
+      {Leaf(8, 16, std::nullopt, 1.0f), Leaf(0, 15, 1.0f, std::nullopt), Leaf(0, 16, std::nullopt, 1.0f)}};
   Normalize(cs);
   EXPECT_EQ(cs.changes[0].address, (NodeAddress{0, 15}));
   EXPECT_EQ(cs.changes[1].address, (NodeAddress{0, 16}));
@@ -85,10 +89,10 @@ TEST(ChangeSetTest, DecodeRejectsMalformedInput) {
   const std::string good = Encode(RandomChangeSet(rng, 100));
   ExpectInvalid("");
   ExpectInvalid("XXXX00000000");
-  ExpectInvalid(good.substr(0, good.size() - 1));       // truncated
-  ExpectInvalid(good + "x");                            // trailing
+  ExpectInvalid(good.substr(0, good.size() - 1));  // truncated
+  ExpectInvalid(good + "x");                       // trailing
   std::string huge_count = good;
-  huge_count[11] = '\x7f';                              // count far beyond the data
+  huge_count[11] = '\x7f';  // count far beyond the data
   ExpectInvalid(huge_count);
   // A depth-15 address with low bits set is not a node address.
   ChangeSet bad{{Leaf(1, 15, std::nullopt, 1.0f)}};
@@ -105,6 +109,66 @@ TEST(ChangeSetTest, DecodeNeverCrashesOnCorruptedBytes) {
       (void)Decode(bad);
     } catch (const Error& e) {
       EXPECT_EQ(e.reason(), "invalid_diff");
+    }
+  }
+}
+
+TEST(ChangeSetTest, CountBeyondSixBytesAChangeIsRefusedBeforeAllocating) {
+  // 1 000 000 changes claimed by 2 MB of zeros: every change needs a float, so at most 333 333.
+  std::string bytes = "MFD1";
+  const uint64_t count = 1'000'000;
+  for (int i = 0; i < 8; ++i) bytes.push_back(static_cast<char>((count >> (8 * i)) & 0xFF));
+  bytes.append(2'000'000, '\0');
+  ExpectInvalid(bytes);
+}
+
+TEST(ChangeSetTest, DecodedAddressesNeverLieBelowDepthSixteen) {
+  std::mt19937_64 rng(4);
+  for (int i = 0; i < 2000; ++i) {
+    std::string bytes = Encode(RandomChangeSet(rng, 5));
+    bytes[12 + rng() % 5] = static_cast<char>(rng());
+    try {
+      for (const auto& c : Decode(bytes).changes) {
+        ASSERT_LE(c.address.depth, kTreeDepth);
+        ASSERT_EQ(c.address.morton >> 48, 0u);
+        if (c.before.is_leaf) ASSERT_TRUE(std::isfinite(c.before.log_odds));
+        if (c.after.is_leaf) ASSERT_TRUE(std::isfinite(c.after.log_odds));
+      }
+    } catch (const Error& e) {
+      EXPECT_EQ(e.reason(), "invalid_diff");
+    }
+  }
+}
+
+TEST(RecordedScanCodecTest, NanMaxRangeIsRefused) {
+  RecordedScan scan;
+  scan.endpoints = {1, 2, 3};
+  scan.max_range_m = std::numeric_limits<double>::quiet_NaN();
+  try {
+    (void)DecodeRecordedScan(EncodeRecordedScan(scan));
+    FAIL() << "decoded a NaN max range";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.reason(), "invalid_measurement");
+  }
+  scan.max_range_m = -1.0;
+  EXPECT_EQ(DecodeRecordedScan(EncodeRecordedScan(scan)).endpoints, scan.endpoints);
+}
+
+TEST(RecordedScanCodecTest, CorruptedBytesNeverCrashOrGiveCodesBeyondFullDepth) {
+  std::mt19937_64 rng(5);
+  RecordedScan scan;
+  for (uint64_t c = 0; c < 200; ++c) scan.endpoints.push_back(c * 977 + (c << 40));
+  const std::string good = EncodeRecordedScan(scan);
+  for (int i = 0; i < 2000; ++i) {
+    std::string bad = good;
+    bad[rng() % bad.size()] = static_cast<char>(rng());
+    if (i % 3 == 0) bad.resize(rng() % bad.size());
+    try {
+      const RecordedScan decoded = DecodeRecordedScan(bad);
+      for (uint64_t c : decoded.endpoints) ASSERT_LT(c, uint64_t{1} << 48);
+      ASSERT_TRUE(decoded.origin_map.allFinite());
+    } catch (const Error& e) {
+      EXPECT_EQ(e.reason(), "invalid_measurement");
     }
   }
 }

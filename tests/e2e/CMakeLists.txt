@@ -9,6 +9,7 @@ mapfuse_test(e2e_test
   merge_test.cpp
   ../testing/room_sim.cpp
   events_test.cpp
+  hardening_test.cpp
 )
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_link_libraries(e2e_test PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json

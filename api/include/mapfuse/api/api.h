@@ -23,9 +23,21 @@ struct Limits {
   uint64_t max_body_bytes = 256ull << 20;        ///< 413 above
   uint64_t max_points_per_request = 20'000'000;  ///< scans and point queries
   uint64_t max_rays_per_request = 1'000'000;
-  uint64_t max_ray_voxels_per_request = 200'000'000;  ///< sum over rays of max_range / resolution
+  /// Sum over rays of max_range / resolution, over segments of the voxels they cross (413
+  /// "query_too_expensive").
+  uint64_t max_ray_voxels_per_request = 200'000'000;
   uint64_t max_voxels_per_response = 2'000'000;
-  uint64_t max_grid_cells = 64'000'000;
+  uint64_t max_grid_cells = 64'000'000;  ///< PGM/PNG/YAML grids, width x height (413 "grid_too_large")
+  /// JSON grids (format=json, the default): a cell costs ~20 bytes while the body is built; 413
+  /// "grid_too_large" above.
+  uint64_t max_json_grid_cells = 4'000'000;
+  /// Per scan or streamed frame, before it is fused: voxels its rays cross (413 "scan_too_expensive";
+  /// about 2.5 s of one core) and distinct voxels it updates, which bounds the leaves it creates
+  /// (422 "too_many_new_leaves"; ~160 bytes a new leaf held in memory).
+  uint64_t max_scan_ray_voxels = 500'000'000;
+  uint64_t max_scan_updated_voxels = 8'000'000;
+  /// .bt/.ot import: nodes the file's header may declare (422 "map_too_large", before reading).
+  uint64_t max_import_nodes = 20'000'000;
   uint64_t max_compare_voxels = 50'000'000;  ///< point queries of one comparison (occupied voxels + boxes)
 };
 

@@ -18,6 +18,7 @@ constexpr size_t kMaxQueuedEvents = 4096;
 constexpr size_t kMaxQueuedBytes = 8u << 20;
 // Tells EventSource how soon to reconnect after the stream ends.
 constexpr char kRetry[] = "retry: 1000\n\n";
+constexpr auto kEofProbeDelay = std::chrono::milliseconds(500);
 }  // namespace
 
 class EventStreamSession final : public api::EventSink,
@@ -25,7 +26,11 @@ class EventStreamSession final : public api::EventSink,
                                  public std::enable_shared_from_this<EventStreamSession> {
  public:
   EventStreamSession(SharedState& state, std::string remote, asio::any_io_executor executor)
-      : state_(state), remote_(std::move(remote)), executor_(std::move(executor)), heartbeat_(executor_) {}
+      : state_(state),
+        remote_(std::move(remote)),
+        executor_(std::move(executor)),
+        heartbeat_(executor_),
+        probe_(executor_) {}
 
   ~EventStreamSession() override {
     if (registered_) state_.connections.Remove(this);
@@ -124,9 +129,9 @@ class EventStreamSession final : public api::EventSink,
   void Read() {
     auto done = [self = shared_from_this()](boost::system::error_code ec, size_t) {
       // A client that half-closes after its request (shutdown(SHUT_WR)) still reads: stop reading,
-      // keep writing; a gone client fails the next write (at the latest the heartbeat's). Over TLS
-      // a half-close is a close_notify (ssl::error::stream_truncated without one).
-      if (ec == asio::error::eof || ec == asio::ssl::error::stream_truncated) return;
+      // keep writing; a gone client fails a write soon (ProbeAfterEof). Over TLS a half-close is a
+      // close_notify (ssl::error::stream_truncated without one).
+      if (ec == asio::error::eof || ec == asio::ssl::error::stream_truncated) return self->ProbeAfterEof();
       if (ec) return self->Finish();
       self->Read();
     };
@@ -137,13 +142,28 @@ class EventStreamSession final : public api::EventSink,
     }
   }
 
+  // The client's end has closed: half-closed (it still reads) or gone. Two heartbeats a moment
+  // apart tell them apart: to a closed socket the first draws a reset, so the second fails, and the
+  // watcher's slots are freed now rather than after the next heartbeat interval.
+  void ProbeAfterEof() {
+    if (finished_) return;
+    QueueHeartbeat();
+    probe_.expires_after(kEofProbeDelay);
+    probe_.async_wait([self = shared_from_this()](boost::system::error_code ec) {
+      if (!ec && !self->finished_) self->QueueHeartbeat();
+    });
+  }
+
+  void QueueHeartbeat() {
+    if (queue_.empty()) Queue(heartbeat_text_);
+  }
+
   void ArmHeartbeat() {
     heartbeat_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
         std::chrono::duration<double>(api::kEventHeartbeatS)));
     heartbeat_.async_wait([self = shared_from_this()](boost::system::error_code ec) {
       if (ec || self->finished_) return;
-      static const auto kHeartbeat = std::make_shared<const std::string>(": heartbeat\n\n");
-      if (self->queue_.empty()) self->Queue(kHeartbeat);
+      self->QueueHeartbeat();
       self->ArmHeartbeat();
     });
   }
@@ -153,6 +173,7 @@ class EventStreamSession final : public api::EventSink,
     finished_ = true;
     subscription_.reset();  // no more events
     heartbeat_.cancel();
+    probe_.cancel();
     if (started_) {
       boost::system::error_code ignored;
       Lowest().socket().shutdown(tcp::socket::shutdown_both, ignored);
@@ -173,6 +194,9 @@ class EventStreamSession final : public api::EventSink,
   Slot watcher_slot_;
   std::unique_ptr<api::EventSubscription> subscription_;
   asio::steady_timer heartbeat_;
+  asio::steady_timer probe_;  // ProbeAfterEof()
+  const std::shared_ptr<const std::string> heartbeat_text_ =
+      std::make_shared<const std::string>(": heartbeat\n\n");
   std::deque<std::shared_ptr<const std::string>> queue_;
   size_t queued_bytes_ = 0;
   char read_buffer_[512];

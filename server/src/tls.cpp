@@ -2,6 +2,7 @@
 
 #include <openssl/err.h>
 #include <openssl/ssl.h>
+#include <openssl/x509.h>
 
 #include <boost/asio/ssl/context.hpp>
 #include <fstream>
@@ -47,8 +48,14 @@ TlsContext::TlsContext(const std::string& cert_file, const std::string& key_file
   }
   context_->use_private_key_file(key_file, ssl::context::pem, ec);
   if (ec) {
+    const std::string reason = OpenSslReason(ec);
+    if (ERR_GET_REASON(static_cast<unsigned long>(ec.value())) == X509_R_KEY_VALUES_MISMATCH ||
+        reason.find("key values mismatch") != std::string::npos) {
+      throw std::runtime_error("the TLS key file '" + key_file + "' does not match the certificate in '" +
+                               cert_file + "'");
+    }
     throw std::runtime_error("cannot use the TLS key file '" + key_file +
-                             "' (a PEM private key is expected): " + OpenSslReason(ec));
+                             "' (a PEM private key is expected): " + reason);
   }
   if (SSL_CTX_check_private_key(context_->native_handle()) != 1) {
     throw std::runtime_error("the TLS key file '" + key_file + "' does not match the certificate in '" +

@@ -10,7 +10,11 @@ mapfuse_test(e2e_test
   ../testing/room_sim.cpp
   events_test.cpp
   hardening_test.cpp
+  transport_test.cpp
+  ../testing/tls_client.cpp
 )
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_link_libraries(e2e_test PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json
   ${PCL_LIBRARIES})
+# transport_test's HTTPS/WSS clients (tests/testing/tls_client.*): Beast over OpenSSL.
+target_link_libraries(e2e_test PRIVATE Boost::boost OpenSSL::SSL OpenSSL::Crypto)

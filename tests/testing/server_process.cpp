@@ -126,7 +126,10 @@ void ServerProcess::Start() {
     if (port_ != 0) {
       try {
         HttpClient client(port_, 2);
-        if (client.Get("/healthz").status == 200) return;
+        const HttpResponse health = client.Get("/healthz");
+        if (health.status == 200) return;
+        // A TLS-only server (--tls-cert) answers plain HTTP with this: it is up.
+        if (health.status == 400 && health.body.find("\"tls_required\"") != std::string::npos) return;
       } catch (const std::runtime_error&) {
         // not answering yet
       }

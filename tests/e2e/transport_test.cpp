@@ -3,8 +3,11 @@
 // start; the connection and event-watcher caps (total and per client address: the tests bind source
 // addresses 127.0.0.2... as distinct clients, which Linux routes to lo); slow request bodies; the
 // open-file limit; the bounded SIGTERM.
+#include <arpa/inet.h>
+#include <netinet/in.h>
 #include <signal.h>
 #include <sys/resource.h>
+#include <sys/socket.h>
 #include <sys/wait.h>
 
 #include <chrono>
@@ -379,6 +382,46 @@ TEST(TransportLimitsTest, EventWatchersOverTheCapsAreRefused) {
               return next.OpenEventStream(events);
             }),
             200);
+}
+
+TEST(TransportLimitsTest, WatcherThatDoesNotReadIsDroppedAndFreesItsSlot) {
+  testing::ServerProcess server({"--event-write-timeout-s", "1", "--max-event-watchers-per-address", "1"});
+  const uint16_t port = server.port();
+  testing::HttpClient http = server.Client();
+  ASSERT_EQ(http.Post("/v1/maps", R"({"name":"w","resolution_m":0.1})").status, 201);
+  // A watcher with a tiny receive buffer that never reads.
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(fd, 0);
+  const int small = 2048;
+  ::setsockopt(fd, SOL_SOCKET, SO_RCVBUF, &small, sizeof small);
+  sockaddr_in local{}, remote{};
+  local.sin_family = remote.sin_family = AF_INET;
+  ::inet_pton(AF_INET, "127.0.0.12", &local.sin_addr);
+  ::inet_pton(AF_INET, "127.0.0.1", &remote.sin_addr);
+  remote.sin_port = htons(port);
+  ASSERT_EQ(::bind(fd, reinterpret_cast<sockaddr*>(&local), sizeof local), 0);
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&remote), sizeof remote), 0);
+  const std::string request = "GET /v1/maps/1/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n";
+  ASSERT_EQ(::send(fd, request.data(), request.size(), MSG_NOSIGNAL), static_cast<ssize_t>(request.size()));
+  auto another_watcher_status = [&] {
+    testing::TlsHttpClient next(port, From("127.0.0.12"));
+    return next.OpenEventStream("/v1/maps/1/events");
+  };
+  ASSERT_EQ(another_watcher_status(), 503);  // the silent watcher holds the address's only slot
+  // Versions whose events carry a 4 KB source each, until the stalled watcher's slot is free again.
+  const std::string source = json{{"note", std::string(4000, 'x')}}.dump();
+  int status = 503;
+  for (int i = 0; i < 400 && status != 200; ++i) {
+    const std::string scan = R"({"origin":[0,0,0.05],"source":)" + source + R"(,"points":[[)" +
+                             std::to_string(1.05 + 0.1 * (i % 40)) + "," +
+                             std::to_string(0.05 + 0.1 * (i / 40)) + ",0.05]]}";
+    ASSERT_EQ(http.Post("/v1/maps/1/scans", scan).status, 200);
+    if (i % 20 == 19) status = another_watcher_status();
+  }
+  if (status != 200) status = EventuallyOk(another_watcher_status);
+  EXPECT_EQ(status, 200);
+  EXPECT_TRUE(server.running());
+  ::close(fd);
 }
 
 TEST(TransportLimitsTest, OpenFileLimitIsRaisedToTheHardLimitAtStart) {

@@ -40,7 +40,7 @@ class HardeningTest : public MapfusedTest {
             j.contains("stats") ? j["stats"].value("leaves", uint64_t{0}) : 0};
   }
 
-  void ExpectAlive() { EXPECT_EQ(http().Get("/healthz").status, 200) << server().Output(); }
+  void ExpectAlive() { EXPECT_EQ(http().Get("/healthz").status, 200) << server().stderr_text(); }
 };
 
 std::string OtHeader(uint64_t size) {
@@ -163,7 +163,7 @@ TEST_F(HardeningTest, CorruptOctomapImportsAreRefusedAndTheDatabaseStillLoads) {
   }
   server().Restart();
   Reconnect();
-  EXPECT_EQ(StateOf(id), before) << server().Output();
+  EXPECT_EQ(StateOf(id), before) << server().stderr_text();
   // A valid file still imports (the map's own export: nothing changes).
   auto r = http().Post(MapPath(id, "/octomap"), good_ot, "application/octet-stream");
   EXPECT_EQ(r.status, 200) << r.body;
@@ -180,7 +180,7 @@ TEST_F(HardeningTest, ValidImportSurvivesARestart) {
   EXPECT_GT(imported.leaves, 0u);
   server().Restart();
   Reconnect();
-  EXPECT_EQ(StateOf(target), imported) << server().Output();
+  EXPECT_EQ(StateOf(target), imported) << server().stderr_text();
 }
 
 TEST_F(HardeningTest, JsonGridOfFarApartPointsIs413WithTheLimit) {

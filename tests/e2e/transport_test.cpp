@@ -324,6 +324,39 @@ TEST(TransportLimitsTest, ConnectionsOverThePerAddressCapAreRefusedWhileOthersAr
   EXPECT_TRUE(server.running());
 }
 
+// The attack of issue 9 with the default caps: one address floods slow bodies and event watchers;
+// the server stays answerable for everyone else, and the flood gets clear refusals.
+TEST(TransportLimitsTest, DefaultCapsKeepTheServerAnswerableUnderOneClientsFlood) {
+  constexpr int kDefaultPerAddress = 64, kDefaultWatchersPerAddress = 16;
+  testing::ServerProcess server;
+  const uint16_t port = server.port();
+  ASSERT_EQ(server.Client().Post("/v1/maps", R"({"name":"f","resolution_m":0.1})").status, 201);
+  std::vector<std::unique_ptr<testing::TlsHttpClient>> flood;
+  int watching = 0, watchers_refused = 0;
+  for (int i = 0; i < kDefaultWatchersPerAddress + 4; ++i) {
+    flood.push_back(std::make_unique<testing::TlsHttpClient>(port, From("127.0.0.13")));
+    const int status = flood.back()->OpenEventStream("/v1/maps/1/events");
+    watching += status == 200;
+    watchers_refused += status == 503;
+  }
+  EXPECT_EQ(watching, kDefaultWatchersPerAddress);
+  EXPECT_EQ(watchers_refused, 4);
+  // The refused watchers' connections stay open too (keep-alive): fill the rest with slow bodies.
+  for (int i = static_cast<int>(flood.size()); i < kDefaultPerAddress; ++i) {
+    flood.push_back(std::make_unique<testing::TlsHttpClient>(port, From("127.0.0.13")));
+    flood.back()->SendRaw(SlowBodyHead(port));
+  }
+  int refused = 0;
+  for (int i = 0; i < 16; ++i) {
+    testing::TlsHttpClient more(port, From("127.0.0.13"));
+    const testing::HttpResponse r = more.Get("/healthz");
+    refused += r.status == 503 && r.body.find("too_many_connections") != std::string::npos;
+  }
+  EXPECT_EQ(refused, 16);
+  EXPECT_EQ(testing::TlsHttpClient(port, From("127.0.0.2")).Get("/healthz").status, 200);
+  EXPECT_EQ(testing::TlsHttpClient(port, From("127.0.0.2")).OpenEventStream("/v1/maps/1/events"), 200);
+}
+
 TEST(TransportLimitsTest, SlowBodyIsClosedAndFreesItsSlot) {
   testing::ServerProcess server({"--max-connections-per-address", "1", "--read-header-timeout-s", "0.5",
                                  "--min-body-bytes-per-s", "1000"});

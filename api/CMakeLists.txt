@@ -13,10 +13,11 @@ add_library(mapfuse_api
   src/stream_session.cpp
   src/version_feed.cpp
   src/trajectory.cpp
+  src/auth.cpp
 )
 target_include_directories(mapfuse_api PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_api SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(mapfuse_api PRIVATE ${PCL_DEFINITIONS})
 target_link_libraries(mapfuse_api
   PUBLIC mapfuse_storage mapfuse_core
-  PRIVATE mapfuse_octomap nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS} PkgConfig::ZSTD Threads::Threads)
+  PRIVATE mapfuse_octomap nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS} PkgConfig::ZSTD OpenSSL::Crypto Threads::Threads)

@@ -4,6 +4,7 @@ add_library(mapfuse_storage
   src/store.cpp
   src/db_lock.cpp
   src/backup.cpp
+  src/tokens.cpp
 )
 target_include_directories(mapfuse_storage PUBLIC include PRIVATE src)
 target_link_libraries(mapfuse_storage PUBLIC mapfuse_core PRIVATE PkgConfig::SQLITE3 PkgConfig::ZSTD Threads::Threads)

@@ -16,7 +16,7 @@ RUN_PACKAGES=(
   libeigen3-dev libopencv-dev libopencv-contrib-dev libzstd-dev libsqlite3-dev libgtest-dev
   libceres-dev ninja-build ccache cmake g++ pkg-config octomap-tools
   zlib1g-dev  # tools/: the CLI reads gzip-compressed CARMEN logs
-  libssl-dev  # server/: HTTPS and WSS (--tls-cert/--tls-key) through Asio's SSL over OpenSSL
+  libssl-dev  # api/: API token hashes (SHA-256) and secrets (RAND_bytes) via libcrypto; server/: HTTPS and WSS
 )
 TEST_PACKAGES=(
   wrk  # bench/ load tests

@@ -10,6 +10,7 @@
 #include <sstream>
 #include <thread>
 
+#include "auth.h"
 #include "cloud_io.h"
 #include "grid_io.h"
 #include "initial_guess.h"
@@ -138,6 +139,8 @@ struct Route {
   std::vector<std::string> segments;
   RouteInfo info;
   std::function<Response(const Request&, int64_t)> handler;
+  /// Instead of `handler`, for routes whose answer depends on who asks (the map list).
+  std::function<Response(const Request&, const Principal&)> principal_handler;
 };
 
 
@@ -160,7 +163,9 @@ struct Api::Impl {
       : options(std::move(opts)),
         service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}),
         streams(service),
-        guesses(service, options.limits) {
+        guesses(service, options.limits),
+        guard(store, options.security) {
+    streams.SetMaxSessionsPerClient(options.security.max_sessions_per_client);
     streams.SetFusionBudget({options.limits.max_scan_ray_voxels, options.limits.max_scan_updated_voxels});
     AddRoutes();
   }
@@ -169,16 +174,25 @@ struct Api::Impl {
   MapService service;
   StreamHub streams;  // after service: sessions commit through it, so they end first
   InitialGuessRoutes guesses;
+  Guard guard;  // tokens, scopes, Host/Origin/Content-Type/CORS, rates (auth.h)
   std::vector<Route> routes;
 
   void Add(const std::string& method, const std::string& pattern, const std::string& scope,
            std::function<Response(const Request&, int64_t)> handler) {
-    routes.push_back({method, SplitPath(pattern), {method, pattern, scope}, std::move(handler)});
+    routes.push_back({method, SplitPath(pattern), {method, pattern, scope}, std::move(handler), {}});
   }
 
   Response Handle(const Request& request) {
+    Principal who;
+    Response r = HandleAs(request, who);
+    r.principal = who.Label();
+    guard.AddCorsHeaders(request, r);
+    return r;
+  }
+
+  Response HandleAs(const Request& request, Principal& who) {
     try {
-      return Dispatch(request);
+      return Dispatch(request, who);
     } catch (const Error& e) {
       if (e.code() == ErrorCode::kStorage || e.code() == ErrorCode::kInternal) {
         std::fprintf(stderr, "mapfused: %s %s failed: %s (%s)\n", request.method.c_str(), request.path.c_str(),
@@ -196,7 +210,8 @@ struct Api::Impl {
     }
   }
 
-  Response Dispatch(const Request& request) {
+  Response Dispatch(const Request& request, Principal& who) {
+    if (auto refused = guard.CheckBrowser(request, false)) return *refused;
     if (request.body.size() > options.limits.max_body_bytes) {
       TooLarge("payload_too_large", "body over the limit of " + std::to_string(options.limits.max_body_bytes) + " bytes");
     }
@@ -208,8 +223,8 @@ struct Api::Impl {
       bool match = true;
       const std::string* bad_id = nullptr;
       for (size_t i = 0; i < segments.size() && match; ++i) {
-        if (route.segments[i] == "{ig}") {
-          continue;  // the handler parses it (initial_guess_not_found)
+        if (route.segments[i] == "{ig}" || route.segments[i] == "{token}") {
+          continue;  // the handler parses it (initial_guess_not_found, token_not_found)
         } else if (route.segments[i] == "{id}") {
           char* end = nullptr;
           errno = 0;
@@ -227,10 +242,24 @@ struct Api::Impl {
         allowed += (allowed.empty() ? "" : ", ") + route.method;
         continue;
       }
+      // EventSource cannot send headers: the event feed also takes ?access_token= (docs/security-auth.md).
+      Guard::Verdict verdict = guard.Authorize(
+          request, route.info.scope, id,
+          route.info.pattern == "/v1/maps/{id}/events" ? TokenSources::kHeaderOrQuery : TokenSources::kHeader);
+      who = verdict.principal;
+      if (verdict.rejection) return *verdict.rejection;
       if (options.auth) {
         if (auto rejected = options.auth(request, route.info)) return *rejected;
       }
+      if (route.principal_handler) return route.principal_handler(request, who);
       return route.handler(request, id);
+    }
+    const bool is_static = allowed.empty() && !options.web_root.empty() &&
+                           (request.method == "GET" || request.method == "HEAD") && request.path.rfind("/v1/", 0) != 0;
+    if (!is_static) {  // no route, or a wrong method: still only for holders of a token
+      Guard::Verdict verdict = guard.Authorize(request, "authenticated", 0, TokenSources::kHeader);
+      who = verdict.principal;
+      if (verdict.rejection) return *verdict.rejection;
     }
     if (!allowed.empty()) {
       Response r = ErrorResponse(405, "method_not_allowed", request.method + " not allowed here; use " + allowed);
@@ -239,12 +268,16 @@ struct Api::Impl {
     }
     if (!options.web_root.empty() && (request.method == "GET" || request.method == "HEAD") &&
         request.path.rfind("/v1/", 0) != 0) {
-      return StaticFile(request);
+      return StaticFile(request, who);
     }
     throw Error(ErrorCode::kNotFound, "route_not_found", "no route for " + request.method + " " + request.path);
   }
 
-  Response StaticFile(const Request& request) {
+  Response StaticFile(const Request& request, Principal& who) {
+    // The viewer's page is opened as /?token=...: its scripts then come with the cookie set below.
+    Guard::Verdict verdict = guard.Authorize(request, "authenticated", 0, TokenSources::kStaticFile);
+    who = verdict.principal;
+    if (verdict.rejection) return *verdict.rejection;
     if (options.auth) {
       if (auto rejected = options.auth(request, {"GET", "/{static}", "viewer:read"})) return *rejected;
     }
@@ -266,6 +299,7 @@ struct Api::Impl {
     r.content_type = ContentTypeOfFile(path);
     r.body.assign(std::istreambuf_iterator<char>(in), {});
     r.headers.emplace_back("Cache-Control", "no-cache");
+    if (auto cookie = guard.ViewerCookie(request)) r.headers.emplace_back("Set-Cookie", *cookie);
     return r;
   }
 
@@ -284,22 +318,31 @@ struct Api::Impl {
 
   void AddRoutes() {
     Add("GET", "/healthz", "public", [](const Request&, int64_t) { return JsonResponse(200, {{"status", "ok"}}); });
-    Add("GET", "/v1/info", "maps:read", [this](const Request&, int64_t) { return Info(); });
-    Add("POST", "/v1/maps", "maps:write", [this](const Request& r, int64_t) { return CreateMap(r); });
-    Add("GET", "/v1/maps", "maps:read", [this](const Request&, int64_t) {
-      json list = json::array();
-      for (const auto& record : service.List()) list.push_back(MapJson(record));
+    // Scopes (docs/security-auth.md): map:read < map:write < map:admin, each on every map or on
+    // listed ones; server:admin includes them all. Routes without a map need an all-maps scope.
+    Add("GET", "/v1/info", "authenticated", [this](const Request&, int64_t) { return Info(); });
+    Add("POST", "/v1/maps", "map:write", [this](const Request& r, int64_t) { return CreateMap(r); });
+    Add("GET", "/v1/maps", "authenticated", nullptr);
+    routes.back().principal_handler = [this](const Request&, const Principal& who) {
+      json list = json::array();  // the maps this token may read
+      for (const auto& record : service.List()) {
+        if (who.Allows("map:read", record.id)) list.push_back(MapJson(record));
+      }
       return JsonResponse(200, {{"maps", list}});
-    });
-    Add("GET", "/v1/maps/{id}", "maps:read",
+    };
+    Add("POST", "/v1/tokens", "server:admin", [this](const Request& r, int64_t) { return guard.CreateTokenRoute(r); });
+    Add("GET", "/v1/tokens", "server:admin", [this](const Request&, int64_t) { return guard.ListTokensRoute(); });
+    Add("DELETE", "/v1/tokens/{token}", "server:admin",
+        [this](const Request& r, int64_t) { return guard.RevokeTokenRoute(r); });
+    Add("GET", "/v1/maps/{id}", "map:read",
         [this](const Request&, int64_t id) { return JsonResponse(200, MapJson(service.Get(id))); });
-    Add("PATCH", "/v1/maps/{id}", "maps:write", [this](const Request& r, int64_t id) {
+    Add("PATCH", "/v1/maps/{id}", "map:write", [this](const Request& r, int64_t id) {
       const json body = ParseJsonObject(r);
       RejectUnknownKeys(body, {"name"}, "map update");
       const std::string name = ValidName(Member(body, "name"));
       return JsonResponse(200, MapJson(service.Rename(id, name)));
     });
-    Add("DELETE", "/v1/maps/{id}", "maps:write", [this](const Request&, int64_t id) {
+    Add("DELETE", "/v1/maps/{id}", "map:admin", [this](const Request&, int64_t id) {
       service.Delete(id);
       streams.CloseMap(id);
       Response r;
@@ -307,49 +350,49 @@ struct Api::Impl {
       r.content_type.clear();
       return r;
     });
-    Add("POST", "/v1/maps/{id}/scans", "maps:write", [this](const Request& r, int64_t id) { return InsertScan(r, id); });
-    Add("POST", "/v1/maps/{id}/query/points", "maps:read",
+    Add("POST", "/v1/maps/{id}/scans", "map:write", [this](const Request& r, int64_t id) { return InsertScan(r, id); });
+    Add("POST", "/v1/maps/{id}/query/points", "map:read",
         [this](const Request& r, int64_t id) { return QueryPoints(r, id); });
-    Add("POST", "/v1/maps/{id}/query/rays", "maps:read", [this](const Request& r, int64_t id) { return QueryRays(r, id); });
-    Add("POST", "/v1/maps/{id}/query/segments", "maps:read",
+    Add("POST", "/v1/maps/{id}/query/rays", "map:read", [this](const Request& r, int64_t id) { return QueryRays(r, id); });
+    Add("POST", "/v1/maps/{id}/query/segments", "map:read",
         [this](const Request& r, int64_t id) { return QuerySegments(r, id); });
-    Add("GET", "/v1/maps/{id}/voxels", "maps:read", [this](const Request& r, int64_t id) { return Voxels(r, id); });
-    Add("GET", "/v1/maps/{id}/grid", "maps:read", [this](const Request& r, int64_t id) { return Grid(r, id); });
-    Add("GET", "/v1/maps/{id}/octomap.bt", "maps:read",
+    Add("GET", "/v1/maps/{id}/voxels", "map:read", [this](const Request& r, int64_t id) { return Voxels(r, id); });
+    Add("GET", "/v1/maps/{id}/grid", "map:read", [this](const Request& r, int64_t id) { return Grid(r, id); });
+    Add("GET", "/v1/maps/{id}/octomap.bt", "map:read",
         [this](const Request& r, int64_t id) { return ExportOctomap(r, id, true); });
-    Add("GET", "/v1/maps/{id}/octomap.ot", "maps:read",
+    Add("GET", "/v1/maps/{id}/octomap.ot", "map:read",
         [this](const Request& r, int64_t id) { return ExportOctomap(r, id, false); });
-    Add("GET", "/v1/maps/{id}/cloud.pcd", "maps:read", [this](const Request& r, int64_t id) { return ExportCloud(r, id); });
-    Add("POST", "/v1/maps/{id}/octomap", "maps:write",
+    Add("GET", "/v1/maps/{id}/cloud.pcd", "map:read", [this](const Request& r, int64_t id) { return ExportCloud(r, id); });
+    Add("POST", "/v1/maps/{id}/octomap", "map:write",
         [this](const Request& r, int64_t id) { return ImportOctomap(r, id); });
-    Add("GET", "/v1/maps/{id}/versions", "maps:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
-    Add("GET", "/v1/maps/{id}/diff", "maps:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
+    Add("GET", "/v1/maps/{id}/versions", "map:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
+    Add("GET", "/v1/maps/{id}/diff", "map:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
     // Initial guesses and merging (initial_guess.cpp, docs/merging.md).
-    Add("POST", "/v1/maps/{id}/initial-guess", "maps:write",
+    Add("POST", "/v1/maps/{id}/initial-guess", "map:write",
         [this](const Request& r, int64_t id) { return guesses.Upload(r, id); });
-    Add("GET", "/v1/maps/{id}/initial-guess", "maps:read",
+    Add("GET", "/v1/maps/{id}/initial-guess", "map:read",
         [this](const Request& r, int64_t id) { return guesses.List(r, id); });
-    Add("GET", "/v1/maps/{id}/initial-guess/{ig}", "maps:read",
+    Add("GET", "/v1/maps/{id}/initial-guess/{ig}", "map:read",
         [this](const Request& r, int64_t id) { return guesses.Get(r, id); });
-    Add("DELETE", "/v1/maps/{id}/initial-guess/{ig}", "maps:write",
+    Add("DELETE", "/v1/maps/{id}/initial-guess/{ig}", "map:write",
         [this](const Request& r, int64_t id) { return guesses.Delete(r, id); });
-    Add("POST", "/v1/maps/{id}/initial-guess/{ig}/align", "maps:write",
+    Add("POST", "/v1/maps/{id}/initial-guess/{ig}/align", "map:write",
         [this](const Request& r, int64_t id) { return guesses.Align(r, id); });
-    Add("PUT", "/v1/maps/{id}/merge", "maps:write", [this](const Request& r, int64_t id) { return guesses.Merge(r, id); });
-    Add("GET", "/v1/maps/{id}/compare", "maps:read", [this](const Request& r, int64_t id) { return guesses.Compare(r, id); });
+    Add("PUT", "/v1/maps/{id}/merge", "map:admin", [this](const Request& r, int64_t id) { return guesses.Merge(r, id); });
+    Add("GET", "/v1/maps/{id}/compare", "map:read", [this](const Request& r, int64_t id) { return guesses.Compare(r, id); });
     AddViewerRoutes();
   }
 
   // The viewer's routes (issue #5). GET .../events reaches Handle() only when the transport does not
   // stream it (HEAD, or a server without event streams): it answers with the state events and ends.
   void AddViewerRoutes() {
-    Add("GET", "/v1/maps/{id}/sessions", "maps:read", [this](const Request& r, int64_t id) {
+    Add("GET", "/v1/maps/{id}/sessions", "map:read", [this](const Request& r, int64_t id) {
       (void)service.Get(id);  // 404 for an unknown map
       const std::string trajectory = QueryParam(r, "trajectory", "true");
       if (trajectory != "true" && trajectory != "false") ThrowInvalid("invalid_parameter", "trajectory must be true or false");
       return JsonResponse(200, streams.SessionsJson(id, trajectory == "true"));
     });
-    Add("GET", "/v1/maps/{id}/events", "maps:read", [this](const Request& r, int64_t id) {
+    Add("GET", "/v1/maps/{id}/events", "map:read", [this](const Request& r, int64_t id) {
       struct Collect final : EventSink {
         std::string body;
         void SendEvent(std::shared_ptr<const std::string> text) override { body += *text; }
@@ -435,7 +478,10 @@ struct Api::Impl {
     double max_range = -1.0;
     size_t skipped = 0;
     json source;
-    if (type.empty() || type == "application/json") {
+    if (type.empty()) {  // an empty body (a body without a type is refused before routing)
+      throw Error(ErrorCode::kUnsupportedMediaType, "content_type_required", "a scan must say its Content-Type");
+    }
+    if (type == "application/json") {
       const json body = ParseJsonObject(r);
       RejectUnknownKeys(body, {"origin", "points", "max_range_m", "source"}, "scan");
       const json* o = Member(body, "origin");
@@ -877,17 +923,29 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
   StreamOpen result;
   const auto segments = SplitPath(upgrade.path);
   try {
-    const RouteInfo route{"GET", "/v1/maps/{id}/stream", "maps:write"};
+    const RouteInfo route{"GET", "/v1/maps/{id}/stream", "map:write"};
+    // A WebSocket is never subject to CORS: without this Origin check any web page could stream.
+    if (auto refused = impl_->guard.CheckBrowser(upgrade, true)) {
+      result.rejection = std::move(refused);
+      return result;
+    }
+    char* end = nullptr;
+    errno = 0;
+    const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
+    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
+      throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
+    }
+    Guard::Verdict verdict = impl_->guard.Authorize(upgrade, route.scope, id, TokenSources::kHeader);
+    if (verdict.rejection) {
+      result.rejection = std::move(verdict.rejection);
+      result.rejection->principal = verdict.principal.Label();
+      return result;
+    }
     if (impl_->options.auth) {
       if (auto rejected = impl_->options.auth(upgrade, route)) {
         result.rejection = *rejected;
         return result;
       }
-    }
-    char* end = nullptr;
-    const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
-    if (segments[2].empty() || *end != '\0' || id <= 0) {
-      throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
     }
     (void)impl_->service.Get(id);
     bool offered = false;
@@ -906,7 +964,7 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
       throw Error(ErrorCode::kInvalidArgument, "unsupported_protocol",
                   "the WebSocket subprotocol must be " + std::string(kStreamSubprotocol));
     }
-    result.connection = impl_->streams.Connect(id, std::move(sink));
+    result.connection = impl_->streams.Connect(id, std::move(sink), verdict.principal.key);
   } catch (const Error& e) {
     result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
   }
@@ -923,18 +981,29 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
   EventsOpen result;
   const auto segments = SplitPath(request.path);
   try {
-    const RouteInfo route{"GET", "/v1/maps/{id}/events", "maps:read"};
-    if (impl_->options.auth) {
-      if (auto rejected = impl_->options.auth(request, route)) {
-        result.rejection = *rejected;
-        return result;
-      }
+    const RouteInfo route{"GET", "/v1/maps/{id}/events", "map:read"};
+    if (auto refused = impl_->guard.CheckBrowser(request, false)) {
+      result.rejection = std::move(refused);
+      return result;
     }
     char* end = nullptr;
     errno = 0;
     const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
     if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
       throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
+    }
+    // EventSource cannot send headers: ?access_token= is accepted here (docs/security-auth.md).
+    Guard::Verdict verdict = impl_->guard.Authorize(request, route.scope, id, TokenSources::kHeaderOrQuery);
+    if (verdict.rejection) {
+      result.rejection = std::move(verdict.rejection);
+      result.rejection->principal = verdict.principal.Label();
+      return result;
+    }
+    if (impl_->options.auth) {
+      if (auto rejected = impl_->options.auth(request, route)) {
+        result.rejection = *rejected;
+        return result;
+      }
     }
     result.subscription = impl_->SubscribeEvents(request, id, std::move(sink));
   } catch (const Error& e) {

@@ -237,8 +237,8 @@ std::string CloseReason(const std::string& text) {
 
 class Connection : public StreamConnection {
  public:
-  Connection(StreamHub& hub, int64_t map_id, std::shared_ptr<StreamSink> sink)
-      : hub_(hub), map_id_(map_id), sink_(std::move(sink)) {}
+  Connection(StreamHub& hub, int64_t map_id, std::shared_ptr<StreamSink> sink, std::string owner)
+      : hub_(hub), map_id_(map_id), sink_(std::move(sink)), owner_(std::move(owner)) {}
 
   void OnText(std::string_view text) override {
     if (text.size() > kMaxTextBytes) return Fail(1009, "text messages are limited to 1 MiB");
@@ -323,7 +323,7 @@ class Connection : public StreamConnection {
         std::lock_guard lock(mutex_);
         session_ = session;
       } else {
-        auto created = hub_.Create(map_id_, ParseHello(message));
+        auto created = hub_.Create(map_id_, ParseHello(message), owner_);
         std::lock_guard lock(mutex_);
         session_ = created;
       }
@@ -349,6 +349,7 @@ class Connection : public StreamConnection {
   StreamHub& hub_;
   const int64_t map_id_;
   std::shared_ptr<StreamSink> sink_;
+  const std::string owner_;  // who connected, for the per-client session cap
   std::mutex mutex_;  // session_ is read by OnServerShutdown from another thread
   std::shared_ptr<Session> session_;
   bool closed_ = false;
@@ -387,11 +388,12 @@ StreamHub::~StreamHub() {
   for (auto& [id, session] : sessions) session->Stop();
 }
 
-std::shared_ptr<StreamConnection> StreamHub::Connect(int64_t map_id, std::shared_ptr<StreamSink> sink) {
-  return std::make_shared<Connection>(*this, map_id, std::move(sink));
+std::shared_ptr<StreamConnection> StreamHub::Connect(int64_t map_id, std::shared_ptr<StreamSink> sink,
+                                                     std::string owner) {
+  return std::make_shared<Connection>(*this, map_id, std::move(sink), std::move(owner));
 }
 
-std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config) {
+std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config, const std::string& owner) {
   (void)service_.Get(map_id);  // 404 if the map went away
   std::shared_ptr<Session> session;
   {
@@ -400,9 +402,20 @@ std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config)
       throw core::Error(core::ErrorCode::kConflict, "too_many_sessions",
                         "the server has " + std::to_string(kMaxSessions) + " sessions; try again later");
     }
+    // Issue 9: one client (token, or address with auth off) must not hold every session.
+    if (max_sessions_per_client_ > 0 && !owner.empty()) {
+      size_t held = 0;
+      for (const auto& [session_id, session_owner] : owners_) held += session_owner == owner ? 1 : 0;
+      if (held >= max_sessions_per_client_) {
+        throw core::Error(core::ErrorCode::kConflict, "too_many_sessions",
+                          "this client holds " + std::to_string(held) + " sessions, the most one client may (" +
+                              "--max-sessions-per-client); end one or try again later");
+      }
+    }
     std::string id = NewSessionId(next_id_++);
     session = std::make_shared<Session>(*this, id, map_id, std::move(config));
     sessions_.emplace(id, session);
+    if (!owner.empty()) owners_.emplace(id, owner);
   }
   session->Start();
   return session;  // announced by Session::Attach, once it is connected
@@ -422,6 +435,7 @@ void StreamHub::Reap() {
     for (auto it = sessions_.begin(); it != sessions_.end();) {
       if (it->second->Expired(now, resume_grace_s_) || it->second->finished()) {
         ended.push_back(it->second);
+        owners_.erase(it->first);
         it = sessions_.erase(it);
       } else {
         ++it;

@@ -66,15 +66,19 @@ class StreamHub {
   StreamHub(MapService& service, double resume_grace_s = 60.0);
   ~StreamHub();
 
-  /// A connection for map `map_id` whose first message has not arrived yet.
-  std::shared_ptr<StreamConnection> Connect(int64_t map_id, std::shared_ptr<StreamSink> sink);
+  /// A connection for map `map_id` whose first message has not arrived yet. `owner` names the
+  /// client ("token:3", "addr:10.0.0.7") for the per-client session cap.
+  std::shared_ptr<StreamConnection> Connect(int64_t map_id, std::shared_ptr<StreamSink> sink,
+                                            std::string owner = {});
+  /// Sessions one owner may hold at once (0: only the server-wide cap). Before any Connect.
+  void SetMaxSessionsPerClient(size_t n) { max_sessions_per_client_ = n; }
 
   MapService& service() { return service_; }
   double resume_grace_s() const { return resume_grace_s_; }
   /// Bounds the fusion of each frame (api::Limits' scan budgets). Before any Connect.
   void SetFusionBudget(const core::FusionBudget& budget) { fusion_budget_ = budget; }
   const core::FusionBudget& fusion_budget() const { return fusion_budget_; }
-  std::shared_ptr<Session> Create(int64_t map_id, SessionConfig config);
+  std::shared_ptr<Session> Create(int64_t map_id, SessionConfig config, const std::string& owner = {});
   std::shared_ptr<Session> Find(const std::string& id);
   /// Ends sessions whose connection has been gone longer than the grace period.
   void Reap();
@@ -95,6 +99,8 @@ class StreamHub {
   core::FusionBudget fusion_budget_;
   std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
+  std::map<std::string, std::string> owners_;  // session id -> owner, for the per-client cap (mutex_)
+  size_t max_sessions_per_client_ = 0;
   uint64_t next_id_ = 1;
   std::mutex reaper_mutex_;
   std::condition_variable reaper_wake_;

@@ -2,6 +2,7 @@
 
 #include <arpa/inet.h>
 
+#include <algorithm>
 #include <boost/program_options.hpp>
 #include <cctype>
 #include <charconv>
@@ -11,6 +12,9 @@
 #include <limits>
 #include <sstream>
 #include <string_view>
+#include <vector>
+
+#include "token_command.h"
 
 namespace mapfuse::server {
 namespace {
@@ -79,6 +83,21 @@ po::options_description SettingOptions() {
     ("snapshot-every-changed-leaves", text(std::to_string(api.snapshot_every_changed_leaves), "N"),
        "store a full snapshot of a map once this many leaves changed since the last one")
     ("web-root", text(api.web_root, "DIR"), "directory of the static viewer served at /; empty: none")
+    ("auth", text("auto", "auto|on|off"),
+       "bearer tokens (`mapfused token create`) on every route but /healthz: auto = required when --host "
+       "is not loopback, off on loopback; on = always; off = never (a loud warning beyond loopback)")
+    ("allowed-host", text("", "NAME[,NAME...]"),
+       "Host header names accepted besides localhost, 127.0.0.1, [::1] and IP literals (DNS rebinding "
+       "guard; others get 403 host_not_allowed); * accepts any")
+    ("allowed-origin", text("", "ORIGIN[,...]"),
+       "origins (https://ops.example.com) allowed cross-origin unsafe requests, WebSocket upgrades and CORS; "
+       "others get 403 origin_not_allowed. Same-origin and Origin-less requests always pass")
+    ("rate-limit-rps", text("200", "N"), "requests per second per token (token bucket; 429 rate_limited with "
+       "Retry-After beyond); 0: no limit. Only with auth on")
+    ("rate-limit-burst", text("400", "N"), "bucket size of --rate-limit-rps: requests a token may make at once")
+    ("max-sessions-per-client", text("32", "N"),
+       "streaming sessions one token (or one client address with auth off) may hold; beyond, the hello "
+       "is refused with too_many_sessions (close 1013). 0: only the server-wide 256")
     ("log-level", text("info", "error|warn|info|debug"), "requests are logged at info");
   // clang-format on
   return d;
@@ -164,8 +183,66 @@ LogLevel ParseLogLevel(const std::string& key, const std::string& value) {
   Fail(key, value, "error, warn, info or debug");
 }
 
+// "a, b,,c" -> {"a", "b", "c"}.
+std::vector<std::string> CommaList(const std::string& text) {
+  std::vector<std::string> out;
+  std::stringstream in(text);
+  std::string item;
+  while (std::getline(in, item, ',')) {
+    item.erase(0, item.find_first_not_of(" \t"));
+    item.erase(item.find_last_not_of(" \t") + 1);
+    if (!item.empty()) out.push_back(item);
+  }
+  return out;
+}
+
+bool IsLoopback(const std::string& host) {
+  unsigned char v4[4];
+  if (inet_pton(AF_INET, host.c_str(), v4) == 1) return v4[0] == 127;
+  unsigned char v6[16];
+  if (inet_pton(AF_INET6, host.c_str(), v6) != 1) return false;
+  static constexpr unsigned char kLoopback6[16] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 1};
+  static constexpr unsigned char kMapped4[12] = {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0xff, 0xff};
+  return std::equal(v6, v6 + 16, kLoopback6) || (std::equal(v6, v6 + 12, kMapped4) && v6[12] == 127);
+}
+
 void RequireNonEmpty(const std::string& key, const std::string& value) {
   if (value.empty()) Fail(key, value, "a non-empty path");
+}
+
+// --auth, the browser checks and the per-client limits (issue 9; docs/security-auth.md).
+void BuildSecurity(const po::variables_map& vm, DaemonOptions& o) {
+  auto get = [&vm](const char* key) { return vm[key].as<std::string>(); };
+  api::SecurityOptions& sec = o.api.security;
+  const std::string auth = get("auth");
+  const bool loopback = IsLoopback(o.server.host);
+  if (auth == "on") {
+    sec.require_tokens = true;
+  } else if (auth == "off") {
+    sec.require_tokens = false;
+  } else if (auth == "auto") {
+    sec.require_tokens = !loopback;
+  } else {
+    Fail("auth", auth, "auto, on or off");
+  }
+  if (!sec.require_tokens && !loopback) {
+    o.auth_warning =
+        "mapfused: WARNING: --auth off on " + o.server.host +
+        ", beyond loopback: ANYONE who can reach this port can read, change and delete every map.\n"
+        "mapfused: WARNING: create tokens with `mapfused token create` and drop --auth off.\n";
+  }
+  sec.allowed_hosts = CommaList(get("allowed-host"));
+  sec.allowed_origins = CommaList(get("allowed-origin"));
+  for (const std::string& origin : sec.allowed_origins) {
+    if (origin != "*" && origin.rfind("http://", 0) != 0 && origin.rfind("https://", 0) != 0) {
+      Fail("allowed-origin", origin, "origins such as https://ops.example.com (scheme://host[:port])");
+    }
+  }
+  constexpr uint64_t kMaxRate = 1'000'000;
+  sec.rate_limit_rps = static_cast<double>(ParseUnsigned("rate-limit-rps", get("rate-limit-rps"), 0, kMaxRate));
+  sec.rate_limit_burst =
+      static_cast<double>(ParseUnsigned("rate-limit-burst", get("rate-limit-burst"), 1, kMaxRate));
+  sec.max_sessions_per_client = ParseUnsigned("max-sessions-per-client", get("max-sessions-per-client"), 0, 256);
 }
 
 DaemonOptions Build(const po::variables_map& vm) {
@@ -216,6 +293,7 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());
   o.api.web_root = get("web-root");
+  BuildSecurity(vm, o);
   o.api.snapshot_every_changed_leaves =
       ParseUnsigned("snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1,
                     std::numeric_limits<int64_t>::max());
@@ -286,7 +364,8 @@ std::string HelpText() {
   out << "mapfused " << Version() << ": the mapfuse map server (HTTP/1.1).\n\n"
       << "Usage: mapfused [--config FILE] [--key value ...]\n"
       << "A flag wins over the same key in the config file; unknown keys are errors (exit code 2).\n\n"
-      << all;
+      << all << "\nAPI tokens (needed when --auth is on, or auto beyond loopback):\n"
+      << TokenCommandUsage();
   return out.str();
 }
 

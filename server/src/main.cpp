@@ -11,6 +11,7 @@
 #include "mapfuse/server/config.h"
 #include "mapfuse/server/server.h"
 #include "mapfuse/storage/store.h"
+#include "token_command.h"
 
 namespace {
 
@@ -21,6 +22,7 @@ constexpr int kExitBadConfig = 2;
 
 int main(int argc, char** argv) {
   using namespace mapfuse;
+  if (server::IsTokenCommand(argc, argv)) return server::RunTokenCommand(argc, argv);
   server::CommandLine command_line;
   try {
     command_line = server::ParseCommandLine(argc, argv);
@@ -46,6 +48,12 @@ int main(int argc, char** argv) {
     // Destroyed in reverse: the server (all handlers finished) before the API before the store,
     // which closes SQLite cleanly.
     storage::Store store(options.store);
+    if (!options.auth_warning.empty()) std::fprintf(stderr, "%s", options.auth_warning.c_str());
+    if (options.api.security.require_tokens && store.ListTokens().empty()) {
+      std::fprintf(stderr, "mapfused: auth is on and the database has no tokens: every request but /healthz gets "
+                           "401; create one with `mapfused token create --name NAME --scope server:admin --db %s`\n",
+                   options.store.path.c_str());
+    }
     stage = "cannot load the maps";
     api::Api api(store, options.api);
     stage = "cannot start the server";

@@ -83,6 +83,20 @@ CREATE TABLE initial_guesses (
 );
 CREATE INDEX initial_guesses_by_map ON initial_guesses (map_id);
 )sql",
+    // 3: API tokens (issue 9). Only the SHA-256 of a token's secret is kept (hash, hex), so the
+    //    database does not hold credentials; scopes is a JSON array of scope strings. A revoked
+    //    token stays listed (revoked = 1) so its id is never reused and the audit trail remains.
+    R"sql(
+CREATE TABLE tokens (
+  id           INTEGER PRIMARY KEY AUTOINCREMENT,
+  name         TEXT    NOT NULL,
+  hash         TEXT    NOT NULL UNIQUE,
+  scopes       TEXT    NOT NULL,
+  created_ms   INTEGER NOT NULL,
+  last_used_ms INTEGER,
+  revoked      INTEGER NOT NULL DEFAULT 0 CHECK (revoked IN (0, 1))
+);
+)sql",
 };
 
 }  // namespace

@@ -655,4 +655,12 @@ int Store::SchemaVersion() {
   return ReadSchemaVersion(impl_->db);
 }
 
+// Issue 9, tokens (H4): the token methods live in tokens.cpp and reach the connection only here.
+void Store::RunLocked(bool write, const std::function<void(sqlite::Connection&)>& f) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, write ? TransactionMode::kImmediate : TransactionMode::kDeferred);
+  f(impl_->db);
+  transaction.Commit();
+}
+
 }  // namespace mapfuse::storage

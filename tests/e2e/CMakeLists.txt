@@ -9,6 +9,7 @@ mapfuse_test(e2e_test
   merge_test.cpp
   ../testing/room_sim.cpp
   events_test.cpp
+  auth_test.cpp
   hardening_test.cpp
   transport_test.cpp
   ../testing/tls_client.cpp

@@ -25,7 +25,8 @@ void SendAll(int fd, const char* data, size_t n) {
 
 }  // namespace
 
-WsClient::WsClient(uint16_t port, const std::string& target, const std::string& subprotocol, double timeout_s)
+WsClient::WsClient(uint16_t port, const std::string& target, const std::string& subprotocol, double timeout_s,
+                   const std::string& extra_headers)
     : timeout_s_(timeout_s) {
   fd_ = ::socket(AF_INET, SOCK_STREAM, 0);
   if (fd_ < 0) throw std::runtime_error("socket() failed");
@@ -43,6 +44,7 @@ WsClient::WsClient(uint16_t port, const std::string& target, const std::string& 
                         "\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\n"
                         "Sec-WebSocket-Version: 13\r\n";
   if (!subprotocol.empty()) request += "Sec-WebSocket-Protocol: " + subprotocol + "\r\n";
+  request += extra_headers;
   request += "\r\n";
   SendAll(fd_, request.data(), request.size());
   std::string head;

@@ -19,8 +19,9 @@ class WsClient {
  public:
   /// Connects to 127.0.0.1:port, sends the upgrade for `target` offering `subprotocol` (empty: none).
   /// Throws with the HTTP status line and body if the server does not answer 101.
+  /// `extra_headers`: raw header lines sent with the upgrade ("Authorization: Bearer ...\r\n").
   WsClient(uint16_t port, const std::string& target, const std::string& subprotocol = "mapfuse.v1",
-           double timeout_s = 30);
+           double timeout_s = 30, const std::string& extra_headers = {});
   ~WsClient();
   WsClient(const WsClient&) = delete;
   WsClient& operator=(const WsClient&) = delete;

@@ -10,6 +10,7 @@
 
 #include "mapfuse/api/events.h"
 #include "mapfuse/api/http.h"
+#include "mapfuse/api/security.h"
 #include "mapfuse/api/stream.h"
 
 namespace mapfuse::storage {
@@ -45,7 +46,9 @@ struct Limits {
 struct RouteInfo {
   std::string method;
   std::string pattern;
-  std::string scope;  ///< "maps:read" or "maps:write" (issue: auth scopes)
+  /// "public", "authenticated", "map:read", "map:write", "map:admin" or "server:admin"
+  /// (api/src/auth.h, docs/security-auth.md).
+  std::string scope;
 };
 
 /// Called before every routed handler. Return a Response to reject the request (e.g. 401), or
@@ -59,7 +62,9 @@ struct ApiOptions {
   std::string web_root;
   /// Octree snapshot cadence: a full snapshot once this many leaves changed since the last one.
   uint64_t snapshot_every_changed_leaves = 2'000'000;
-  AuthHook auth;  ///< empty: allow all
+  AuthHook auth;  ///< empty: allow all; runs after the token checks of `security`
+  /// Tokens, browser checks and per-client limits (issue 9).
+  SecurityOptions security;
 };
 
 class Api {

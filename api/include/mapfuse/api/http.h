@@ -36,6 +36,9 @@ struct Response {
   std::string content_type = "application/json";
   std::string body;
   std::vector<std::pair<std::string, std::string>> headers;  ///< extra headers
+  /// Who asked, set by Api::Handle for logs and metrics (never sent): "token:<id>", or "-" when
+  /// auth is off (then limits count by client address).
+  std::string principal;
 };
 
 /// Splits "a=1&b=x%20y" into decoded pairs. Returns nullopt on bad percent-encoding.

@@ -18,6 +18,8 @@ struct DaemonOptions {
   /// web_root, snapshot_every_changed_leaves, server_version; limits.max_body_bytes equals
   /// server.max_body_bytes.
   api::ApiOptions api;
+  /// Printed at start when auth is off on a non-loopback address (--auth off): empty otherwise.
+  std::string auth_warning;
 };
 
 /// A configuration that cannot be used. what() is the message for the operator.

@@ -8,6 +8,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "mapfuse/core/change_set.h"
@@ -15,6 +16,10 @@
 #include "mapfuse/core/sensor_model.h"
 
 namespace mapfuse::storage {
+
+namespace sqlite {
+class Connection;
+}
 
 /// How SQLite syncs: kFull survives power loss, kNormal survives a process crash (kill -9) only.
 enum class SyncMode { kNormal, kFull };
@@ -24,11 +29,6 @@ struct StoreOptions {
   SyncMode sync = SyncMode::kFull;
   int busy_timeout_ms = 5000;
   int zstd_level = 3;
-};
-
-struct MapRecord {
-  int64_t id = 0;
-  std::string name;
   /// Hold an exclusive lock (flock on `<path>.lock`) while open: a second Store (a second mapfused)
   /// on the same file throws "database_locked". Ignored for ":memory:".
   bool exclusive_lock = true;
@@ -36,6 +36,11 @@ struct MapRecord {
   /// max_page_count; never below its size when opened): writes beyond get "insufficient_storage"
   /// as on a full disk. For tests and for capping a database on a shared disk.
   uint64_t max_db_bytes = 0;
+};
+
+struct MapRecord {
+  int64_t id = 0;
+  std::string name;
   double resolution_m = 0.05;
   core::SensorModel sensor_model;
   uint64_t version = 0;  ///< latest committed version (0 = empty map as created)
@@ -71,6 +76,18 @@ struct InitialGuessRecord {
   std::string info_json;
   int64_t created_ms = 0;
   uint64_t data_bytes = 0;  ///< stored (zstd) size of the original file
+};
+
+/// An API token (issue 9): only the SHA-256 of its secret is stored. scopes_json is a JSON array
+/// of scope strings ("map:read", "map:write:3", "server:admin"); api/src/auth.cpp gives them meaning.
+struct TokenRecord {
+  int64_t id = 0;
+  std::string name;
+  std::string hash_hex;  ///< SHA-256 of the secret, lower-case hex
+  std::string scopes_json;
+  int64_t created_ms = 0;
+  std::optional<int64_t> last_used_ms;
+  bool revoked = false;
 };
 
 /// Thread safe: every public method may be called from any thread; writes are serialised inside.
@@ -154,7 +171,21 @@ class Store {
   /// Schema version of the open database.
   [[nodiscard]] int SchemaVersion();
 
+  /// API tokens (storage/src/tokens.cpp). AddToken returns the record with its new id;
+  /// RevokeToken and FindToken throw kNotFound "token_not_found" for an unknown id.
+  TokenRecord AddToken(const std::string& name, const std::string& hash_hex, const std::string& scopes_json);
+  [[nodiscard]] std::vector<TokenRecord> ListTokens();
+  [[nodiscard]] TokenRecord FindToken(int64_t id);
+  /// Marks the token revoked (idempotent); returns the record as stored now.
+  TokenRecord RevokeToken(int64_t id);
+  /// Records when tokens were last used, in one transaction (ids not found are skipped).
+  void TouchTokens(const std::vector<std::pair<int64_t, int64_t>>& id_and_time_ms);
+
  private:
+  /// Runs f on the connection with the store's mutex held, inside one transaction (IMMEDIATE when
+  /// `write`), committed when f returns: the seam for the token methods kept in tokens.cpp.
+  void RunLocked(bool write, const std::function<void(sqlite::Connection&)>& f);
+
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };

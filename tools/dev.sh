@@ -17,6 +17,7 @@ RUN_PACKAGES=(
   libceres-dev ninja-build ccache cmake g++ pkg-config octomap-tools
   zlib1g-dev  # tools/: the CLI reads gzip-compressed CARMEN logs
   libssl-dev  # api/: API token hashes (SHA-256) and secrets (RAND_bytes) via libcrypto; server/: HTTPS and WSS
+  prometheus-cpp-dev  # api/: GET /metrics (core library and TextSerializer only; no civetweb exposer)
 )
 TEST_PACKAGES=(
   wrk  # bench/ load tests

@@ -3,6 +3,7 @@
 #include <unistd.h>
 
 #include <charconv>
+#include <cstdlib>
 #include <cstdio>
 #include <filesystem>
 #include <cctype>
@@ -39,7 +40,9 @@ constexpr int kSmallQueue = 64;    // depth images: hundreds of KB each
 constexpr int kLargeQueue = 1024;  // laser scans and odometry: at most a few KB each
 
 constexpr const char* kUsage =
-    R"(usage: mapfuse [--server URL] COMMAND ...   (default server http://127.0.0.1:8080)
+    R"(usage: mapfuse [--server URL] [--token TOKEN] COMMAND ...   (default server http://127.0.0.1:8080)
+  --token (or the MAPFUSE_TOKEN environment variable): an API token from `mapfused token create`,
+  sent as Authorization: Bearer on every request and stream.
 
   maps list
   maps create NAME --resolution R
@@ -738,6 +741,8 @@ int Compare(const ServerAddress& server, const Args& args) {
 int Main(std::vector<std::string> tokens) {
   // --server may come before the command (and, being in every command's options, after it).
   std::string server_url = kDefaultServer;
+  const char* env_token = std::getenv("MAPFUSE_TOKEN");
+  std::string api_token = env_token != nullptr ? env_token : "";
   while (!tokens.empty() && tokens.front().rfind("-", 0) == 0) {
     const std::string token = tokens.front();
     if (token == "-h" || token == "--help") {
@@ -750,6 +755,12 @@ int Main(std::vector<std::string> tokens) {
     } else if (token.rfind("--server=", 0) == 0) {
       server_url = token.substr(9);
       tokens.erase(tokens.begin());
+    } else if (token == "--token" && tokens.size() >= 2) {
+      api_token = tokens[1];
+      tokens.erase(tokens.begin(), tokens.begin() + 2);
+    } else if (token.rfind("--token=", 0) == 0) {
+      api_token = token.substr(8);
+      tokens.erase(tokens.begin());
     } else {
       throw UsageError("unknown option " + token + " before the command");
     }
@@ -760,41 +771,47 @@ int Main(std::vector<std::string> tokens) {
   const std::string command = tokens[1];
   const std::vector<std::string> rest(tokens.begin() + 2, tokens.end());
   auto parse = [&](const std::set<std::string>& values, const std::set<std::string>& flags) {
-    Args args(rest, With(values, {"server"}), flags);
+    Args args(rest, With(values, {"server", "token"}), flags);
     if (const auto url = args.Value("server")) server_url = *url;
+    if (const auto token = args.Value("token")) api_token = *token;
     return args;
+  };
+  auto address = [&] {
+    ServerAddress server = ParseServerUrl(server_url);
+    server.token = api_token;
+    return server;
   };
 
   if (group == "maps" && command == "list") {
     const Args args = parse({}, {});
-    return MapsList(ParseServerUrl(server_url), args);
+    return MapsList(address(), args);
   }
   if (group == "maps" && command == "create") {
     const Args args = parse({"resolution"}, {});
-    return MapsCreate(ParseServerUrl(server_url), args);
+    return MapsCreate(address(), args);
   }
   if (group == "query" && command == "points") {
     const Args args = parse({"map", "version"}, {});
-    return QueryPoints(ParseServerUrl(server_url), args);
+    return QueryPoints(address(), args);
   }
   if (group == "query" && (command == "segment" || command == "segments")) {
     const Args args = parse({"map", "version"}, {});
-    return QuerySegment(ParseServerUrl(server_url), args);
+    return QuerySegment(address(), args);
   }
   if (group == "export") {
     const Args args = parse({"map", "output", "version", "z-min", "z-max"}, {});
-    return Export(ParseServerUrl(server_url), command, args);
+    return Export(address(), command, args);
   }
   if (group == "initial-guess" && command == "upload") {
     const Args args =
         parse({"map", "format", "name", "units", "scale", "T-map-model", "translation", "rpy-deg"}, {});
-    return InitialGuessUpload(ParseServerUrl(server_url), args);
+    return InitialGuessUpload(address(), args);
   }
   if (group == "initial-guess" && command == "list") {
-    return InitialGuessList(ParseServerUrl(server_url), parse({"map"}, {}));
+    return InitialGuessList(address(), parse({"map"}, {}));
   }
   if (group == "initial-guess" && command == "align") {
-    return InitialGuessAlign(ParseServerUrl(server_url), parse({"map", "ig", "method", "max-correspondence"}, {"apply"}));
+    return InitialGuessAlign(address(), parse({"map", "ig", "method", "max-correspondence"}, {"apply"}));
   }
   if (group == "merge" || group == "compare") {
     // No subcommand: the first word is an option.
@@ -807,7 +824,7 @@ int Main(std::vector<std::string> tokens) {
                                             "interior"},
               merge ? std::set<std::string>{} : std::set<std::string>{"json"});
     if (const auto url = args.Value("server")) server_url = *url;
-    return merge ? Merge(ParseServerUrl(server_url), args) : Compare(ParseServerUrl(server_url), args);
+    return merge ? Merge(address(), args) : Compare(address(), args);
   }
   if (group == "render") {
     // No subcommand: put the first word back among the options.
@@ -817,23 +834,23 @@ int Main(std::vector<std::string> tokens) {
                "elevation"},
               {"perspective", "no-legend"});
     if (const auto url = args.Value("server")) server_url = *url;
-    return Render(ParseServerUrl(server_url), args);
+    return Render(address(), args);
   }
   if (group == "replay" && command == "tum") {
     const Args args = parse(With(kReplayValues, {"fx", "fy", "cx", "cy", "depth-scale", "stride", "min-range",
                                                  "max-range", "max-pose-gap"}),
                             With(kReplayFlags, {"color"}));
-    return ReplayTum(ParseServerUrl(server_url), args);
+    return ReplayTum(address(), args);
   }
   if (group == "replay" && command == "carmen") {
     const Args args =
         parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses"}),
               kReplayFlags);
-    return ReplayCarmen(ParseServerUrl(server_url), args);
+    return ReplayCarmen(address(), args);
   }
   if (group == "replay" && command == "breezy") {
     const Args args = parse(With(kReplayValues, {"laser-height", "detection-margin", "zeros"}), kReplayFlags);
-    return ReplayBreezy(ParseServerUrl(server_url), args);
+    return ReplayBreezy(address(), args);
   }
   throw UsageError("unknown command '" + group + " " + command + "'");
 }

@@ -176,6 +176,7 @@ struct Api::Impl {
   InitialGuessRoutes guesses;
   Guard guard;  // tokens, scopes, Host/Origin/Content-Type/CORS, rates (auth.h)
   std::vector<Route> routes;
+  Metrics metrics;
 
   void Add(const std::string& method, const std::string& pattern, const std::string& scope,
            std::function<Response(const Request&, int64_t)> handler) {
@@ -195,20 +196,66 @@ struct Api::Impl {
       return Dispatch(request, who);
     } catch (const Error& e) {
       if (e.code() == ErrorCode::kStorage || e.code() == ErrorCode::kInternal) {
-        std::fprintf(stderr, "mapfused: %s %s failed: %s (%s)\n", request.method.c_str(), request.path.c_str(),
-                     e.what(), e.detail().c_str());
-        return ErrorResponse(500, e.code() == ErrorCode::kStorage ? "storage_error" : "internal",
-                             e.code() == ErrorCode::kStorage ? "the store failed; nothing was changed"
-                                                             : "internal error");
+        Response r = ErrorResponse(500, e.code() == ErrorCode::kStorage ? "storage_error" : "internal",
+                                   e.code() == ErrorCode::kStorage ? "the store failed; nothing was changed"
+                                                                   : "internal error");
+        r.log_detail = std::string(e.what()) + " (" + e.detail() + ")";  // logged by the server with the request id
+        return r;
       }
       return ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
     } catch (const std::bad_alloc&) {
       return ErrorResponse(413, "too_large", "the request needs more memory than the server can give it");
     } catch (const std::exception& e) {
-      std::fprintf(stderr, "mapfused: %s %s failed: %s\n", request.method.c_str(), request.path.c_str(), e.what());
-      return ErrorResponse(500, "internal", "internal error");
+      Response r = ErrorResponse(500, "internal", "internal error");
+      r.log_detail = e.what();
+      return r;
     }
   }
+
+  // The pattern of the route a request falls under (Dispatch's matching, without running it).
+  std::string RouteOf(const Request& request) const {
+    if (Api::IsStreamRequest(request)) return "/v1/maps/{id}/stream";
+    const std::vector<std::string> segments = SplitPath(request.path);
+    const Route* shape = nullptr;
+    for (const Route& route : routes) {
+      if (route.segments.size() != segments.size()) continue;
+      bool match = true;
+      for (size_t i = 0; i < segments.size() && match; ++i) {
+        match = route.segments[i] == "{id}" || route.segments[i] == "{ig}" || route.segments[i] == "{token}" ||
+                route.segments[i] == segments[i];
+      }
+      if (!match) continue;
+      if (route.method == request.method || (route.method == "GET" && request.method == "HEAD")) {
+        return route.info.pattern;
+      }
+      if (shape == nullptr) shape = &route;  // a 405: counted under the path's pattern
+    }
+    if (shape != nullptr) return shape->info.pattern;
+    if (!options.web_root.empty() && (request.method == "GET" || request.method == "HEAD") &&
+        request.path.rfind("/v1/", 0) != 0) {
+      return "/{static}";
+    }
+    return "unmatched";
+  }
+
+  Response MetricsText() {
+    ScrapeSample sample;
+    sample.database_path = options.database_path == ":memory:" ? std::string() : options.database_path;
+    for (const auto& record : service.List()) {
+      try {
+        const auto stats = service.StatsOf(record.id);
+        sample.maps.push_back({record.id, stats.version, stats.leaves, stats.memory_bytes});
+      } catch (const Error&) {
+        // deleted (or unavailable) since listed: not reported
+      }
+    }
+  }
+    sample.sessions = streams.Samples();
+    Response r;
+    r.content_type = Metrics::kContentType;
+    r.body = metrics.Expose(sample);
+    r.headers.emplace_back("Cache-Control", "no-store");
+    return r;
 
   Response Dispatch(const Request& request, Principal& who) {
     if (auto refused = guard.CheckBrowser(request, false)) return *refused;
@@ -368,6 +415,7 @@ struct Api::Impl {
     Add("GET", "/v1/maps/{id}/versions", "map:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
     Add("GET", "/v1/maps/{id}/diff", "map:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
     // Initial guesses and merging (initial_guess.cpp, docs/merging.md).
+    Add("GET", "/metrics", "server:admin", [this](const Request&, int64_t) { return MetricsText(); });
     Add("POST", "/v1/maps/{id}/initial-guess", "map:write",
         [this](const Request& r, int64_t id) { return guesses.Upload(r, id); });
     Add("GET", "/v1/maps/{id}/initial-guess", "map:read",
@@ -1009,7 +1057,6 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
   } catch (const Error& e) {
     result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
   } catch (const std::exception& e) {
-    std::fprintf(stderr, "mapfused: %s %s failed: %s\n", request.method.c_str(), request.path.c_str(), e.what());
     result.rejection = ErrorResponse(500, "internal", "internal error");
   }
   return result;
@@ -1018,3 +1065,8 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
 const ApiOptions& Api::options() const { return impl_->options; }
 
 }  // namespace mapfuse::api
+    result.rejection->log_detail = e.what();
+std::string Api::RouteOf(const Request& request) const { return impl_->RouteOf(request); }
+
+Metrics& Api::metrics() { return impl_->metrics; }
+

@@ -500,6 +500,19 @@ size_t StreamHub::LiveSessions(int64_t map_id) {
 // ---------------------------------------------------------------- session
 
 Session::Session(StreamHub& hub, std::string id, int64_t map_id, SessionConfig config)
+std::vector<SessionSample> StreamHub::Samples() {
+  std::vector<std::shared_ptr<Session>> sessions;
+  {
+    std::lock_guard lock(mutex_);
+    for (const auto& [id, session] : sessions_) sessions.push_back(session);
+  }
+  std::vector<SessionSample> samples;
+  for (auto& session : sessions) {
+    if (!session->finished()) samples.push_back(session->Sample());
+  }
+  return samples;
+}
+
     : hub_(hub), id_(std::move(id)), map_id_(map_id), config_(std::move(config)) {
   std::random_device device;
   static constexpr char kHex[] = "0123456789abcdef";
@@ -1020,6 +1033,11 @@ void Session::PublishPose() {
 json Session::Describe(bool with_trajectory) {
   json j;
   {
+SessionSample Session::Sample() {
+  std::lock_guard lock(mutex_);
+  return {map_id_, id_, received_, fused_, rejected_, errors_, queue_.size() + in_pipeline_.load(), sink_ != nullptr};
+}
+
     std::lock_guard lock(mutex_);
     j = {{"id", id_},
          {"robot", config_.robot},

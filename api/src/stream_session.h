@@ -18,6 +18,7 @@
 
 #include <nlohmann/json_fwd.hpp>
 
+#include "mapfuse/api/metrics.h"
 #include "mapfuse/api/stream.h"
 #include "mapfuse/core/filters.h"
 #include "mapfuse/core/pose.h"
@@ -92,6 +93,8 @@ class StreamHub {
   nlohmann::json SessionsJson(int64_t map_id, bool with_trajectory);
   /// Publishes the map's `sessions` event. Not with a session's mutex held.
   void PublishSessions(int64_t map_id);
+  /// The counters of every session not yet finished, for the metrics (api/src/metrics.cpp).
+  std::vector<SessionSample> Samples();
 
  private:
   MapService& service_;
@@ -138,6 +141,8 @@ class Session : public std::enable_shared_from_this<Session> {
   void OnMapDeleted();
   /// Any thread: id, robot, state, counters, current pose and (optionally) the downsampled trail.
   nlohmann::json Describe(bool with_trajectory);
+  /// Any thread: the counters the metrics report.
+  SessionSample Sample();
 
  private:
   /// Attach without the announcement (mutex_ taken inside).

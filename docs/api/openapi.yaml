@@ -167,6 +167,27 @@ paths:
       tags: [meta]
       operationId: getInfo
       summary: Server version, API version, diff format and limits
+  /metrics:
+    get:
+      tags: [meta]
+      operationId: getMetrics
+      summary: Prometheus metrics (text exposition format 0.0.4)
+      description: |
+        Requests by route pattern and status, latency histograms, bytes in and out, streaming
+        sessions (frames received, fused, rejected; queue depth), versions per map, database size,
+        process memory and descriptors, open connections. Scope `server:admin` when auth is on.
+        Every response carries `X-Request-Id` (the client's when 1–128 characters of
+        `[A-Za-z0-9._:-]`, else a new one). Names and labels: docs/metrics.md.
+      responses:
+        "200":
+          description: The metrics.
+          content:
+            text/plain:
+              schema: {type: string}
+              example: |
+                # TYPE mapfuse_http_requests_total counter
+                mapfuse_http_requests_total{method="GET",route="/v1/maps/{id}",status="200"} 7
+
       responses:
         "200":
           description: Server information.

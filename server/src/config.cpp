@@ -98,7 +98,9 @@ po::options_description SettingOptions() {
     ("max-sessions-per-client", text("32", "N"),
        "streaming sessions one token (or one client address with auth off) may hold; beyond, the hello "
        "is refused with too_many_sessions (close 1013). 0: only the server-wide 256")
-    ("log-level", text("info", "error|warn|info|debug"), "requests are logged at info");
+    ("log-level", text("info", "error|warn|info|debug"), "requests are logged at info")
+    ("log-format", text("text", "text|json"),
+       "text lines, or one JSON object per line; both carry each request's id (X-Request-Id)");
   // clang-format on
   return d;
 }
@@ -191,6 +193,12 @@ std::vector<std::string> CommaList(const std::string& text) {
   while (std::getline(in, item, ',')) {
     item.erase(0, item.find_first_not_of(" \t"));
     item.erase(item.find_last_not_of(" \t") + 1);
+LogFormat ParseLogFormat(const std::string& key, const std::string& value) {
+  if (value == "text") return LogFormat::kText;
+  if (value == "json") return LogFormat::kJson;
+  Fail(key, value, "text or json");
+}
+
     if (!item.empty()) out.push_back(item);
   }
   return out;
@@ -288,6 +296,7 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.limits.max_scan_ray_voxels = ParseUnsigned("max-scan-ray-voxels", get("max-scan-ray-voxels"), 1, 1ull << 40);
   o.api.limits.max_scan_updated_voxels =
       ParseUnsigned("max-scan-updated-voxels", get("max-scan-updated-voxels"), 1, 1ull << 40);
+  s.log_format = ParseLogFormat("log-format", get("log-format"));
   o.api.limits.max_import_nodes = ParseUnsigned("max-import-nodes", get("max-import-nodes"), 1, 0xFFFFFFFFull);
   o.api.limits.max_json_grid_cells = ParseUnsigned("max-json-grid-cells", get("max-json-grid-cells"), 1, 1ull << 40);
   o.api.limits.max_body_bytes = s.max_body_bytes;
@@ -306,6 +315,7 @@ std::string BareKey(const po::error_with_option_name& e) {
   while (!name.empty() && name.front() == '-') name.erase(name.begin());
   return name;
 }
+  o.api.database_path = o.store.path;  // the database size metrics
 
 }  // namespace
 

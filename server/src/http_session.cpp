@@ -242,6 +242,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     version_ = 11;
     keep_alive_ = false;
     close_after_write_ = false;
+    request_id_.clear();
+    route_ = "none";
+    request_bytes_ = 0;
     if (first || buffer_.size() > 0) return ReadHeader();
     phase_ = Phase::kIdle;
     Lowest().expires_after(Seconds(state_.options.keep_alive_timeout_s));
@@ -325,6 +328,8 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     method_.assign(header.method_string().data(), header.method_string().size());
     target_.assign(header.target().data(), header.target().size());
     version_ = header.version();
+    const auto incoming_id = header["X-Request-Id"];
+    request_id_ = state_.logger.RequestId(std::string_view(incoming_id.data(), incoming_id.size()));
   }
 
   void OnReadError(beast::error_code ec) {
@@ -415,6 +420,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     }
     request.body = std::move(message.body());
     request.remote = remote_ip_;
+    route_ = state_.api.RouteOf(request);           // metrics and logs (H6)
+    request.headers["x-request-id"] = request_id_;  // what the response echoes
+    request_bytes_ = request.body.size();
 
     if (api::Api::IsStreamRequest(request) && websocket::is_upgrade(message)) return Upgrade(request);
     if (api::Api::IsEventRequest(request)) return OpenEvents(request);
@@ -515,9 +523,11 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
       return state_.api.Handle(request);
     } catch (const std::exception& e) {
       state_.logger.Log(LogLevel::kError,
-                        "handler threw for " + request.method + " " + request.path + ": " + e.what());
+                        "handler threw for " + request.method + " " + request.path + ": " + e.what(),
+                        request.Header("x-request-id"));
     } catch (...) {
-      state_.logger.Log(LogLevel::kError, "handler threw for " + request.method + " " + request.path);
+      state_.logger.Log(LogLevel::kError, "handler threw for " + request.method + " " + request.path,
+                        request.Header("x-request-id"));
     }
     return ErrorResponse(500, "internal", "internal server error");
   }
@@ -571,6 +581,9 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
       }
       response_.insert(name, value);
     }
+    if (request_id_.empty()) request_id_ = state_.logger.RequestId({});  // no request line parsed
+    response_.set("X-Request-Id", request_id_);
+    log_detail_ = std::move(from_api.log_detail);
     if (no_body) from_api.body.clear();
     response_.body() = std::move(from_api.body);
     response_.keep_alive(keep_alive_ && !stopping_ && !close_after_write_);
@@ -666,25 +679,22 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
 
   // ---- logging -------------------------------------------------------------------------------
 
-  // "<remote> <method> <target> <status> <latency>ms <body bytes>B[ note]"
+  // Counts the exchange in the metrics and writes its request line (Logger::LogRequest), after an
+  // error line with the API's reason for a 5xx.
   void LogRequest(size_t bytes, std::string_view note, beast::error_code ec = {}) {
-    if (!state_.logger.Enabled(LogLevel::kInfo)) return;
-    const double latency_ms = std::chrono::duration<double, std::milli>(Clock::now() - start_).count();
-    Logger::BeginLine(log_line_, LogLevel::kInfo);
-    log_line_ += remote_;
-    log_line_ += ' ';
-    log_line_ += method_.empty() ? std::string_view("-") : std::string_view(method_);
-    log_line_ += ' ';
-    log_line_ += target_.empty() ? std::string_view("-") : std::string_view(target_);
-    char numbers[96];
-    const int n = std::snprintf(numbers, sizeof numbers, " %d %.3fms %zuB", status_, latency_ms, bytes);
-    if (n > 0) log_line_.append(numbers, static_cast<size_t>(n));
-    if (!note.empty()) {
-      log_line_ += ' ';
-      log_line_ += note;
-      if (ec) log_line_ += ec.message();
+    const double latency_s = std::chrono::duration<double>(Clock::now() - start_).count();
+    if (request_id_.empty()) request_id_ = state_.logger.RequestId({});
+    state_.api.metrics().ObserveRequest({method_, route_, status_, latency_s, request_bytes_, bytes});
+    if (!log_detail_.empty()) {
+      state_.logger.Log(LogLevel::kError, method_ + " " + target_ + " failed: " + log_detail_, request_id_);
+      log_detail_.clear();
     }
-    state_.logger.Write(log_line_);
+    if (!state_.logger.Enabled(LogLevel::kInfo)) return;
+    std::string full_note(note);
+    if (ec) full_note += ec.message();
+    state_.logger.LogRequest({remote_, method_, target_, route_, request_id_, status_, latency_s * 1e3,
+                              request_bytes_, bytes, full_note},
+                             log_line_);
   }
 
   void LogDebug(std::string_view what) {
@@ -717,6 +727,10 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
   bool close_after_write_ = false;
   int status_ = 0;
   size_t body_bytes_ = 0;
+  std::string request_id_;      // X-Request-Id: the client's if well formed, else made by the logger
+  std::string route_ = "none";  // the API's route pattern, for metrics
+  size_t request_bytes_ = 0;
+  std::string log_detail_;  // the API's reason for a 5xx, for the error line
   Clock::time_point start_ = Clock::now();
   Clock::time_point body_start_ = Clock::now();
   uint64_t body_bytes_read_ = 0;

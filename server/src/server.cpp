@@ -105,7 +105,7 @@ std::unique_ptr<TlsContext> LoadTls(const ServerOptions& options) {
 struct Server::Impl {
   Impl(ServerOptions server_options, api::Api& api_ref)
       : options(std::move(server_options)),
-        logger(options.log_level),
+        logger(options.log_level, options.log_format),
         tls(LoadTls(options)),
         connection_slots(ConnectionCap(options, logger), options.max_connections_per_address),
         watcher_slots(options.max_event_watchers, options.max_event_watchers_per_address),
@@ -117,6 +117,8 @@ struct Server::Impl {
     state.tls = tls.get();
     state.connection_slots = &connection_slots;
     state.watcher_slots = &watcher_slots;
+    // Read at each scrape of /metrics; removed in ~Server, as the API outlives the server.
+    state.api.metrics().SetConnectionsSource([this] { return static_cast<uint64_t>(connections.size()); });
   }
 
   void Serve();
@@ -253,6 +255,7 @@ Server::Server(ServerOptions options, api::Api& api) {
 Server::~Server() {
   if (!impl_) return;
   // Run() was never called or has returned; make sure no thread is left.
+  impl_->state.api.metrics().SetConnectionsSource({});
   Stop();
   impl_->state.api.DetachStreams();
   impl_->ioc.stop();

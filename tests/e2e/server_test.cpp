@@ -243,9 +243,10 @@ TEST(ServerTest, LogsOneLinePerRequest) {
   ASSERT_EQ(client.Get("/v1/nothing?probe=1").status, 404);
   ASSERT_EQ(server.Terminate(), 0);
   const std::string log = server.stderr_text();
-  // time, level, remote, method, target, status, latency (ms, 3 decimals), response body bytes
+  // time, level, remote, method, target, status, latency (ms, 3 decimals), response body bytes,
+  // request id
   const std::regex line(
-      R"(\n\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z INFO 127\.0\.0\.1:\d+ GET /v1/nothing\?probe=1 404 \d+\.\d{3}ms \d+B\n)");
+      R"(\n\d{4}-\d\d-\d\dT\d\d:\d\d:\d\d\.\d{3}Z INFO 127\.0\.0\.1:\d+ GET /v1/nothing\?probe=1 404 \d+\.\d{3}ms \d+B rid=[0-9a-f]{8}-[0-9a-f]{8}\n)");
   EXPECT_TRUE(std::regex_search(log, line)) << log;
   EXPECT_NE(log.find("listening on http://127.0.0.1:" + std::to_string(server.port())), std::string::npos)
       << log;

@@ -24,6 +24,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "testing/data_dir.h"
@@ -700,6 +701,64 @@ TEST_F(CliTest, MissingLogAndUnreachableServerFail) {
   const CliRun down = Cli("--server http://127.0.0.1:1 maps list");
   EXPECT_EQ(down.status, 1);
   EXPECT_NE(down.output.find("cannot connect"), std::string::npos) << down.output;
+}
+
+// Issue 9: a server with --auth on; tokens made by `mapfused token create` on its database.
+std::string MakeToken(const testing::ServerProcess& server, const std::string& name, const std::string& scope) {
+  const std::string command = std::string(MAPFUSE_MAPFUSED_PATH) + " token create --name " + name + " --scope " +
+                              scope + " --db " + server.db_path().string() + " 2>/dev/null";
+  std::string out;
+  FILE* pipe = popen(command.c_str(), "r");
+  if (pipe == nullptr) return out;
+  std::array<char, 256> buffer;
+  size_t n;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) out.append(buffer.data(), n);
+  pclose(pipe);
+  while (!out.empty() && out.back() == '\n') out.pop_back();
+  return out;
+}
+
+TEST(CliAuthTest, TokenFromFlagOrEnvironmentOnRequestsAndStreams) {
+  const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kBreezyExp1);
+  testing::ServerProcess server({"--auth", "on"});
+  const std::string url = "--server http://127.0.0.1:" + std::to_string(server.port());
+  const std::string writer = MakeToken(server, "robot", "map:write");
+  const std::string reader = MakeToken(server, "viewer", "map:read");
+  ASSERT_EQ(writer.rfind("mf_", 0), 0u);
+
+  const CliRun refused = Cli(url + " maps list");
+  EXPECT_EQ(refused.status, 1);
+  EXPECT_NE(refused.output.find("unauthorized"), std::string::npos) << refused.output;
+
+  CliRun created;
+  for (int attempt = 0; attempt < 50; ++attempt) {  // the server picks up new tokens within a second
+    created = Cli(url + " --token " + writer + " maps create lab --resolution 0.1", /*stdout_only=*/true);
+    if (created.status == 0) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_EQ(created.status, 0) << created.output;
+  const std::string id = created.output.substr(0, created.output.find('\n'));
+
+  // MAPFUSE_TOKEN instead of --token (Cli() puts the binary first, so through the shell here).
+  const std::string env_command = "MAPFUSE_TOKEN=" + reader + " " + std::string(MAPFUSE_CLI_PATH) + " " + url +
+                                  " maps list 2>&1";
+  std::string env_out;
+  FILE* pipe = popen(env_command.c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  std::array<char, 4096> buffer;
+  size_t n;
+  while ((n = fread(buffer.data(), 1, buffer.size(), pipe)) > 0) env_out.append(buffer.data(), n);
+  EXPECT_EQ(WEXITSTATUS(pclose(pipe)), 0) << env_out;
+  EXPECT_NE(env_out.find("lab"), std::string::npos) << env_out;
+
+  // The stream upgrade carries the token too; a read-only token may not stream.
+  const CliRun streamed =
+      Cli(url + " replay breezy " + log.string() + " --map " + id + " --max-frames 20 --quiet --token " + writer);
+  EXPECT_EQ(streamed.status, 0) << streamed.output;
+  const CliRun denied =
+      Cli(url + " replay breezy " + log.string() + " --map " + id + " --max-frames 20 --quiet --token " + reader);
+  EXPECT_EQ(denied.status, 1) << denied.output;
+  EXPECT_NE(denied.output.find("403"), std::string::npos) << denied.output;
 }
 
 }  // namespace

@@ -89,9 +89,10 @@ class WebSocketTransport final : public StreamTransport {
     auto& socket = beast::get_lowest_layer(ws_);
     socket.expires_after(Seconds(timeout_s));
     Wait(socket.async_connect(endpoints, net::use_future), "cannot connect to " + HostHeader(server));
-    ws_.set_option(websocket::stream_base::decorator([](websocket::request_type& request) {
+    ws_.set_option(websocket::stream_base::decorator([token = server.token](websocket::request_type& request) {
       request.set(http::field::sec_websocket_protocol, kSubprotocol);
       request.set(http::field::user_agent, kUserAgent);
+      if (!token.empty()) request.set(http::field::authorization, "Bearer " + token);
     }));
     websocket::response_type response;
     try {
@@ -259,6 +260,7 @@ HttpAnswer HttpRequest(const ServerAddress& server, std::string_view method, con
   request.set(http::field::host, HostHeader(server));
   request.set(http::field::user_agent, kUserAgent);
   request.set(http::field::connection, "close");
+  if (!server.token.empty()) request.set(http::field::authorization, "Bearer " + server.token);
   if (!body.empty() || method == "POST" || method == "PUT" || method == "PATCH") {
     request.set(http::field::content_type, beast::string_view(content_type.data(), content_type.size()));
     request.body() = body;

@@ -11,6 +11,7 @@
 #include "mapfuse/api/events.h"
 #include "mapfuse/api/http.h"
 #include "mapfuse/api/security.h"
+#include "mapfuse/api/metrics.h"
 #include "mapfuse/api/stream.h"
 
 namespace mapfuse::storage {
@@ -71,6 +72,8 @@ class Api {
  public:
   /// Loads every stored map into memory (restores the latest versions).
   Api(storage::Store& store, ApiOptions options);
+  /// The SQLite file, for the database size metrics (file and WAL); empty: not reported.
+  std::string database_path;
   ~Api();
   Api(const Api&) = delete;
   Api& operator=(const Api&) = delete;
@@ -86,6 +89,13 @@ class Api {
   /// The outcome of an upgrade request: either a response to send instead of upgrading (unknown
   /// map, auth refused, bad subprotocol), or the connection to feed with the socket's messages.
   struct StreamOpen {
+  /// The route pattern a request falls under, for metrics and logs: "/v1/maps/{id}/scans" (also
+  /// for a wrong method or a bad id), "/{static}" for the web root, "unmatched" otherwise. Thread safe.
+  [[nodiscard]] std::string RouteOf(const Request& request) const;
+
+  /// The server's metrics, served at GET /metrics; the server counts its exchanges here.
+  [[nodiscard]] Metrics& metrics();
+
     std::optional<Response> rejection;
     std::shared_ptr<StreamConnection> connection;
   };

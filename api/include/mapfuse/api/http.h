@@ -39,6 +39,8 @@ struct Response {
   /// Who asked, set by Api::Handle for logs and metrics (never sent): "token:<id>", or "-" when
   /// auth is off (then limits count by client address).
   std::string principal;
+  /// Why the request failed, for the server's error log line only (never sent): set on 5xx answers.
+  std::string log_detail;
 };
 
 /// Splits "a=1&b=x%20y" into decoded pairs. Returns nullopt on bad percent-encoding.

@@ -17,6 +17,9 @@ namespace mapfuse::server {
 /// Severity of a log line; lines below the configured level are dropped.
 enum class LogLevel { kError, kWarn, kInfo, kDebug };
 
+/// How log lines are written: kText "<time> <LEVEL> <message>", kJson one JSON object per line.
+enum class LogFormat { kText, kJson };
+
 /// max(2, hardware threads): handlers are CPU bound, but one slow request must not block all.
 [[nodiscard]] inline int DefaultWorkerThreads() {
   const unsigned hardware = std::thread::hardware_concurrency();
@@ -57,6 +60,7 @@ struct ServerOptions {
   size_t max_event_watchers_per_address = 16;
   double event_write_timeout_s = 30;  ///< a watcher whose socket takes no data this long is dropped
   LogLevel log_level = LogLevel::kInfo;
+  LogFormat log_format = LogFormat::kText;
   /// Run() also stops on SIGINT and SIGTERM. Not a config key: mapfused sets it, in-process tests
   /// leave it off.
   bool handle_signals = false;

@@ -40,6 +40,8 @@ struct ServerAddress {
   std::string host;
   std::string port;
   std::string base_path;  ///< "" or "/prefix", prepended to every request target
+  /// Bearer token sent as `Authorization: Bearer <token>` (--token / MAPFUSE_TOKEN); empty: none.
+  std::string token;
 };
 /// Throws InputError for another scheme (https is not supported) or a malformed URL.
 [[nodiscard]] ServerAddress ParseServerUrl(std::string_view url);

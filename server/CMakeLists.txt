@@ -10,6 +10,8 @@ add_library(mapfuse_server
   src/websocket_session.cpp
   src/event_stream_session.cpp
   src/server.cpp
+  src/token_command.cpp
+  src/backup_command.cpp
   src/connection_limits.cpp
   src/tls.cpp
   src/token_command.cpp

@@ -161,7 +161,7 @@ const char* ContentTypeOfFile(const std::filesystem::path& p) {
 struct Api::Impl {
   Impl(storage::Store& store, ApiOptions opts)
       : options(std::move(opts)),
-        service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4}),
+        service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4, options.limits.max_map_leaves}),
         streams(service),
         guesses(service, options.limits),
         guard(store, options.security) {
@@ -304,6 +304,10 @@ struct Api::Impl {
     const bool is_static = allowed.empty() && !options.web_root.empty() &&
                            (request.method == "GET" || request.method == "HEAD") && request.path.rfind("/v1/", 0) != 0;
     if (!is_static) {  // no route, or a wrong method: still only for holders of a token
+      // A map quarantined at load answers only GET (its state) and DELETE; every other route 503.
+      if (id > 0 && !(route.info.pattern == "/v1/maps/{id}" && (route.method == "GET" || route.method == "DELETE"))) {
+        service.ThrowIfUnavailable(id);
+      }
       Guard::Verdict verdict = guard.Authorize(request, "authenticated", 0, TokenSources::kHeader);
       who = verdict.principal;
       if (verdict.rejection) return *verdict.rejection;
@@ -392,6 +396,12 @@ struct Api::Impl {
     Add("DELETE", "/v1/maps/{id}", "map:admin", [this](const Request&, int64_t id) {
       service.Delete(id);
       streams.CloseMap(id);
+    if (auto failure = service.FailureOf(record.id)) {
+      j["state"] = "unavailable";  // quarantined at load: listed with why, deletable, nothing else
+      j["error"] = {{"code", failure->code}, {"message", failure->message}};
+      return j;
+    }
+    j["state"] = "ready";
       Response r;
       r.status = 204;
       r.content_type.clear();
@@ -1001,6 +1011,8 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
     size_t start = 0;
     while (start <= protocols.size()) {
       size_t comma = protocols.find(',', start);
+void Api::BeginShutdown() { impl_->guesses.CancelAll(); }
+
       if (comma == std::string::npos) comma = protocols.size();
       std::string p = protocols.substr(start, comma - start);
       p.erase(0, p.find_first_not_of(' '));
@@ -1037,6 +1049,7 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
     char* end = nullptr;
     errno = 0;
     const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
+    impl_->service.ThrowIfUnavailable(id);
     if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
       throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
     }

@@ -6,6 +6,7 @@
 #include <charconv>
 #include <cmath>
 #include <iterator>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -26,6 +27,11 @@ namespace {
 using core::Error;
 using core::ErrorCode;
 using core::ThrowInvalid;
+
+[[noreturn]] void ThrowShuttingDown() {
+  throw Error(ErrorCode::kUnavailable, "shutting_down",
+              "the server is shutting down: the merge was cancelled and nothing was changed; retry after it restarts");
+}
 
 [[noreturn]] void GuessNotFound(const std::string& text, int64_t map_id) {
   throw Error(ErrorCode::kNotFound, "initial_guess_not_found",
@@ -652,19 +658,67 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   const uint64_t unlogged = check_log();
   if (unlogged > 0) source["discarded_unlogged_versions"] = unlogged;
 
+  // The log as it is now, with what identifies this state of it: a scan that lands later makes a
+  // new version or (if it changed nothing) a new log row.
+  struct LogState {
+    uint64_t version = 0;
+    uint64_t scans = 0;
+    std::vector<core::RecordedScan> measurements;
+  };
+  auto read_log = [&] {
+    LogState log;
+    log.version = service_.LatestVersion(map_id);
+    log.scans = service_.store().CountMeasurements(map_id).scans;
+    service_.store().ForEachMeasurement(map_id, log.version, [&](const core::RecordedScan& s) {
+      if (shutting_down_.load()) ThrowShuttingDown();
+      log.measurements.push_back(s);
+    });
+    return log;
+  };
+  const core::OccupancyMap::Options map_options = OptionsOf(map);
+  uint64_t visits = 0;
+  auto check_budget = [&](const LogState& log) {
+    visits = core::EstimateMergeVoxelVisits(map_options, placed.points, log.measurements, options);
+    if (visits > limits_.max_merge_voxel_visits) {
+      throw Error(ErrorCode::kUnprocessable, "merge_too_expensive",
+                  "the merge would cost about " + std::to_string(visits) + " voxel visits (" +
+                      std::to_string(log.measurements.size()) + " recorded scans, " +
+                      std::to_string(options.strategy == core::MergeStrategy::kIterative ? options.sequence.size() : 1) +
+                      " step(s)), over the limit of " + std::to_string(limits_.max_merge_voxel_visits) +
+                      " (--max-merge-voxel-visits); use fewer steps, or merge a smaller map");
+    }
+  };
+  // A cancelled build changed nothing: the map and its versions are as they were.
+  auto build = [&](const LogState& log, core::MergeReport& report) {
+    try {
+      return core::BuildMerged(map_options, placed.points, log.measurements, options, &report, &shutting_down_);
+    } catch (const Error& e) {
+      if (e.reason() == "cancelled") ThrowShuttingDown();
+      throw;
+    }
+  };
+
+  if (shutting_down_.load()) ThrowShuttingDown();
+  // Built outside the map's commit, so scans and streams keep landing on the map while it runs.
+  LogState log = read_log();
+  check_budget(log);
   core::MergeReport report;
+  std::optional<core::OccupancyMap> merged = build(log, report);
+
   uint64_t based_on = 0;
-  // The merge is rebuilt from the log inside the map's commit: no scan can land between reading the
-  // log and committing the result.
   std::string source_text = source.dump();
   const auto result = service_.Modify(map_id, source_text, [&](core::OccupancyMap& current) {
-    std::vector<core::RecordedScan> measurements;
-    based_on = service_.LatestVersion(map_id);
-    service_.store().ForEachMeasurement(map_id, based_on,
-                                        [&](const core::RecordedScan& s) { measurements.push_back(s); });
     (void)check_log();  // again, inside the commit: nothing can have landed in between
-    const core::OccupancyMap merged = core::BuildMerged(current.options(), placed.points, measurements, options, &report);
-    core::ChangeSet changes = current.DiffTo(merged);
+    if (service_.LatestVersion(map_id) != log.version || service_.store().CountMeasurements(map_id).scans != log.scans) {
+      // The map changed while the merge was built: rebuild from the log as it is now, inside the
+      // commit, so no scan lands between reading the log and committing the result.
+      merged.reset();
+      log = read_log();
+      check_budget(log);
+      merged = build(log, report);
+    }
+    based_on = log.version;
+    core::ChangeSet changes = current.DiffTo(*merged);
     current.Apply(changes);
     json completed = source;
     completed["measurements"] = report.measurements;
@@ -681,6 +735,7 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
                             {"ig_surface_voxels", report.ig_surface_voxels},
                             {"ig_enclosed_voxels", report.ig_enclosed_voxels},
                             {"ig_free_voxels", report.ig_free_voxels},
+                            {"estimated_voxel_visits", visits},
                             {"source", source}});
 }
 

@@ -1,12 +1,15 @@
 #include "map_service.h"
 
 #include <chrono>
+#include <cstdio>
+#include <new>
 
 namespace mapfuse::api {
 namespace {
 
 int64_t NowMs() {
-  return std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::system_clock::now().time_since_epoch())
+  return std::chrono::duration_cast<std::chrono::milliseconds>(
+             std::chrono::system_clock::now().time_since_epoch())
       .count();
 }
 
@@ -21,19 +24,54 @@ core::OccupancyMap::Options OptionsOf(double resolution_m, const core::SensorMod
   throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(id) + " not found");
 }
 
+[[noreturn]] void MapUnavailable(int64_t id, const LoadFailure& failure) {
+  throw core::Error(core::ErrorCode::kUnavailable, "map_unavailable",
+                    "map " + std::to_string(id) + " failed to load and is unavailable (" + failure.code +
+                        ": " + failure.message + "); it can only be listed or deleted");
+}
+
 }  // namespace
 
 MapService::MapService(storage::Store& store, MapServiceOptions options) : store_(store), options_(options) {
   for (const auto& record : store_.ListMaps()) {
-    auto live = std::make_shared<LiveMap>();
-    live->id = record.id;
-    live->resolution_m = record.resolution_m;
-    live->sensor_model = record.sensor_model;
-    live->shared = std::make_unique<core::SharedMap>(
-        Build(record.id, record.resolution_m, record.sensor_model, record.version), record.version);
-    live->changed_since_snapshot = store_.ChangedLeavesSinceSnapshot(record.id);
-    maps_.emplace(record.id, std::move(live));
+    // One map at a time, each on its own: whatever one map's stored history holds, the others load.
+    try {
+      auto live = std::make_shared<LiveMap>();
+      live->id = record.id;
+      live->resolution_m = record.resolution_m;
+      live->sensor_model = record.sensor_model;
+      core::OccupancyMap map = Build(record.id, record.resolution_m, record.sensor_model, record.version);
+      live->leaves = map.NumLeaves();
+      live->shared = std::make_unique<core::SharedMap>(std::move(map), record.version);
+      live->changed_since_snapshot = store_.ChangedLeavesSinceSnapshot(record.id);
+      maps_.emplace(record.id, std::move(live));
+      continue;
+    } catch (const core::Error& e) {
+      std::fprintf(stderr, "mapfused: map %lld ('%s') cannot be loaded and is unavailable: %s (%s; %s)\n",
+                   static_cast<long long>(record.id), record.name.c_str(), e.what(), e.reason().c_str(),
+                   e.detail().c_str());
+      quarantined_[record.id] = LoadFailure{e.reason(), e.what()};
+    } catch (const std::bad_alloc&) {
+      std::fprintf(stderr, "mapfused: map %lld ('%s') does not fit in memory and is unavailable\n",
+                   static_cast<long long>(record.id), record.name.c_str());
+      quarantined_[record.id] = LoadFailure{"out_of_memory", "the map does not fit in the server's memory"};
+    } catch (const std::exception& e) {
+      std::fprintf(stderr, "mapfused: map %lld ('%s') cannot be loaded and is unavailable: %s\n",
+                   static_cast<long long>(record.id), record.name.c_str(), e.what());
+      quarantined_[record.id] = LoadFailure{"load_failed", "the map could not be loaded"};
+    }
   }
+}
+
+std::optional<LoadFailure> MapService::FailureOf(int64_t id) {
+  std::shared_lock lock(maps_mutex_);
+  auto it = quarantined_.find(id);
+  if (it == quarantined_.end()) return std::nullopt;
+  return it->second;
+}
+
+void MapService::ThrowIfUnavailable(int64_t id) {
+  if (auto failure = FailureOf(id)) MapUnavailable(id, *failure);
 }
 
 core::OccupancyMap MapService::Build(int64_t id, double resolution_m, const core::SensorModel& model,
@@ -47,7 +85,8 @@ core::OccupancyMap MapService::Build(int64_t id, double resolution_m, const core
   return map;
 }
 
-storage::MapRecord MapService::Create(const std::string& name, double resolution_m, const core::SensorModel& model) {
+storage::MapRecord MapService::Create(const std::string& name, double resolution_m,
+                                      const core::SensorModel& model) {
   core::OccupancyMap map(OptionsOf(resolution_m, model));  // validates before anything is stored
   storage::MapRecord record = store_.CreateMap(name, resolution_m, model);
   auto live = std::make_shared<LiveMap>();
@@ -74,6 +113,16 @@ storage::MapRecord MapService::Rename(int64_t id, const std::string& name) {
 }
 
 void MapService::Delete(int64_t id) {
+  if (FailureOf(id)) {
+    // Quarantined: nothing in memory, no writer; the store drops its rows.
+    store_.DeleteMap(id);
+    {
+      std::unique_lock lock(maps_mutex_);
+      quarantined_.erase(id);
+    }
+    feed_.MapDeleted(id);
+    return;
+  }
   auto live = Find(id);
   std::lock_guard commit(live->commit_mutex);  // no write of this map in flight
   store_.DeleteMap(id);
@@ -89,7 +138,10 @@ void MapService::Delete(int64_t id) {
 std::shared_ptr<MapService::LiveMap> MapService::Find(int64_t id) {
   std::shared_lock lock(maps_mutex_);
   auto it = maps_.find(id);
-  if (it == maps_.end()) MapNotFound(id);
+  if (it == maps_.end()) {
+    if (auto q = quarantined_.find(id); q != quarantined_.end()) MapUnavailable(id, q->second);
+    MapNotFound(id);
+  }
   return it->second;
 }
 
@@ -111,32 +163,48 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
     write->Discard();
     throw;
   }
-  write->Track(changes);
+  write->Track(changes);  // from here a throw rolls the copy back by the inverse changes
+  // Leaves after the change: each changed address gains or loses a leaf.
+  int64_t leaf_delta = 0;
+  for (const core::LeafChange& c : changes.changes)
+    leaf_delta += int64_t{c.after.is_leaf} - int64_t{c.before.is_leaf};
+  const uint64_t leaves_after =
+      static_cast<uint64_t>(std::max<int64_t>(0, static_cast<int64_t>(live->leaves) + leaf_delta));
+  if (leaf_delta > 0 && leaves_after > options_.max_map_leaves) {
+    throw core::Error(core::ErrorCode::kUnprocessable, "map_too_large",
+                      "the change would give map " + std::to_string(id) + " " + std::to_string(leaves_after) +
+                          " leaves, over its budget of " + std::to_string(options_.max_map_leaves) +
+                          " (--max-map-leaves); nothing was changed");
+  }
   CommitResult result;
   result.version = write->base_version();
   if (changes.empty()) {
     // A scan that changed nothing (a saturated map) is still evidence for a later re-fusion.
-    if (measurements != nullptr && !measurements->empty()) store_.AppendMeasurements(id, result.version, *measurements);
+    if (measurements != nullptr && !measurements->empty())
+      store_.AppendMeasurements(id, result.version, *measurements);
     return result;
   }
   result.version += 1;
   result.changed_leaves = changes.size();
   result.created_version = true;
-  const bool snapshot_due = live->changed_since_snapshot + changes.size() >= options_.snapshot_every_changed_leaves;
+  const bool snapshot_due =
+      live->changed_since_snapshot + changes.size() >= options_.snapshot_every_changed_leaves;
   core::ChangeSet snapshot;
   if (snapshot_due) snapshot = write->map().Snapshot();
   // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
   store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr,
-                      measurements);
+                       measurements);
   write->Publish(result.version);
   feed_.PublishVersion(id, result.version, result.changed_leaves, source_json);  // watchers pull the diff
   live->changed_since_snapshot = snapshot_due ? 0 : live->changed_since_snapshot + changes.size();
+  live->leaves = leaves_after;
   return result;
 }
 
 std::shared_ptr<const core::OccupancyMap> MapService::Materialize(LiveMap& live, uint64_t version) {
   // A version committed but not yet published is readable from the store already.
-  const uint64_t latest = std::max(live.shared->version(), version > live.shared->version() ? Get(live.id).version : 0);
+  const uint64_t latest =
+      std::max(live.shared->version(), version > live.shared->version() ? Get(live.id).version : 0);
   if (version > latest) {
     throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
                       "version " + std::to_string(version) + " of map " + std::to_string(live.id) +
@@ -152,7 +220,8 @@ std::shared_ptr<const core::OccupancyMap> MapService::Materialize(LiveMap& live,
       }
     }
   }
-  auto map = std::make_shared<const core::OccupancyMap>(Build(live.id, live.resolution_m, live.sensor_model, version));
+  auto map = std::make_shared<const core::OccupancyMap>(
+      Build(live.id, live.resolution_m, live.sensor_model, version));
   std::lock_guard lock(cache_mutex_);
   cache_.emplace_front(key, map);
   while (cache_.size() > options_.materialized_cache_entries) cache_.pop_back();
@@ -164,8 +233,9 @@ core::ChangeSet MapService::Diff(int64_t id, uint64_t from, uint64_t to) {
   const uint64_t latest = live->shared->version();
   for (uint64_t v : {from, to}) {
     if (v > latest) {
-      throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
-                        "version " + std::to_string(v) + " not found (latest is " + std::to_string(latest) + ")");
+      throw core::Error(
+          core::ErrorCode::kNotFound, "version_not_found",
+          "version " + std::to_string(v) + " not found (latest is " + std::to_string(latest) + ")");
     }
   }
   if (from == to) return {};

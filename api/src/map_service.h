@@ -26,13 +26,30 @@ namespace mapfuse::api {
 struct MapServiceOptions {
   uint64_t snapshot_every_changed_leaves = 2'000'000;
   size_t materialized_cache_entries = 4;  ///< past versions kept in memory
+  /// A change that would leave a map with more leaves is refused (422 "map_too_large") and rolled
+  /// back. 50 M leaves is about 2 x 2.4 GB of octree in memory (the two copies of SharedMap).
+  uint64_t max_map_leaves = 50'000'000;
+};
+
+/// Why a stored map could not be loaded: it is quarantined (listed, deletable, otherwise 503).
+struct LoadFailure {
+  std::string code;     ///< stable reason, e.g. "storage_error"
+  std::string message;  ///< for clients (no paths or SQLite internals)
 };
 
 /// Thread safe: every method may be called from any thread.
 class MapService {
  public:
-  /// Restores every stored map at its latest version (snapshot + diffs).
+  /// Restores every stored map at its latest version (snapshot + diffs), one by one: a map that
+  /// fails to load (a corrupt change set, a bad snapshot) is quarantined and logged, the others
+  /// serve. Throws only if the list of maps cannot be read.
   MapService(storage::Store& store, MapServiceOptions options);
+
+  /// The load failure of a quarantined map; nullopt for a live or unknown map.
+  [[nodiscard]] std::optional<LoadFailure> FailureOf(int64_t id);
+  /// Throws kUnavailable "map_unavailable" if the map is quarantined; nothing otherwise (unknown
+  /// maps are the caller's 404).
+  void ThrowIfUnavailable(int64_t id);
 
   storage::MapRecord Create(const std::string& name, double resolution_m, const core::SensorModel& model);
   [[nodiscard]] std::vector<storage::MapRecord> List();
@@ -48,6 +65,8 @@ class MapService {
   };
   /// Runs `mutate` on the map's writable copy; if it changed anything, commits a new version with
   /// `source_json` and publishes it. `mutate` must validate before it modifies (throw first).
+  /// A change that would take the map over max_map_leaves throws kUnprocessable "map_too_large"
+  /// and is rolled back: nothing is published or stored.
   /// `measurements` (filled by `mutate`, read after it returns) go to the map's measurement log with
   /// the version, or with the current version if nothing changed. `source_json` is read after
   /// `mutate` returns, so `mutate` may complete it.
@@ -97,8 +116,9 @@ class MapService {
     double resolution_m = 0;
     core::SensorModel sensor_model;
     std::unique_ptr<core::SharedMap> shared;
-    std::mutex commit_mutex;             ///< serialises Modify on this map
+    std::mutex commit_mutex;              ///< serialises Modify on this map
     uint64_t changed_since_snapshot = 0;  ///< guarded by commit_mutex
+    uint64_t leaves = 0;                  ///< of the published version; guarded by commit_mutex
   };
 
   std::shared_ptr<LiveMap> Find(int64_t id);
@@ -114,7 +134,8 @@ class MapService {
   storage::Store& store_;
   MapServiceOptions options_;
   std::shared_mutex maps_mutex_;
-  std::map<int64_t, std::shared_ptr<LiveMap>> maps_;
+  std::map<int64_t, std::shared_ptr<LiveMap>> maps_;  ///< guarded by maps_mutex_
+  std::map<int64_t, LoadFailure> quarantined_;        ///< guarded by maps_mutex_
   VersionFeed feed_;
   std::mutex cache_mutex_;
   std::list<std::pair<std::pair<int64_t, uint64_t>, std::shared_ptr<const core::OccupancyMap>>> cache_;

@@ -13,6 +13,31 @@ namespace {
 
 bool InOpen(double p, double lo, double hi) { return std::isfinite(p) && p > lo && p < hi; }
 
+void ThrowIfCancelled(const std::atomic<bool>* cancelled) {
+  if (cancelled != nullptr && cancelled->load(std::memory_order_relaxed)) {
+    throw Error(ErrorCode::kUnavailable, "cancelled", "the merge was cancelled");
+  }
+}
+
+/// Sum over `endpoints` (voxel centres) of the DDA steps from `origin` (end point included), each
+/// ray capped at `max_range_m` when that is > 0.
+double RayVisits(const OccupancyMap& scratch, const Eigen::Vector3f& origin, double max_range_m,
+                 const std::vector<uint64_t>& endpoints) {
+  const double resolution = scratch.options().resolution_m;
+  double visits = 0;
+  for (uint64_t code : endpoints) {
+    const Eigen::Vector3f d = scratch.VoxelCentre(code) - origin;
+    double l1 = std::abs(d.x()) + std::abs(d.y()) + std::abs(d.z());
+    // The L1 length of a ray capped at max_range_m (Euclidean) shrinks in proportion.
+    if (max_range_m > 0) {
+      const double l2 = d.cast<double>().norm();
+      if (l2 > max_range_m) l1 *= max_range_m / l2;
+    }
+    visits += l1 / resolution + 1.0;
+  }
+  return visits;
+}
+
 }  // namespace
 
 void Validate(const MergeOptions& o, const SensorModel& model) {
@@ -45,18 +70,49 @@ void Validate(const MergeOptions& o, const SensorModel& model) {
   }
 }
 
+uint64_t EstimateMergeVoxelVisits(const OccupancyMap::Options& map_options, const InitialGuessPoints& ig,
+                                  const std::vector<RecordedScan>& measurements,
+                                  const MergeOptions& options) {
+  const OccupancyMap scratch(map_options);
+  double log_visits = 0;
+  for (const RecordedScan& scan : measurements) {
+    log_visits += RayVisits(scratch, scan.origin_map, scan.max_range_m, scan.endpoints);
+  }
+  const std::vector<uint64_t> surface = scratch.VoxelCodes(ig.surface_map);
+  const double ig_visits = options.ig_origin_map ? RayVisits(scratch, *options.ig_origin_map, -1.0, surface)
+                                                 : static_cast<double>(surface.size());
+  double total = 0;
+  switch (options.strategy) {
+    case MergeStrategy::kIterative:
+      for (MergeStep step : options.sequence)
+        total += step == MergeStep::kInitialGuess ? ig_visits : log_visits;
+      break;
+    case MergeStrategy::kOnline:
+      total = ig_visits + log_visits;
+      break;
+    case MergeStrategy::kPrior:
+      total = ig_visits + log_visits;
+      if (options.enclosed != EnclosedPrior::kNone) total += static_cast<double>(ig.enclosed_map.size());
+      break;
+  }
+  return total >= 1.8e19 ? std::numeric_limits<uint64_t>::max() : static_cast<uint64_t>(total);
+}
+
 OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const InitialGuessPoints& ig,
                          const std::vector<RecordedScan>& measurements, const MergeOptions& options,
-                         MergeReport* report) {
+                         MergeReport* report, const std::atomic<bool>* cancelled) {
   Validate(options, map_options.sensor_model);
+  ThrowIfCancelled(cancelled);
   OccupancyMap map(map_options);
   MergeReport r;
   r.measurements = measurements.size();
   const std::vector<uint64_t> surface = map.VoxelCodes(ig.surface_map);
   r.ig_surface_voxels = surface.size();
-  const UpdateWeights ig_weights{LogOdds(options.ig_probability), LogOdds(map_options.sensor_model.prob_miss)};
+  const UpdateWeights ig_weights{LogOdds(options.ig_probability),
+                                 LogOdds(map_options.sensor_model.prob_miss)};
 
   auto insert_ig = [&] {
+    ThrowIfCancelled(cancelled);
     ++r.ig_insertions;
     if (options.ig_origin_map) {
       map.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface}, ig_weights);
@@ -66,7 +122,10 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
   };
   auto replay_all = [&] {
     ++r.slam_insertions;
-    for (const RecordedScan& scan : measurements) map.Replay(scan);
+    for (const RecordedScan& scan : measurements) {
+      ThrowIfCancelled(cancelled);
+      map.Replay(scan);
+    }
   };
 
   switch (options.strategy) {
@@ -75,6 +134,7 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
         if (step == MergeStep::kInitialGuess) {
           insert_ig();
         } else {
+          ThrowIfCancelled(cancelled);
           ++r.slam_insertions;
           map.InsertAsOneCloud(measurements);
         }
@@ -91,7 +151,8 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
       // Surface voxels at the surface prior and, with an origin, the space the rays from it to the
       // surface cross at the free prior (occupied wins): one update of the empty map sets both.
       if (options.ig_origin_map) {
-        map.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface}, UpdateWeights{surface_prior, free_prior});
+        map.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface},
+                   UpdateWeights{surface_prior, free_prior});
       } else {
         map.UpdateVoxels(ig.surface_map, surface_prior, {}, 0.0f);
       }
@@ -100,7 +161,9 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
       if (options.enclosed != EnclosedPrior::kNone) {
         Points3f unknown, crossed;
         const OccupancyMap& view = map;
+        size_t visited = 0;
         for (uint64_t c : map.VoxelCodes(ig.enclosed_map)) {
+          if ((++visited & 0xffff) == 0) ThrowIfCancelled(cancelled);
           const Eigen::Vector3f centre = map.VoxelCentre(c);
           const VoxelState state = view.QueryPoint(centre.cast<double>()).state;
           if (state == VoxelState::kUnknown) unknown.push_back(centre);
@@ -114,32 +177,39 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
       {
         std::vector<LeafInfo> leaves;
         const Box3d all{Eigen::Vector3d::Constant(-1e9), Eigen::Vector3d::Constant(1e9)};
-        static_cast<const OccupancyMap&>(map).LeavesInBox(all, VoxelState::kFree, std::numeric_limits<size_t>::max(),
-                                                         leaves);
+        static_cast<const OccupancyMap&>(map).LeavesInBox(all, VoxelState::kFree,
+                                                          std::numeric_limits<size_t>::max(), leaves);
         for (const LeafInfo& leaf : leaves) r.ig_free_voxels += size_t{1} << (3 * (kTreeDepth - leaf.depth));
       }
       replay_all();
       break;
     }
   }
+  ThrowIfCancelled(cancelled);
   if (report != nullptr) *report = r;
   return map;
 }
 
 const char* ToString(MergeStrategy s) {
   switch (s) {
-    case MergeStrategy::kIterative: return "iterative";
-    case MergeStrategy::kOnline: return "online";
-    case MergeStrategy::kPrior: return "prior";
+    case MergeStrategy::kIterative:
+      return "iterative";
+    case MergeStrategy::kOnline:
+      return "online";
+    case MergeStrategy::kPrior:
+      return "prior";
   }
   return "?";
 }
 const char* ToString(MergeStep s) { return s == MergeStep::kInitialGuess ? "ig" : "sl"; }
 const char* ToString(EnclosedPrior e) {
   switch (e) {
-    case EnclosedPrior::kNone: return "none";
-    case EnclosedPrior::kOccupied: return "occupied";
-    case EnclosedPrior::kFree: return "free";
+    case EnclosedPrior::kNone:
+      return "none";
+    case EnclosedPrior::kOccupied:
+      return "occupied";
+    case EnclosedPrior::kFree:
+      return "free";
   }
   return "?";
 }

@@ -88,14 +88,19 @@ info:
     | 413 | `query_too_expensive` | a ray query whose rays' `max_range_m` / resolution, or a segment query whose segments' voxels crossed, sum to more than `max_ray_voxels_per_request` (200000000) |
     | 413 | `scan_too_expensive` | a scan or streamed frame whose rays (origin to each end point voxel, cut at `max_range_m`) cross more than `max_scan_ray_voxels` voxels (`--max-scan-ray-voxels`, 500000000); refused before any ray is cast, nothing changed |
     | 413 | `too_large` | the request needed more memory than the server could allocate |
-    | 422 | `too_many_new_leaves` | a scan or streamed frame that would update more than `max_scan_updated_voxels` distinct voxels (`--max-scan-updated-voxels`, 8000000: an upper bound of the leaves it creates); refused before the map changes. A streamed frame gets it as its frame error; the batch's other frames are fused |
-    | 422 | `map_too_large` | an imported `.bt`/`.ot` whose header declares more than `max_import_nodes` nodes (`--max-import-nodes`, 20000000); refused before any node is read |
     | 415 | `unsupported_media_type` | a `Content-Type` the route does not accept |
     | 431 | `headers_too_large` | answered by the HTTP server: request header over `--max-header-bytes` (default 64 KiB) |
     | 400 | `tls_required` | answered by the HTTP server: a plain-HTTP request to a server started with `--tls-cert`/`--tls-key` (use `https://`/`wss://`); the connection is then closed |
     | 503 | `too_many_connections` | answered by the HTTP server at accept, before reading a request: the client address holds `--max-connections-per-address` (64) connections, or the server `--max-connections` (1024); `Retry-After: 1`, then closed. Over TLS the connection is closed without an answer |
     | 503 | `too_many_watchers` | `GET /v1/maps/{id}/events` when the client address watches `--max-event-watchers-per-address` (16) streams, or the server `--max-event-watchers` (256); `Retry-After: 5`, the connection stays usable |
     | 503 | `shutting_down` | the server reached its `--shutdown-timeout-s` (10 s) while this request's handler still ran; the request may or may not have taken effect |
+    | 422 | `map_too_large` | the change would leave the map with more leaves than `--max-map-leaves` (50000000); it was rolled back, nothing was stored |
+    | 422 | `too_many_new_leaves` | a scan or streamed frame that would update more than `max_scan_updated_voxels` distinct voxels (`--max-scan-updated-voxels`, 8000000: an upper bound of the leaves it creates); refused before the map changes. A streamed frame gets it as its frame error; the batch's other frames are fused |
+    | 422 | `map_too_large` | also: an imported `.bt`/`.ot` whose header declares more than `max_import_nodes` nodes (`--max-import-nodes`, 20000000); refused before any node is read |
+    | 422 | `merge_too_expensive` | `PUT .../merge`: the merge's estimated cost (every step's points × their ray lengths in voxels) is over `--max-merge-voxel-visits` (500000000); refused before any work |
+    | 503 | `map_unavailable` | the map failed to load at start (e.g. a corrupt stored change set) and is quarantined: only `GET /v1/maps/{id}` (with `"state":"unavailable"` and its `error`) and `DELETE` work on it; see docs/operations.md |
+    | 503 | `shutting_down` | also: a merge running when the server got SIGTERM was cancelled; nothing was changed |
+    | 507 | `insufficient_storage` | the disk holding the database is full (or the database reached `--db-max-bytes`); nothing was changed, and writes succeed again once there is space |
     | 500 | `storage_error` | the store failed; nothing was changed (`"the store failed; nothing was changed"`) |
     | 500 | `internal` | a bug; details go to the server log only |
 
@@ -1634,7 +1639,18 @@ paths:
                   ig_surface_voxels: {type: integer}
                   ig_enclosed_voxels: {type: integer}
                   ig_free_voxels: {type: integer}
+                  estimated_voxel_visits: {type: integer, description: "The cost estimated before the work, checked against --max-merge-voxel-visits (docs/operations.md)."}
                   source: {type: object, additionalProperties: true}
+        "422":
+          description: "`merge_too_expensive`: the estimated cost is over `--max-merge-voxel-visits` (refused before any work); `map_too_large`: the merged map would have more leaves than `--max-map-leaves`."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
+        "503":
+          description: "`shutting_down`: the server got SIGTERM while the merge ran (cancelled, nothing changed) or before it began; `map_unavailable`: the map is quarantined."
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
         "400":
           description: "`invalid_json`, `unknown_field`, `invalid_field` (also an `ig_origin` more than 1 m outside the model's bounds), `invalid_strategy`, `invalid_sequence` (unknown token, empty, too long, or given to another strategy), `invalid_merge` (a probability out of range), `mesh_not_closed`."
           content:
@@ -2350,6 +2366,21 @@ components:
           description: Streaming sessions currently open on this map (docs/protocol.md).
         stats:
           $ref: "#/components/schemas/MapStats"
+        state:
+          type: string
+          enum: [ready, unavailable]
+          description: |
+            `unavailable`: the map failed to load at start and is quarantined (`error` says why;
+            `stats` and `live_sessions` are absent); every route on it but GET and DELETE of the map
+            answers `503 map_unavailable`. Delete it, or restore the database from a backup.
+        error:
+          type: object
+          description: Only with `state` `unavailable`; `code` is a stable reason (e.g. `storage_error`).
+          properties:
+            code:
+              type: string
+            message:
+              type: string
       example:
         id: 1
         name: lab

@@ -14,6 +14,7 @@
 #include <string_view>
 #include <vector>
 
+#include "backup_command.h"
 #include "token_command.h"
 
 namespace mapfuse::server {
@@ -71,6 +72,13 @@ po::options_description SettingOptions() {
     ("db", text(store.path, "FILE"), "SQLite database (created if absent)")
     ("sync", text("full", "full|normal"),
        "full: a version survives power loss; normal: survives a process crash only")
+    ("db-max-bytes", text("0", "SIZE"),
+       "0: no cap. Else the database grows to about this size at most; writes beyond answer 507 "
+       "insufficient_storage as on a full disk (caps a database on a shared disk; tests)")
+    ("max-map-leaves", text(std::to_string(api.limits.max_map_leaves), "N"),
+       "per map: a change that would leave a map with more leaves answers 422 map_too_large")
+    ("max-merge-voxel-visits", text(std::to_string(api.limits.max_merge_voxel_visits), "N"),
+       "per merge: refused with 422 merge_too_expensive when estimated (steps x points x ray voxels) above")
     ("max-scan-ray-voxels", text(std::to_string(api.limits.max_scan_ray_voxels), "N"),
        "per scan or streamed frame: voxels its rays may cross; above: 413 scan_too_expensive")
     ("max-scan-updated-voxels", text(std::to_string(api.limits.max_scan_updated_voxels), "N"),
@@ -292,7 +300,10 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.store.path = get("db");
   RequireNonEmpty("db", o.store.path);
   o.store.sync = ParseSync("sync", get("sync"));
-
+  o.store.max_db_bytes = ParseBytes("db-max-bytes", get("db-max-bytes"), 0, 1ull << 50);
+  o.api.limits.max_map_leaves = ParseUnsigned("max-map-leaves", get("max-map-leaves"), 1, 1ull << 40);
+  o.api.limits.max_merge_voxel_visits =
+      ParseUnsigned("max-merge-voxel-visits", get("max-merge-voxel-visits"), 1, std::numeric_limits<int64_t>::max());
   o.api.limits.max_scan_ray_voxels = ParseUnsigned("max-scan-ray-voxels", get("max-scan-ray-voxels"), 1, 1ull << 40);
   o.api.limits.max_scan_updated_voxels =
       ParseUnsigned("max-scan-updated-voxels", get("max-scan-updated-voxels"), 1, 1ull << 40);
@@ -375,7 +386,8 @@ std::string HelpText() {
       << "Usage: mapfused [--config FILE] [--key value ...]\n"
       << "A flag wins over the same key in the config file; unknown keys are errors (exit code 2).\n\n"
       << all << "\nAPI tokens (needed when --auth is on, or auto beyond loopback):\n"
-      << TokenCommandUsage();
+      << TokenCommandUsage() << "\nBackup and restore (docs/operations.md):\n"
+      << BackupCommandUsage();
   return out.str();
 }
 

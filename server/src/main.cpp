@@ -11,6 +11,7 @@
 #include "mapfuse/server/config.h"
 #include "mapfuse/server/server.h"
 #include "mapfuse/storage/store.h"
+#include "backup_command.h"
 #include "token_command.h"
 
 namespace {
@@ -23,6 +24,7 @@ constexpr int kExitBadConfig = 2;
 int main(int argc, char** argv) {
   using namespace mapfuse;
   if (server::IsTokenCommand(argc, argv)) return server::RunTokenCommand(argc, argv);
+  if (server::IsBackupCommand(argc, argv)) return server::RunBackupCommand(argc, argv);
   server::CommandLine command_line;
   try {
     command_line = server::ParseCommandLine(argc, argv);

@@ -205,6 +205,7 @@ void Server::Impl::ShutDown() {
                                   FormatSeconds(options.shutdown_timeout_s) + " for " +
                                   std::to_string(connections.size()) + " open connections (" +
                                   std::to_string(state.handlers_running.load()) + " handlers running)");
+  state.api.BeginShutdown();  // long merges answer 503 now instead of outliving the timeout
   listener->Stop();
   connections.ShutdownAll();
   const auto deadline =

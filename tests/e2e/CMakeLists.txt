@@ -11,6 +11,10 @@ mapfuse_test(e2e_test
   events_test.cpp
   auth_test.cpp
   hardening_test.cpp
+  operations_test.cpp
+  metrics_test.cpp
+  hostile_test.cpp
+  chaos_test.cpp
   transport_test.cpp
   ../testing/tls_client.cpp
   metrics_test.cpp
@@ -18,5 +22,7 @@ mapfuse_test(e2e_test
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_link_libraries(e2e_test PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json
   ${PCL_LIBRARIES})
+# sqlite3 directly: operations_test damages a stopped server's database as a failing disk would.
+target_link_libraries(e2e_test PRIVATE PkgConfig::SQLITE3)
 # transport_test's HTTPS/WSS clients (tests/testing/tls_client.*): Beast over OpenSSL.
 target_link_libraries(e2e_test PRIVATE Boost::boost OpenSSL::SSL OpenSSL::Crypto)

@@ -41,6 +41,12 @@ struct Limits {
   /// .bt/.ot import: nodes the file's header may declare (422 "map_too_large", before reading).
   uint64_t max_import_nodes = 20'000'000;
   uint64_t max_compare_voxels = 50'000'000;  ///< point queries of one comparison (occupied voxels + boxes)
+  /// Per map: a change that would leave a map with more leaves gets 422 "map_too_large".
+  uint64_t max_map_leaves = 50'000'000;
+  /// Per merge: the voxel visits it is estimated to cost (every step's points x their ray lengths
+  /// in voxels), checked before any work; more gets 422 "merge_too_expensive". 5e8 is about 10 s of
+  /// one free core (docs/operations.md).
+  uint64_t max_merge_voxel_visits = 500'000'000;
 };
 
 /// What a route is, for the auth hook: e.g. {"GET", "/v1/maps/{id}", "maps:read"}.
@@ -120,6 +126,11 @@ class Api {
   /// Thread safe. Makes every streaming session drop its sink (the transport is going away);
   /// sessions keep running and commit what they hold when the Api is destroyed.
   void DetachStreams();
+
+  /// Thread safe; the server calls it first thing on SIGTERM. Cancels running merges (they answer
+  /// 503 "shutting_down" with nothing changed, long before the shutdown timeout) and refuses new
+  /// ones the same way.
+  void BeginShutdown();
 
  private:
   struct Impl;

@@ -4,7 +4,9 @@
 #pragma once
 
 #include <Eigen/Core>
+#include <atomic>
 #include <cstddef>
+#include <cstdint>
 #include <optional>
 #include <string>
 #include <vector>
@@ -61,7 +63,7 @@ struct MergeReport {
   size_t ig_free_voxels = 0;      ///< voxels given the free prior (kPrior)
   size_t measurements = 0;        ///< recorded scans used
   size_t ig_insertions = 0;
-  size_t slam_insertions = 0;     ///< kIterative: one-cloud insertions; kOnline/kPrior: 1 (scan by scan)
+  size_t slam_insertions = 0;  ///< kIterative: one-cloud insertions; kOnline/kPrior: 1 (scan by scan)
 };
 
 /// Builds the merged map from empty at `options.resolution_m` with its sensor model:
@@ -71,11 +73,27 @@ struct MergeReport {
 ///  - kOnline: the IG once, then every measurement scan by scan, as if the IG had been the map's
 ///    first version and the robots had streamed onto it.
 ///  - kPrior: the IG's voxels start at the prior log-odds (surface and, per `enclosed`, the volume
-///    inside; the space between ig_origin_map and the model free), then every measurement scan by scan. The IG is not evidence: it is counted once as a
-///    prior, never added to itself.
+///    inside; the space between ig_origin_map and the model free), then every measurement scan by scan. The
+///    IG is not evidence: it is counted once as a prior, never added to itself.
+///
+/// `cancelled`, if given, is polled between insertions (every step, every scan of a scan-by-scan
+/// replay, every 64 Ki enclosed voxels): once it is true the build stops with
+/// Error(kUnavailable, "cancelled"). One "sl" step of kIterative is one insertion, so it runs to its
+/// end; EstimateMergeVoxelVisits bounds it. Thread safe for distinct inputs (pure).
 [[nodiscard]] OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const InitialGuessPoints& ig,
-                                       const std::vector<RecordedScan>& measurements, const MergeOptions& options,
-                                       MergeReport* report = nullptr);
+                                       const std::vector<RecordedScan>& measurements,
+                                       const MergeOptions& options, MergeReport* report = nullptr,
+                                       const std::atomic<bool>* cancelled = nullptr);
+
+/// What BuildMerged will cost, estimated before any of it runs, in voxel visits: for every
+/// insertion of the IG or of the measurements, each point's ray length in voxels (|dx| + |dy| + |dz|
+/// over the resolution, as a 3-D DDA steps, capped at the scan's range) plus its end point; the
+/// prior's enclosed volume once per voxel. Linear in the inputs (no ray is cast). A merge runs at
+/// a few 10^7 visits per second of one core (docs/operations.md).
+[[nodiscard]] uint64_t EstimateMergeVoxelVisits(const OccupancyMap::Options& map_options,
+                                                const InitialGuessPoints& ig,
+                                                const std::vector<RecordedScan>& measurements,
+                                                const MergeOptions& options);
 
 /// Wire names: "iterative", "online", "prior"; "ig", "sl"; "none", "occupied", "free".
 [[nodiscard]] const char* ToString(MergeStrategy strategy);

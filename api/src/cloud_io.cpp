@@ -7,12 +7,12 @@
 
 #include <cerrno>
 #include <cmath>
-#include <cstring>
-#include <sstream>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 
 #include "mapfuse/core/error.h"
 
@@ -23,7 +23,8 @@ namespace {
 class TempFile {
  public:
   explicit TempFile(const std::string& bytes, const char* suffix) {
-    std::string pattern = (std::filesystem::temp_directory_path() / "mapfuse-upload-XXXXXX").string() + suffix;
+    std::string pattern =
+        (std::filesystem::temp_directory_path() / "mapfuse-upload-XXXXXX").string() + suffix;
     std::vector<char> name(pattern.begin(), pattern.end());
     name.push_back('\0');
     const int fd = ::mkstemps(name.data(), static_cast<int>(std::strlen(suffix)));
@@ -50,6 +51,9 @@ class TempFile {
 [[noreturn]] void Unreadable(const std::string& why) { core::ThrowInvalid("invalid_cloud", why); }
 
 constexpr uint64_t kMaxFilePoints = 100'000'000;
+// One point's fields (SIZE x COUNT summed over FIELDS); PCL's own readers stop far below. Keeps
+// points x point size (the bytes the header announces) from overflowing 64 bits.
+constexpr uint64_t kMaxPointBytes = 1 << 16;
 
 std::vector<std::string> Words(const std::string& line) {
   std::vector<std::string> out;
@@ -62,13 +66,14 @@ uint64_t Count(const std::string& text, const char* what) {
   char* end = nullptr;
   errno = 0;
   const unsigned long long v = std::strtoull(text.c_str(), &end, 10);
-  if (text.empty() || *end != '\0' || errno != 0 || v > kMaxFilePoints) Unreadable(std::string("bad ") + what);
+  if (text.empty() || *end != '\0' || errno != 0 || v > kMaxFilePoints)
+    Unreadable(std::string("bad ") + what);
   return v;
 }
 
 // PCL 1.13 trusts a PCD header and crashes on a body shorter than it announces: check the header
-// against the bytes before PCL sees them.
-void CheckPcd(const std::string& bytes) {
+// against the bytes before PCL sees them. Returns the number of points announced.
+uint64_t CheckPcd(const std::string& bytes) {
   size_t pos = 0;
   std::vector<std::string> fields, sizes, types, counts;
   uint64_t width = 0, height = 1, points = 0;
@@ -82,15 +87,25 @@ void CheckPcd(const std::string& bytes) {
     const auto w = Words(line);
     if (w.empty() || w[0][0] == '#') continue;
     const std::vector<std::string> rest(w.begin() + 1, w.end());
-    if (w[0] == "FIELDS") fields = rest;
-    else if (w[0] == "SIZE") sizes = rest;
-    else if (w[0] == "TYPE") types = rest;
-    else if (w[0] == "COUNT") counts = rest;
-    else if (w[0] == "WIDTH" && rest.size() == 1) width = Count(rest[0], "WIDTH");
-    else if (w[0] == "HEIGHT" && rest.size() == 1) height = Count(rest[0], "HEIGHT");
-    else if (w[0] == "POINTS" && rest.size() == 1) { points = Count(rest[0], "POINTS"); has_points = true; }
-    else if (w[0] == "DATA" && rest.size() == 1) data = rest[0];
-    else if (w[0] != "VERSION" && w[0] != "VIEWPOINT") Unreadable("unknown PCD header line '" + w[0] + "'");
+    if (w[0] == "FIELDS")
+      fields = rest;
+    else if (w[0] == "SIZE")
+      sizes = rest;
+    else if (w[0] == "TYPE")
+      types = rest;
+    else if (w[0] == "COUNT")
+      counts = rest;
+    else if (w[0] == "WIDTH" && rest.size() == 1)
+      width = Count(rest[0], "WIDTH");
+    else if (w[0] == "HEIGHT" && rest.size() == 1)
+      height = Count(rest[0], "HEIGHT");
+    else if (w[0] == "POINTS" && rest.size() == 1) {
+      points = Count(rest[0], "POINTS");
+      has_points = true;
+    } else if (w[0] == "DATA" && rest.size() == 1)
+      data = rest[0];
+    else if (w[0] != "VERSION" && w[0] != "VIEWPOINT")
+      Unreadable("unknown PCD header line '" + w[0] + "'");
   }
   if (fields.empty() || sizes.size() != fields.size() || types.size() != fields.size() ||
       (!counts.empty() && counts.size() != fields.size())) {
@@ -103,11 +118,13 @@ void CheckPcd(const std::string& bytes) {
   for (size_t i = 0; i < fields.size(); ++i) {
     const uint64_t size = Count(sizes[i], "SIZE");
     const uint64_t count = counts.empty() ? 1 : Count(counts[i], "COUNT");
-    if ((size != 1 && size != 2 && size != 4 && size != 8) || (types[i] != "F" && types[i] != "I" && types[i] != "U") ||
-        count == 0 || count > 4096) {
+    if ((size != 1 && size != 2 && size != 4 && size != 8) ||
+        (types[i] != "F" && types[i] != "I" && types[i] != "U") || count == 0 || count > 4096) {
       Unreadable("bad PCD field " + fields[i]);
     }
     point_size += size * count;
+    if (point_size > kMaxPointBytes)
+      Unreadable("PCD points are larger than " + std::to_string(kMaxPointBytes) + " bytes");
     x = x || fields[i] == "x";
     y = y || fields[i] == "y";
     z = z || fields[i] == "z";
@@ -127,6 +144,7 @@ void CheckPcd(const std::string& bytes) {
   } else if (data != "ascii") {
     Unreadable("PCD DATA must be ascii, binary or binary_compressed");
   }
+  return points;
 }
 
 uint64_t PlyTypeSize(const std::string& t) {
@@ -137,13 +155,14 @@ uint64_t PlyTypeSize(const std::string& t) {
   Unreadable("unknown PLY property type '" + t + "'");
 }
 
-// The same for PLY: the header's elements must fit in the bytes that follow it.
-void CheckPly(const std::string& bytes) {
+// The same for PLY: the header's elements must fit in the bytes that follow it. Returns the number
+// of vertices announced.
+uint64_t CheckPly(const std::string& bytes) {
   if (bytes.rfind("ply", 0) != 0) Unreadable("not a PLY file");
   size_t pos = 0;
   bool binary = false, ended = false, has_vertex = false, in_vertex = false;
   int vertex_xyz = 0;
-  uint64_t minimum = 0, element_count = 0;
+  uint64_t minimum = 0, element_count = 0, vertices = 0;
   while (!ended) {
     const size_t eol = bytes.find('\n', pos);
     if (eol == std::string::npos) Unreadable("PLY header has no end_header");
@@ -151,7 +170,8 @@ void CheckPly(const std::string& bytes) {
     pos = eol + 1;
     if (w.empty()) continue;
     if (w[0] == "format") {
-      if (w.size() < 2 || (w[1] != "ascii" && w[1] != "binary_little_endian" && w[1] != "binary_big_endian")) {
+      if (w.size() < 2 ||
+          (w[1] != "ascii" && w[1] != "binary_little_endian" && w[1] != "binary_big_endian")) {
         Unreadable("bad PLY format line");
       }
       binary = w[1] != "ascii";
@@ -159,7 +179,9 @@ void CheckPly(const std::string& bytes) {
       if (w.size() != 3) Unreadable("bad PLY element line");
       element_count = Count(w[2], "PLY element count");
       in_vertex = w[1] == "vertex";
+      if (in_vertex && has_vertex) Unreadable("PLY file has two vertex elements");
       has_vertex = has_vertex || in_vertex;
+      if (in_vertex) vertices = element_count;
     } else if (w[0] == "property") {
       if (w.size() >= 5 && w[1] == "list") {
         minimum += element_count * PlyTypeSize(w[2]);  // at least the list lengths
@@ -175,28 +197,29 @@ void CheckPly(const std::string& bytes) {
   }
   if (!has_vertex || vertex_xyz != 3) Unreadable("PLY file has no vertex element with x, y, z");
   if (binary && bytes.size() - pos < minimum) Unreadable("PLY binary data is shorter than its header says");
+  return vertices;
 }
 
 }  // namespace
 
 LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
   if (bytes.empty()) core::ThrowInvalid("invalid_cloud", "empty point cloud file");
-  if (format == CloudFormat::kPcd) {
-    CheckPcd(bytes);
-  } else {
-    CheckPly(bytes);
-  }
+  const uint64_t announced = format == CloudFormat::kPcd ? CheckPcd(bytes) : CheckPly(bytes);
+  // PCL's conversion takes &cloud[0] of an empty cloud (an out-of-range operator[]; found by
+  // cloud_fuzz): a file without points is an empty cloud, PCL need not see it.
+  if (announced == 0) return {};
   TempFile file(bytes, format == CloudFormat::kPcd ? ".pcd" : ".ply");
   pcl::PointCloud<pcl::PointXYZ> cloud;
   int rc = -1;
   try {
-    rc = format == CloudFormat::kPcd ? pcl::io::loadPCDFile(file.path(), cloud) : pcl::io::loadPLYFile(file.path(), cloud);
+    rc = format == CloudFormat::kPcd ? pcl::io::loadPCDFile(file.path(), cloud)
+                                     : pcl::io::loadPLYFile(file.path(), cloud);
   } catch (const std::exception& e) {
     rc = -1;
   }
   if (rc < 0) {
     core::ThrowInvalid("invalid_cloud", format == CloudFormat::kPcd ? "PCL could not read the PCD file"
-                                                                   : "PCL could not read the PLY file");
+                                                                    : "PCL could not read the PLY file");
   }
   LoadedCloud out;
   out.points.reserve(cloud.size());
@@ -214,10 +237,11 @@ LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
 }
 
 std::string WritePcd(const core::Points3f& points) {
-  std::string out = "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"
-                    "COUNT 1 1 1\nWIDTH " +
-                    std::to_string(points.size()) + "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS " +
-                    std::to_string(points.size()) + "\nDATA binary\n";
+  std::string out =
+      "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"
+      "COUNT 1 1 1\nWIDTH " +
+      std::to_string(points.size()) + "\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS " +
+      std::to_string(points.size()) + "\nDATA binary\n";
   const size_t header = out.size();
   out.resize(header + points.size() * 12);
   char* dst = out.data() + header;

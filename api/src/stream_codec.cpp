@@ -21,6 +21,9 @@ T Read(std::string_view bytes, size_t offset) {
   return v;
 }
 
+// Raw units per metre: 0.001 puts the largest raw depth (65535) at 65.5 km, still finite in float.
+constexpr float kMinDepthScale = 0.001f;
+
 void Need(std::string_view payload, size_t bytes, const char* what) {
   if (payload.size() < bytes) Invalid(std::string(what) + " payload is truncated");
 }
@@ -75,11 +78,16 @@ DepthImage DecodeDepth(std::string_view payload, const core::CameraIntrinsics& k
   image.height = Read<uint16_t>(payload, 2);
   const uint8_t encoding = Read<uint8_t>(payload, 4);
   image.depth_scale = Read<float>(payload, 8);
-  if (!std::isfinite(image.depth_scale) || image.depth_scale <= 0) Invalid("depth_scale must be finite and > 0");
+  // A tiny positive scale (a denormal) passed the old "> 0" check and made every depth infinite, and
+  // a pixel on the principal point then NaN (0 x inf): points no bounds check caught.
+  if (!std::isfinite(image.depth_scale) || !(image.depth_scale >= kMinDepthScale)) {
+    Invalid("depth_scale must be finite and >= 0.001 raw units per metre");
+  }
   if (image.width != k.width || image.height != k.height) {
     core::ThrowInvalid("wrong_image_size", "depth image is " + std::to_string(image.width) + "x" +
-                                               std::to_string(image.height) + ", the sensor's intrinsics say " +
-                                               std::to_string(k.width) + "x" + std::to_string(k.height));
+                                               std::to_string(image.height) +
+                                               ", the sensor's intrinsics say " + std::to_string(k.width) +
+                                               "x" + std::to_string(k.height));
   }
   const std::string_view data = payload.substr(12);
   const size_t pixels = static_cast<size_t>(image.width) * image.height;
@@ -99,12 +107,15 @@ DepthImage DecodeDepth(std::string_view payload, const core::CameraIntrinsics& k
     case 2: {
       // Check the PNG's own size (IHDR) before decoding, so a small file cannot make us allocate a
       // huge image.
-      if (data.size() < 24 || data.substr(0, 8) != std::string_view("\x89PNG\r\n\x1a\n", 8) || data.substr(12, 4) != "IHDR") {
+      if (data.size() < 24 || data.substr(0, 8) != std::string_view("\x89PNG\r\n\x1a\n", 8) ||
+          data.substr(12, 4) != "IHDR") {
         Invalid("depth payload is not a PNG file");
       }
       auto be32 = [&](size_t at) {
-        return (uint32_t{static_cast<uint8_t>(data[at])} << 24) | (uint32_t{static_cast<uint8_t>(data[at + 1])} << 16) |
-               (uint32_t{static_cast<uint8_t>(data[at + 2])} << 8) | uint32_t{static_cast<uint8_t>(data[at + 3])};
+        return (uint32_t{static_cast<uint8_t>(data[at])} << 24) |
+               (uint32_t{static_cast<uint8_t>(data[at + 1])} << 16) |
+               (uint32_t{static_cast<uint8_t>(data[at + 2])} << 8) |
+               uint32_t{static_cast<uint8_t>(data[at + 3])};
       };
       if (be32(16) != image.width || be32(20) != image.height) {
         core::ThrowInvalid("wrong_image_size", "depth PNG size differs from its header");
@@ -121,7 +132,8 @@ DepthImage DecodeDepth(std::string_view payload, const core::CameraIntrinsics& k
         core::ThrowInvalid("wrong_image_size", "depth PNG size differs from its header");
       }
       for (int r = 0; r < png.rows; ++r) {
-        std::memcpy(image.pixels.data() + static_cast<size_t>(r) * image.width, png.ptr<uint16_t>(r), image.width * 2);
+        std::memcpy(image.pixels.data() + static_cast<size_t>(r) * image.width, png.ptr<uint16_t>(r),
+                    image.width * 2);
       }
       break;
     }
@@ -136,7 +148,8 @@ void ValidateColor(std::string_view payload) {
   const uint8_t encoding = Read<uint8_t>(payload, 0);
   const std::string_view data = payload.substr(4);
   const bool png = data.size() >= 8 && data.substr(0, 8) == std::string_view("\x89PNG\r\n\x1a\n", 8);
-  const bool jpeg = data.size() >= 3 && static_cast<uint8_t>(data[0]) == 0xFF && static_cast<uint8_t>(data[1]) == 0xD8;
+  const bool jpeg =
+      data.size() >= 3 && static_cast<uint8_t>(data[0]) == 0xFF && static_cast<uint8_t>(data[1]) == 0xD8;
   if ((encoding == 1 && !png) || (encoding == 2 && !jpeg) || (encoding != 1 && encoding != 2)) {
     Invalid("colour image is neither the PNG nor the JPEG its encoding says");
   }
@@ -151,7 +164,8 @@ core::LaserScan DecodeLaser(std::string_view payload) {
   scan.range_max = Read<float>(payload, 12);
   const uint32_t count = Read<uint32_t>(payload, 16);
   if (count > 100000) Invalid("a scan has at most 100000 ranges");
-  if (payload.size() != 20 + static_cast<size_t>(count) * 4) Invalid("laser payload size does not match its count");
+  if (payload.size() != 20 + static_cast<size_t>(count) * 4)
+    Invalid("laser payload size does not match its count");
   scan.ranges.resize(count);
   std::memcpy(scan.ranges.data(), payload.data() + 20, count * 4);
   return scan;
@@ -162,7 +176,8 @@ core::Pose3 DecodeOdometry(std::string_view payload) {
   const uint8_t kind = Read<uint8_t>(payload, 0);
   if (kind == 0) {
     if (payload.size() != 8 + 24) Invalid("planar odometry payload must be 8 + 3 x 8 bytes");
-    const double x = Read<double>(payload, 8), y = Read<double>(payload, 16), theta = Read<double>(payload, 24);
+    const double x = Read<double>(payload, 8), y = Read<double>(payload, 16),
+                 theta = Read<double>(payload, 24);
     if (!std::isfinite(x) || !std::isfinite(y) || !std::isfinite(theta)) Invalid("odometry is not finite");
     return core::PoseFromPlanar(x, y, theta);
   }
@@ -179,7 +194,8 @@ core::Points3f DecodeCloud(std::string_view payload) {
   Need(payload, 8, "cloud");
   const uint32_t count = Read<uint32_t>(payload, 0);
   if (count > 4'000'000) Invalid("a cloud has at most 4000000 points");
-  if (payload.size() != 8 + static_cast<size_t>(count) * 12) Invalid("cloud payload size does not match its count");
+  if (payload.size() != 8 + static_cast<size_t>(count) * 12)
+    Invalid("cloud payload size does not match its count");
   core::Points3f points(count);
   for (uint32_t i = 0; i < count; ++i) {
     std::memcpy(points[i].data(), payload.data() + 8 + 12 * static_cast<size_t>(i), 12);

@@ -173,7 +173,10 @@ SessionConfig ParseHello(const json& hello) {
     if (const json* p = Member(*f, "statistical_outlier")) {
       RejectUnknownKeys(*p, {"mean_k", "stddev_mul"}, "filters.statistical_outlier");
       core::FilterOptions::StatisticalOutlier so;
-      so.mean_k = static_cast<int>(Number(*p, "mean_k", so.mean_k, "filters.statistical_outlier"));
+      // Range first: casting 1e300 to int is undefined behaviour (hello_fuzz, UBSan).
+      const double mean_k = Number(*p, "mean_k", so.mean_k, "filters.statistical_outlier");
+      if (!(mean_k >= 1 && mean_k <= 1000)) BadHello("filters.statistical_outlier.mean_k must be in [1, 1000]");
+      so.mean_k = static_cast<int>(mean_k);
       so.stddev_mul = Number(*p, "stddev_mul", so.stddev_mul, "filters.statistical_outlier");
       c.filters.statistical_outlier = so;
     }

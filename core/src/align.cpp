@@ -127,6 +127,16 @@ AlignResult AlignCloud(const Points3f& source_map, const Points3f& target_map, c
                                               state == State::CONVERGENCE_CRITERIA_REL_MSE);
   } else {
     Counted<pcl::GeneralizedIterativeClosestPoint<Point, Point>> gicp;
+    // GICP estimates each point's covariance from its k nearest neighbours; with fewer points PCL
+    // only logs an error and then indexes the covariances it did not compute (heap overflow under
+    // ASan: api_fuzz, POST .../initial-guess/{ig}/align on a map of 19 measured voxels).
+    const size_t neighbours = static_cast<size_t>(gicp.getCorrespondenceRandomness());
+    if (source->size() < neighbours || target->size() < neighbours) {
+      ThrowInvalid("alignment_failed", "GICP needs at least " + std::to_string(neighbours) +
+                                           " points in each cloud after downsampling (source " +
+                                           std::to_string(source->size()) + ", target " +
+                                           std::to_string(target->size()) + "); use method icp");
+    }
     gicp.setTransformationEpsilon(kGicpTranslationEps);
     gicp.setRotationEpsilon(kGicpRotationEps);
     transform = Run(gicp, source, target, options);

@@ -86,6 +86,33 @@ bool ValidAddress(const NodeAddress& a) {
   return low_bits == 0 || (a.morton & ((uint64_t{1} << low_bits) - 1)) == 0;
 }
 
+bool IsAncestor(const NodeAddress& a, const NodeAddress& b) {
+  if (a.depth >= b.depth) return false;
+  const int shift = 3 * (kTreeDepth - a.depth);
+  return (a.morton >> shift) == (b.morton >> shift);
+}
+
+// A leaf has no descendants: in a change set made from two trees no entry below an address whose
+// `before` (`after`) is a leaf has a `before` (`after`) leaf itself. Such bytes would build a tree
+// unlike the one they were taken from. Entries are in pre-order, so the ancestors of an entry are a
+// path of at most 17 entries: a stack.
+void CheckNoLeafBelowALeaf(const ChangeSet& changes) {
+  struct Ancestor {
+    NodeAddress address;
+    bool leaf_before_on_path, leaf_after_on_path;
+  };
+  Ancestor path[kTreeDepth + 1];
+  int n = 0;
+  for (const auto& c : changes.changes) {
+    while (n > 0 && !IsAncestor(path[n - 1].address, c.address)) --n;
+    const bool before_above = n > 0 && path[n - 1].leaf_before_on_path;
+    const bool after_above = n > 0 && path[n - 1].leaf_after_on_path;
+    if ((before_above && c.before.is_leaf) || (after_above && c.after.is_leaf))
+      Malformed("a leaf below a leaf");
+    path[n++] = {c.address, before_above || c.before.is_leaf, after_above || c.after.is_leaf};
+  }
+}
+
 }  // namespace
 
 uint64_t MortonEncode(uint16_t kx, uint16_t ky, uint16_t kz) {
@@ -207,6 +234,7 @@ ChangeSet Decode(std::string_view bytes) {
   if (r.pos != bytes.size()) Malformed("trailing bytes");
   for (const auto& c : out.changes)
     if (c.before == c.after) Malformed("no-op change");
+  CheckNoLeafBelowALeaf(out);
   return out;
 }
 

@@ -454,6 +454,11 @@ ParsedMesh ReadPly(std::string_view bytes) {
           const double value = body.Read(p.type);
           if (k == iface) {
             if (value != std::floor(value)) Invalid("non-integer PLY vertex index");
+            // Checked before the cast: a float or ASCII index of 1e30 overflowed int64 (undefined
+            // behaviour, reported by UBSan under mesh_fuzz). AddPolygon checks it against the vertices.
+            if (!(value >= 0.0 && value <= static_cast<double>(UINT32_MAX))) {
+              Invalid("PLY vertex index out of range");
+            }
             face.push_back(static_cast<int64_t>(value));
           }
         }

@@ -140,6 +140,32 @@ TEST(ChangeSetTest, DecodedAddressesNeverLieBelowDepthSixteen) {
   }
 }
 
+TEST(ChangeSetTest, LeafBelowALeafIsRefused) {
+  // A depth-15 leaf and, below it, a depth-16 leaf after the change: no tree has both.
+  ExpectInvalid(Encode(ChangeSet{{Leaf(0, 15, std::nullopt, 1.0f), Leaf(1, 16, std::nullopt, 2.0f)}}));
+  ExpectInvalid(Encode(ChangeSet{{Leaf(0, 14, 1.0f, std::nullopt), Leaf(9, 16, 2.0f, std::nullopt)}}));
+  // A leaf that becomes an inner node with leaf children is a real change.
+  const ChangeSet split{
+      {Leaf(0, 15, 1.0f, std::nullopt), Leaf(0, 16, std::nullopt, 1.0f), Leaf(1, 16, std::nullopt, 2.0f)}};
+  EXPECT_EQ(Decode(Encode(split)), split);
+}
+
+TEST(ChangeSetTest, ChangeSetsOfRealTreesPassTheTreeCheck) {
+  OccupancyMap::Options o;
+  o.resolution_m = 0.1;
+  OccupancyMap a(o), b(o);
+  std::mt19937 rng(6);
+  std::uniform_real_distribution<float> u(-3.0f, 3.0f);
+  for (int scan = 0; scan < 5; ++scan) {
+    Points3f points;
+    for (int i = 0; i < 300; ++i) points.emplace_back(u(rng), u(rng), u(rng) * 0.3f);
+    const ChangeSet changes = (scan % 2 ? a : b).InsertPointCloud(points, Eigen::Vector3f::Zero());
+    EXPECT_EQ(Decode(Encode(changes)), changes);
+  }
+  EXPECT_EQ(Decode(Encode(a.DiffTo(b))), a.DiffTo(b));
+  EXPECT_EQ(Decode(Encode(a.Snapshot())), a.Snapshot());
+}
+
 TEST(RecordedScanCodecTest, NanMaxRangeIsRefused) {
   RecordedScan scan;
   scan.endpoints = {1, 2, 3};

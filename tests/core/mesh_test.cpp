@@ -338,6 +338,29 @@ TEST(MeshMalformedTest, PlyErrors) {
   ExpectInvalidMesh("ply\nformat ascii 1.0\n", MeshFormat::kPly);
 }
 
+// mesh_fuzz (UBSan): a float or ASCII index of 1e30 was cast to int64 before any range check (undefined
+// behaviour, reported by UBSan).
+TEST(MeshMalformedTest, PlyIndexBeyondInt64IsAnErrorNotAnOverflow) {
+  std::string binary =
+      "ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+      "property float z\nelement face 1\nproperty list uchar float vertex_indices\nend_header\n";
+  for (const float v : {0.f, 0.f, 0.f, 1.f, 0.f, 0.f, 0.f, 1.f, 0.f})
+    binary.append(reinterpret_cast<const char*>(&v), 4);
+  binary.push_back(3);
+  for (const float i : {0.f, 1.f, 1e30f}) binary.append(reinterpret_cast<const char*>(&i), 4);
+  ExpectInvalidMesh(binary, MeshFormat::kPly);
+  ExpectInvalidMesh(
+      "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+      "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 "
+      "1e300\n",
+      MeshFormat::kPly);
+  ExpectInvalidMesh(
+      "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+      "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 "
+      "-1e300\n",
+      MeshFormat::kPly);
+}
+
 TEST(MeshMalformedTest, EveryTruncationOrCorruptionIsAnErrorNotACrash) {
   const std::vector<std::pair<std::string, MeshFormat>> inputs = {
       {kObjSquare, MeshFormat::kObj},

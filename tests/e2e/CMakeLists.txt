@@ -9,6 +9,7 @@ mapfuse_test(e2e_test
   merge_test.cpp
   ../testing/room_sim.cpp
   events_test.cpp
+  fuzz_regressions_test.cpp
   auth_test.cpp
   hardening_test.cpp
   operations_test.cpp

@@ -5,8 +5,9 @@
 //
 // Input: byte 0 picks the route (api_routes.h), byte 1 its map (bit 0: an unknown map) and whether the
 // query line is used (bit 1); then the query string up to the first '\n' (as in a URL, decoded by
-// api::ParseQuery), then the body. Every input starts from the same state (a fresh store holding map
-// 1 with one scan and one initial guess), so a finding replays alone.
+// api::ParseQuery), then the body. Every input meets the same state (a store in memory holding map 1
+// with one scan and one initial guess, rebuilt after each accepted write), so a finding replays alone.
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
 
@@ -121,16 +122,25 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
     request.query = std::move(*parsed);
   }
 
-  Fixture fixture;
+  // One fixture for as long as the inputs leave it as it was: rebuilt after anything that may have
+  // changed it (a write that was not refused), so every input still meets the same state.
+  static std::unique_ptr<Fixture> fixture;
+  static std::string versions_before;
   const api::Request probe = MakeRequest("GET", "/v1/maps/1/versions", "", "");
-  const std::string before = fixture.Handle(probe).body;
-  const api::Response response = fixture.Handle(request);
+  if (!fixture) {
+    fixture = std::make_unique<Fixture>();
+    versions_before = fixture->Handle(probe).body;
+  }
+  const api::Response response = fixture->Handle(request);
   if (response.status == 500) {
     fuzz::Fail("500 answer", request.method + " " + request.path + " -> " + response.body);
   }
   if (response.status >= 400) {
     if (!StableErrorBody(response)) fuzz::Fail("error without the stable JSON body", response.body);
-    if (fixture.Handle(probe).body != before) fuzz::Fail("a refused request changed the map's versions");
+    if (fixture->Handle(probe).body != versions_before)
+      fuzz::Fail("a refused request changed the map's versions");
+  } else if (request.method != "GET" && request.method != "HEAD") {
+    fixture.reset();
   }
   return 0;
 }

@@ -54,8 +54,9 @@ fi
 
 export CCACHE_DIR="${CCACHE_DIR:-$HOME/.cache/ccache}" CCACHE_BASEDIR="$repo_root" CCACHE_NOHASHDIR=true
 if [[ ! -f "$build_dir/build.ninja" ]]; then
+  mkdir -p "$build_dir"
   CC=clang-14 CXX=clang++-14 cmake -S "$repo_root" -B "$build_dir" -G Ninja -DCMAKE_BUILD_TYPE=RelWithDebInfo \
-    -DMAPFUSE_FUZZ=ON >"$build_dir.configure.log" 2>&1 || { cat "$build_dir.configure.log" >&2; exit 1; }
+    -DMAPFUSE_FUZZ=ON >"$build_dir/configure.log" 2>&1 || { cat "$build_dir/configure.log" >&2; exit 1; }
 fi
 build_targets=(make_seeds)
 for t in "${targets[@]}"; do build_targets+=("${t}_fuzz"); done

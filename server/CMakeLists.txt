@@ -14,7 +14,6 @@ add_library(mapfuse_server
   src/backup_command.cpp
   src/connection_limits.cpp
   src/tls.cpp
-  src/token_command.cpp
 )
 target_include_directories(mapfuse_server PUBLIC include PRIVATE src)
 target_compile_definitions(mapfuse_server PRIVATE MAPFUSE_VERSION="${PROJECT_VERSION}")

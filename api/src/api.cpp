@@ -249,13 +249,13 @@ struct Api::Impl {
         // deleted (or unavailable) since listed: not reported
       }
     }
-  }
     sample.sessions = streams.Samples();
     Response r;
     r.content_type = Metrics::kContentType;
     r.body = metrics.Expose(sample);
     r.headers.emplace_back("Cache-Control", "no-store");
     return r;
+  }
 
   Response Dispatch(const Request& request, Principal& who) {
     if (auto refused = guard.CheckBrowser(request, false)) return *refused;
@@ -299,15 +299,15 @@ struct Api::Impl {
         if (auto rejected = options.auth(request, route.info)) return *rejected;
       }
       if (route.principal_handler) return route.principal_handler(request, who);
+      // A map quarantined at load answers only GET (its state) and DELETE; every other route 503.
+      if (id > 0 && !(route.info.pattern == "/v1/maps/{id}" && (route.method == "GET" || route.method == "DELETE"))) {
+        service.ThrowIfUnavailable(id);
+      }
       return route.handler(request, id);
     }
     const bool is_static = allowed.empty() && !options.web_root.empty() &&
                            (request.method == "GET" || request.method == "HEAD") && request.path.rfind("/v1/", 0) != 0;
     if (!is_static) {  // no route, or a wrong method: still only for holders of a token
-      // A map quarantined at load answers only GET (its state) and DELETE; every other route 503.
-      if (id > 0 && !(route.info.pattern == "/v1/maps/{id}" && (route.method == "GET" || route.method == "DELETE"))) {
-        service.ThrowIfUnavailable(id);
-      }
       Guard::Verdict verdict = guard.Authorize(request, "authenticated", 0, TokenSources::kHeader);
       who = verdict.principal;
       if (verdict.rejection) return *verdict.rejection;
@@ -356,6 +356,12 @@ struct Api::Impl {
 
   json MapJson(const storage::MapRecord& record) {
     json j = ToJson(record);
+    if (auto failure = service.FailureOf(record.id)) {
+      j["state"] = "unavailable";  // quarantined at load: listed with why, deletable, nothing else
+      j["error"] = {{"code", failure->code}, {"message", failure->message}};
+      return j;
+    }
+    j["state"] = "ready";
     try {
       const auto stats = service.StatsOf(record.id);
       j["stats"] = {{"leaves", stats.leaves}, {"nodes", stats.nodes}, {"memory_bytes", stats.memory_bytes}};
@@ -369,6 +375,7 @@ struct Api::Impl {
 
   void AddRoutes() {
     Add("GET", "/healthz", "public", [](const Request&, int64_t) { return JsonResponse(200, {{"status", "ok"}}); });
+    Add("GET", "/metrics", "server:admin", [this](const Request&, int64_t) { return MetricsText(); });
     // Scopes (docs/security-auth.md): map:read < map:write < map:admin, each on every map or on
     // listed ones; server:admin includes them all. Routes without a map need an all-maps scope.
     Add("GET", "/v1/info", "authenticated", [this](const Request&, int64_t) { return Info(); });
@@ -396,12 +403,6 @@ struct Api::Impl {
     Add("DELETE", "/v1/maps/{id}", "map:admin", [this](const Request&, int64_t id) {
       service.Delete(id);
       streams.CloseMap(id);
-    if (auto failure = service.FailureOf(record.id)) {
-      j["state"] = "unavailable";  // quarantined at load: listed with why, deletable, nothing else
-      j["error"] = {{"code", failure->code}, {"message", failure->message}};
-      return j;
-    }
-    j["state"] = "ready";
       Response r;
       r.status = 204;
       r.content_type.clear();
@@ -425,7 +426,6 @@ struct Api::Impl {
     Add("GET", "/v1/maps/{id}/versions", "map:read", [this](const Request& r, int64_t id) { return Versions(r, id); });
     Add("GET", "/v1/maps/{id}/diff", "map:read", [this](const Request& r, int64_t id) { return Diff(r, id); });
     // Initial guesses and merging (initial_guess.cpp, docs/merging.md).
-    Add("GET", "/metrics", "server:admin", [this](const Request&, int64_t) { return MetricsText(); });
     Add("POST", "/v1/maps/{id}/initial-guess", "map:write",
         [this](const Request& r, int64_t id) { return guesses.Upload(r, id); });
     Add("GET", "/v1/maps/{id}/initial-guess", "map:read",
@@ -971,6 +971,8 @@ Response Api::Handle(const Request& request) { return impl_->Handle(request); }
 
 void Api::DetachStreams() { impl_->streams.DetachAll(); }
 
+void Api::BeginShutdown() { impl_->guesses.CancelAll(); }
+
 bool Api::IsStreamRequest(const Request& request) {
   const auto segments = SplitPath(request.path);
   return request.method == "GET" && segments.size() == 4 && segments[0] == "v1" && segments[1] == "maps" &&
@@ -1006,13 +1008,12 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
       }
     }
     (void)impl_->service.Get(id);
+    impl_->service.ThrowIfUnavailable(id);
     bool offered = false;
     const std::string protocols = upgrade.Header("sec-websocket-protocol");
     size_t start = 0;
     while (start <= protocols.size()) {
       size_t comma = protocols.find(',', start);
-void Api::BeginShutdown() { impl_->guesses.CancelAll(); }
-
       if (comma == std::string::npos) comma = protocols.size();
       std::string p = protocols.substr(start, comma - start);
       p.erase(0, p.find_first_not_of(' '));
@@ -1049,7 +1050,6 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
     char* end = nullptr;
     errno = 0;
     const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
-    impl_->service.ThrowIfUnavailable(id);
     if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
       throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
     }
@@ -1071,15 +1071,16 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
     result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
   } catch (const std::exception& e) {
     result.rejection = ErrorResponse(500, "internal", "internal error");
+    result.rejection->log_detail = e.what();
   }
   return result;
 }
 
 const ApiOptions& Api::options() const { return impl_->options; }
 
-}  // namespace mapfuse::api
-    result.rejection->log_detail = e.what();
 std::string Api::RouteOf(const Request& request) const { return impl_->RouteOf(request); }
 
 Metrics& Api::metrics() { return impl_->metrics; }
+
+}  // namespace mapfuse::api
 

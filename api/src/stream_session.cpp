@@ -500,9 +500,6 @@ size_t StreamHub::LiveSessions(int64_t map_id) {
   return n;
 }
 
-// ---------------------------------------------------------------- session
-
-Session::Session(StreamHub& hub, std::string id, int64_t map_id, SessionConfig config)
 std::vector<SessionSample> StreamHub::Samples() {
   std::vector<std::shared_ptr<Session>> sessions;
   {
@@ -516,6 +513,9 @@ std::vector<SessionSample> StreamHub::Samples() {
   return samples;
 }
 
+// ---------------------------------------------------------------- session
+
+Session::Session(StreamHub& hub, std::string id, int64_t map_id, SessionConfig config)
     : hub_(hub), id_(std::move(id)), map_id_(map_id), config_(std::move(config)) {
   std::random_device device;
   static constexpr char kHex[] = "0123456789abcdef";
@@ -1033,14 +1033,14 @@ void Session::PublishPose() {
   hub_.service().feed().Publish(map_id_, "pose", event.dump());
 }
 
-json Session::Describe(bool with_trajectory) {
-  json j;
-  {
 SessionSample Session::Sample() {
   std::lock_guard lock(mutex_);
   return {map_id_, id_, received_, fused_, rejected_, errors_, queue_.size() + in_pipeline_.load(), sink_ != nullptr};
 }
 
+json Session::Describe(bool with_trajectory) {
+  json j;
+  {
     std::lock_guard lock(mutex_);
     j = {{"id", id_},
          {"robot", config_.robot},

@@ -167,11 +167,6 @@ paths:
               example:
                 status: ok
 
-  /v1/info:
-    get:
-      tags: [meta]
-      operationId: getInfo
-      summary: Server version, API version, diff format and limits
   /metrics:
     get:
       tags: [meta]
@@ -193,6 +188,11 @@ paths:
                 # TYPE mapfuse_http_requests_total counter
                 mapfuse_http_requests_total{method="GET",route="/v1/maps/{id}",status="200"} 7
 
+  /v1/info:
+    get:
+      tags: [meta]
+      operationId: getInfo
+      summary: Server version, API version, diff format and limits
       responses:
         "200":
           description: Server information.

@@ -193,6 +193,12 @@ LogLevel ParseLogLevel(const std::string& key, const std::string& value) {
   Fail(key, value, "error, warn, info or debug");
 }
 
+LogFormat ParseLogFormat(const std::string& key, const std::string& value) {
+  if (value == "text") return LogFormat::kText;
+  if (value == "json") return LogFormat::kJson;
+  Fail(key, value, "text or json");
+}
+
 // "a, b,,c" -> {"a", "b", "c"}.
 std::vector<std::string> CommaList(const std::string& text) {
   std::vector<std::string> out;
@@ -201,12 +207,6 @@ std::vector<std::string> CommaList(const std::string& text) {
   while (std::getline(in, item, ',')) {
     item.erase(0, item.find_first_not_of(" \t"));
     item.erase(item.find_last_not_of(" \t") + 1);
-LogFormat ParseLogFormat(const std::string& key, const std::string& value) {
-  if (value == "text") return LogFormat::kText;
-  if (value == "json") return LogFormat::kJson;
-  Fail(key, value, "text or json");
-}
-
     if (!item.empty()) out.push_back(item);
   }
   return out;
@@ -296,6 +296,7 @@ DaemonOptions Build(const po::variables_map& vm) {
       ParseUnsigned("max-event-watchers-per-address", get("max-event-watchers-per-address"), 0, kMaxCap);
   s.event_write_timeout_s = ParseSeconds("event-write-timeout-s", get("event-write-timeout-s"));
   s.log_level = ParseLogLevel("log-level", get("log-level"));
+  s.log_format = ParseLogFormat("log-format", get("log-format"));
 
   o.store.path = get("db");
   RequireNonEmpty("db", o.store.path);
@@ -307,13 +308,13 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.limits.max_scan_ray_voxels = ParseUnsigned("max-scan-ray-voxels", get("max-scan-ray-voxels"), 1, 1ull << 40);
   o.api.limits.max_scan_updated_voxels =
       ParseUnsigned("max-scan-updated-voxels", get("max-scan-updated-voxels"), 1, 1ull << 40);
-  s.log_format = ParseLogFormat("log-format", get("log-format"));
   o.api.limits.max_import_nodes = ParseUnsigned("max-import-nodes", get("max-import-nodes"), 1, 0xFFFFFFFFull);
   o.api.limits.max_json_grid_cells = ParseUnsigned("max-json-grid-cells", get("max-json-grid-cells"), 1, 1ull << 40);
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());
   o.api.web_root = get("web-root");
   BuildSecurity(vm, o);
+  o.api.database_path = o.store.path;  // the database size metrics
   o.api.snapshot_every_changed_leaves =
       ParseUnsigned("snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1,
                     std::numeric_limits<int64_t>::max());
@@ -326,7 +327,6 @@ std::string BareKey(const po::error_with_option_name& e) {
   while (!name.empty() && name.front() == '-') name.erase(name.begin());
   return name;
 }
-  o.api.database_path = o.store.path;  // the database size metrics
 
 }  // namespace
 

@@ -255,8 +255,8 @@ Server::Server(ServerOptions options, api::Api& api) {
 
 Server::~Server() {
   if (!impl_) return;
-  // Run() was never called or has returned; make sure no thread is left.
   impl_->state.api.metrics().SetConnectionsSource({});
+  // Run() was never called or has returned; make sure no thread is left.
   Stop();
   impl_->state.api.DetachStreams();
   impl_->ioc.stop();

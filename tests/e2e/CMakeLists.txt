@@ -18,7 +18,6 @@ mapfuse_test(e2e_test
   chaos_test.cpp
   transport_test.cpp
   ../testing/tls_client.cpp
-  metrics_test.cpp
 )
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_link_libraries(e2e_test PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json

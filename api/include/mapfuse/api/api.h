@@ -72,14 +72,14 @@ struct ApiOptions {
   AuthHook auth;  ///< empty: allow all; runs after the token checks of `security`
   /// Tokens, browser checks and per-client limits (issue 9).
   SecurityOptions security;
+  /// The SQLite file, for the database size metrics (file and WAL); empty: not reported.
+  std::string database_path;
 };
 
 class Api {
  public:
   /// Loads every stored map into memory (restores the latest versions).
   Api(storage::Store& store, ApiOptions options);
-  /// The SQLite file, for the database size metrics (file and WAL); empty: not reported.
-  std::string database_path;
   ~Api();
   Api(const Api&) = delete;
   Api& operator=(const Api&) = delete;
@@ -89,12 +89,6 @@ class Api {
 
   [[nodiscard]] const ApiOptions& options() const;
 
-  /// True for GET /v1/maps/{id}/stream: the server must upgrade such a request to a WebSocket.
-  [[nodiscard]] static bool IsStreamRequest(const Request& request);
-
-  /// The outcome of an upgrade request: either a response to send instead of upgrading (unknown
-  /// map, auth refused, bad subprotocol), or the connection to feed with the socket's messages.
-  struct StreamOpen {
   /// The route pattern a request falls under, for metrics and logs: "/v1/maps/{id}/scans" (also
   /// for a wrong method or a bad id), "/{static}" for the web root, "unmatched" otherwise. Thread safe.
   [[nodiscard]] std::string RouteOf(const Request& request) const;
@@ -102,6 +96,12 @@ class Api {
   /// The server's metrics, served at GET /metrics; the server counts its exchanges here.
   [[nodiscard]] Metrics& metrics();
 
+  /// True for GET /v1/maps/{id}/stream: the server must upgrade such a request to a WebSocket.
+  [[nodiscard]] static bool IsStreamRequest(const Request& request);
+
+  /// The outcome of an upgrade request: either a response to send instead of upgrading (unknown
+  /// map, auth refused, bad subprotocol), or the connection to feed with the socket's messages.
+  struct StreamOpen {
     std::optional<Response> rejection;
     std::shared_ptr<StreamConnection> connection;
   };

@@ -1657,7 +1657,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}
         "413":
-          description: "`too_large`: the rays from `ig_origin` (or a recorded scan) would cross too many voxels; `initial_guess_too_large`: the enclosed volume asked for is over the point limit."
+          description: "`too_large`: the rays from `ig_origin` (or a recorded scan) would cross too many voxels (most such merges are refused before by `422 merge_too_expensive`); `initial_guess_too_large`: the enclosed volume asked for is over the point limit."
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Error"}

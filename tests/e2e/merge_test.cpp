@@ -286,8 +286,9 @@ TEST_F(MergeTest, CostlyOrLossyMergesAreRefused) {
       "3 8 10 9\n3 8 11 10\n3 12 13 14\n3 12 14 15\n3 8 9 13\n3 8 13 12\n3 9 10 14\n3 9 14 13\n3 10 11 15\n"
       "3 10 15 14\n3 11 8 12\n3 11 12 15\n";
   const int64_t far_ig = Upload(map, "", far_apart)["id"];
-  ExpectError(merge({{"strategy", "prior"}, {"initial_guess", far_ig}}), 413, "too_large");
-  ExpectError(merge({{"strategy", "online"}, {"initial_guess", far_ig}}), 413, "too_large");
+  // Refused by the merge's cost estimate before any work (issue 9; before it, by the ray limit).
+  ExpectError(merge({{"strategy", "prior"}, {"initial_guess", far_ig}}), 422, "merge_too_expensive");
+  ExpectError(merge({{"strategy", "online"}, {"initial_guess", far_ig}}), 422, "merge_too_expensive");
   EXPECT_EQ(http().Get("/healthz").status, 200);
   EXPECT_EQ(Bytes(map), before);
 

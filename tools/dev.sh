@@ -24,6 +24,8 @@ TEST_PACKAGES=(
   chromium  # tests/web: the viewer in headless Chromium (playwright-core drives /usr/bin/chromium)
   clang-14  # tests/fuzz: the libFuzzer targets are built with clang (ctest fuzz_smoke runs tests/fuzz/run.sh)
   libfuzzer-14-dev  # tests/fuzz: libFuzzer for clang-14 (-fsanitize=fuzzer)
+  python3-websockets  # bench/soak.py: the robots' WebSocket sessions (soak test, not in CI)
+  python3-requests  # bench/soak.py: query clients, event feeds and /metrics scrapes (not in CI)
   openssl  # tests/e2e/transport_test: makes a self-signed certificate at test time (openssl req -x509)
 )
 # The viewer's npm packages (web/package-lock.json) need Node.js and npm, for run and test. The

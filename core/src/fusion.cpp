@@ -263,7 +263,7 @@ std::vector<uint64_t> EndpointCodes(const octomap::OcTree& tree, const Points3f&
   for (const auto& p : points_map) {
     if (!p.allFinite()) ThrowInvalid("invalid_points", "points must be finite");
     octomap::OcTreeKey k;
-    if (!tree.coordToKeyChecked(octomap::point3d(p.x(), p.y(), p.z()), k)) {
+    if (!detail::KeyOf(tree, octomap::point3d(p.x(), p.y(), p.z()), k)) {
       ThrowInvalid("out_of_bounds", "a point is outside the map's representable volume");
     }
     endpoints.push_back(MortonEncode(k[0], k[1], k[2]));
@@ -277,7 +277,7 @@ octomap::point3d CheckedOrigin(const octomap::OcTree& tree, const Eigen::Vector3
   if (!origin_map.allFinite()) ThrowInvalid("invalid_origin", "sensor origin must be finite");
   const octomap::point3d origin(origin_map.x(), origin_map.y(), origin_map.z());
   octomap::OcTreeKey origin_key;
-  if (!tree.coordToKeyChecked(origin, origin_key)) {
+  if (!detail::KeyOf(tree, origin, origin_key)) {
     ThrowInvalid("out_of_bounds", "sensor origin is outside the map's representable volume");
   }
   return origin;
@@ -289,8 +289,10 @@ octomap::point3d CheckedOrigin(const octomap::OcTree& tree, const Eigen::Vector3
 std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::point3d& origin,
                                 const std::vector<uint64_t>& endpoints, double max_range_m,
                                 uint64_t max_ray_voxels = 0) {
-  octomap::OcTreeKey origin_key;
-  tree.coordToKeyChecked(origin, origin_key);
+  octomap::OcTreeKey origin_key(0, 0, 0);
+  if (!detail::KeyOf(tree, origin, origin_key)) {  // callers pass CheckedOrigin's: a bug otherwise
+    throw Error(ErrorCode::kInternal, "internal", "sensor origin outside the map", "ScanCodes: unchecked origin");
+  }
   // The bitmap box: origin and every ray end, one voxel of margin.
   struct Ray {
     octomap::point3d end;
@@ -311,7 +313,7 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
       ray.occupied = false;
     }
     octomap::OcTreeKey end_key;
-    if (tree.coordToKeyChecked(ray.end, end_key)) {
+    if (detail::KeyOf(tree, ray.end, end_key)) {
       for (int i = 0; i < 3; ++i) {
         lo[i] = std::min(lo[i], end_key[i]);
         hi[i] = std::max(hi[i], end_key[i]);
@@ -361,7 +363,7 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
       }
       if (ray.occupied) {
         octomap::OcTreeKey k;
-        if (tree.coordToKeyChecked(ray.end, k))
+        if (detail::KeyOf(tree, ray.end, k))
           part.occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
       }
     }

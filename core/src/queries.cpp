@@ -43,7 +43,7 @@ double ClipLength(const Eigen::Vector3d& a, const Eigen::Vector3d& b, const Eige
 
 PointResult OccupancyMap::QueryPoint(const Eigen::Vector3d& point_map) const {
   octomap::OcTreeKey key;
-  if (!tree_->coordToKeyChecked(point_map.x(), point_map.y(), point_map.z(), key)) return {};
+  if (!detail::KeyOf(*tree_, point_map.x(), point_map.y(), point_map.z(), key)) return {};
   return ResultOf(*tree_, tree_->search(key));
 }
 
@@ -54,7 +54,6 @@ void OccupancyMap::QueryPoints(const float* xyz, size_t n, PointResult* out) con
   const detail::Node* root = tree_->root_node();
   const double factor = 1.0 / tree.getResolution();
   const float threshold = tree.getOccupancyThresLog();
-  constexpr int kMaxKey = 1 << 16;
   // probability() costs an exp(); maps hold few distinct log-odds values, so remember the last.
   float last_log_odds = std::numeric_limits<float>::quiet_NaN();
   float last_probability = 0.5f;
@@ -64,8 +63,10 @@ void OccupancyMap::QueryPoints(const float* xyz, size_t n, PointResult* out) con
     int key[3];
     bool inside = true;
     for (int a = 0; a < 3; ++a) {
-      key[a] = static_cast<int>(std::floor(factor * xyz[a])) + 32768;
-      inside = inside && key[a] >= 0 && key[a] < kMaxKey;
+      // The range is checked on the double: converting a far coordinate to int is undefined.
+      const double scaled = std::floor(factor * xyz[a]);
+      inside = inside && scaled >= -32768.0 && scaled < 32768.0;
+      key[a] = inside ? static_cast<int>(scaled) + 32768 : 0;
     }
     if (!inside) continue;
     const detail::Node* node = root;
@@ -97,7 +98,7 @@ void OccupancyMap::QueryPoints(const float* xyz, size_t n, PointResult* out) con
 bool OccupancyMap::Tree::CastRayQuiet(const octomap::point3d& origin, const octomap::point3d& direction_in,
                                       octomap::point3d& end, bool ignore_unknown, double max_range) const {
   octomap::OcTreeKey current;
-  if (!coordToKeyChecked(origin, current)) return false;
+  if (!detail::KeyOf(*this, origin, current)) return false;
   if (const octomap::OcTreeNode* start = search(current)) {
     if (isNodeOccupied(start)) {
       end = keyToCoord(current);
@@ -182,7 +183,7 @@ SegmentResult OccupancyMap::QuerySegment(const Eigen::Vector3d& from, const Eige
   r.length_m = (to - from).norm();
   const octomap::OcTree& tree = *tree_;
   octomap::OcTreeKey end_key;
-  if (!tree.coordToKeyChecked(to.x(), to.y(), to.z(), end_key)) {
+  if (!detail::KeyOf(tree, to.x(), to.y(), to.z(), end_key)) {
     ThrowInvalid("out_of_bounds", "segment end is outside the map's representable volume");
   }
   const double half = tree.getResolution() / 2.0;
@@ -226,8 +227,8 @@ bool OccupancyMap::LeavesInBox(const Box3d& box, std::optional<VoxelState> state
   // Clamp the box to the representable volume.
   const double bound = tree.getResolution() * 32767.0;
   auto clamp = [&](double v) { return std::clamp(v, -bound, bound); };
-  if (!tree.coordToKeyChecked(clamp(box.min.x()), clamp(box.min.y()), clamp(box.min.z()), lo) ||
-      !tree.coordToKeyChecked(clamp(box.max.x()), clamp(box.max.y()), clamp(box.max.z()), hi)) {
+  if (!detail::KeyOf(tree, clamp(box.min.x()), clamp(box.min.y()), clamp(box.min.z()), lo) ||
+      !detail::KeyOf(tree, clamp(box.max.x()), clamp(box.max.y()), clamp(box.max.z()), hi)) {
     return true;
   }
   for (auto it = tree.begin_leafs_bbx(lo, hi), end = tree.end_leafs_bbx(); it != end; ++it) {

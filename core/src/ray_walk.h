@@ -11,6 +11,8 @@
 #include <cstdlib>
 #include <limits>
 
+#include "tree.h"
+
 namespace mapfuse::core::detail {
 
 /// Upper bound of the keys TraceRay visits between two keys: the DDA takes one step per key
@@ -29,7 +31,7 @@ template <class Visit>
 bool TraceRay(const octomap::OcTree& tree, const octomap::point3d& origin, const octomap::point3d& end,
               Visit&& visit) {
   octomap::OcTreeKey key_origin, key_end;
-  if (!tree.coordToKeyChecked(origin, key_origin) || !tree.coordToKeyChecked(end, key_end)) return false;
+  if (!KeyOf(tree, origin, key_origin) || !KeyOf(tree, end, key_end)) return false;
   if (key_origin == key_end) return true;
   visit(key_origin);
   octomap::point3d direction = (end - origin);

@@ -3,6 +3,7 @@
 
 #include <octomap/OcTree.h>
 
+#include <cmath>
 #include <cstdint>
 
 #include "mapfuse/core/change_set.h"
@@ -145,6 +146,22 @@ class Tree : public octomap::OcTree {
     return true;
   }
 };
+
+/// OcTree::coordToKeyChecked without its undefined behaviour: stock converts resolution_factor * x
+/// to int before it checks the range (UB for a coordinate beyond 2^31 voxels, or NaN: a scan origin of
+/// 1e12 m). The same key for every coordinate stock handles.
+inline bool KeyOf(const octomap::OcTree& tree, double coordinate, octomap::key_type& key) {
+  const double scaled = std::floor((1.0 / tree.getResolution()) * coordinate);
+  if (!(scaled >= -32768.0 && scaled < 32768.0)) return false;
+  key = static_cast<octomap::key_type>(static_cast<int>(scaled) + 32768);
+  return true;
+}
+inline bool KeyOf(const octomap::OcTree& tree, double x, double y, double z, octomap::OcTreeKey& key) {
+  return KeyOf(tree, x, key[0]) && KeyOf(tree, y, key[1]) && KeyOf(tree, z, key[2]);
+}
+inline bool KeyOf(const octomap::OcTree& tree, const octomap::point3d& p, octomap::OcTreeKey& key) {
+  return KeyOf(tree, p.x(), p.y(), p.z(), key);
+}
 
 inline LeafState StateOf(const Node* node) {
   if (node == nullptr || HasChildren(node)) return {};

@@ -164,5 +164,31 @@ TEST(GridProjectionTest, LargePrunedLeafFillsItsCells) {
   for (int8_t c : grid.cells) EXPECT_EQ(c, 100);
 }
 
+TEST(KeyRangeTest, FarCoordinatesAreOutOfBoundsNotUndefinedBehaviour) {
+  // Fuzz finding (recorded_scan, UBSan): a replayed origin of 1e12 m reached OctoMap's
+  // coordToKeyChecked, which converts to int before it checks the range.
+  OccupancyMap map = ClutteredMap(7);
+  RecordedScan far;
+  far.origin_map = Eigen::Vector3f(1e12f, 0.0f, 0.0f);
+  far.endpoints = {MortonEncode(32768, 32768, 32768)};
+  try {
+    map.Replay(far);
+    FAIL() << "replayed";
+  } catch (const Error& e) {
+    EXPECT_EQ(e.reason(), "out_of_bounds");
+  }
+  EXPECT_THROW(map.InsertPointCloud({{1e30f, 0.0f, 0.0f}}, Eigen::Vector3f::Zero()), Error);
+  EXPECT_EQ(map.QueryPoint(Eigen::Vector3d(-1e300, 0, 0)).state, VoxelState::kUnknown);
+  const float xyz[6] = {1e30f, 0.0f, 0.0f, 0.0f, -1e38f, 0.0f};
+  PointResult out[2];
+  map.QueryPoints(xyz, 2, out);
+  EXPECT_EQ(out[0].state, VoxelState::kUnknown);
+  EXPECT_EQ(out[1].state, VoxelState::kUnknown);
+  EXPECT_THROW((void)map.QuerySegment(Eigen::Vector3d::Zero(), Eigen::Vector3d(1e12, 0, 0)), Error);
+  RayQuery q;
+  q.origin_map = Eigen::Vector3d(1e12, 0, 0);
+  EXPECT_FALSE(map.CastRay(q, true).hit);
+}
+
 }  // namespace
 }  // namespace mapfuse::core

@@ -472,6 +472,9 @@ bool Guard::HostAllowed(const std::string& host_header) const {
   if (host_header.find(',') != std::string::npos) return false;  // two Host fields (RFC 7230 5.4: 400)
   const std::string host = HostName(host_header);
   if (host == "localhost" || host == "127.0.0.1" || host == "[::1]" || IsIpLiteral(host)) return true;
+  // A rebinding page needs a name its author controls in public DNS, so with a dot: single-label
+  // names ("mapserver", resolved by /etc/hosts or the search domain) and *.localhost pass.
+  if (host.find('.') == std::string::npos || host.ends_with(".localhost")) return true;
   for (const std::string& allowed : options_.allowed_hosts) {
     if (allowed == "*" || HostName(allowed) == host) return true;
   }

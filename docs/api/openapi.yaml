@@ -73,7 +73,14 @@ info:
     | 400 | `invalid_octomap` | an imported file is not a well-formed OctoMap `.bt`/`.ot` of type `OcTree`; the message names what is wrong and the byte offset: header (`id OcTree`, `size`, `res` finite > 0, `data`, each once), a tree deeper than 16 levels, a NaN or infinite `.ot` value, a node count other than the header's `size`, a truncated file or trailing bytes (`.ot` values are clamped to the map's sensor-model bounds) |
     | 400 | `resolution_mismatch` | an imported OctoMap's resolution differs from the map's |
     | 400 | `invalid_diff` | reserved: raised by the diff decoder; no current route decodes client-supplied diffs |
-    | 401, 403 | (set by the deployment) | only when an authentication hook is installed (`ApiOptions::auth`); `mapfused` installs none |
+    | 401 | `unauthorized` | auth is on (`--auth on`, or `auto` beyond loopback) and the request has no valid bearer token (missing, malformed, unknown, wrong secret or revoked); `WWW-Authenticate: Bearer realm="mapfuse"` (with `error="invalid_token"` for a bad one). Every route but `/healthz`, the stream upgrade, the event feed and static files (docs/security-auth.md) |
+    | 403 | `forbidden` | the token lacks the route's scope (`map:read` < `map:write` < `map:admin`, per map or all; `server:admin` for `/v1/tokens` and `/metrics`), e.g. a token for map 3 on map 4 |
+    | 403 | `host_not_allowed` | the `Host` header names a dotted host that is not localhost, an IP literal or an `--allowed-host` (DNS-rebinding guard); also two `Host` fields |
+    | 403 | `origin_not_allowed` | an unsafe method (POST/PUT/PATCH/DELETE), a WebSocket upgrade or a CORS preflight with an `Origin` that is neither the request's own (`Host`) nor an `--allowed-origin` |
+    | 404 | `token_not_found` | `DELETE /v1/tokens/{id}` (or `mapfused token revoke`) of an unknown token id |
+    | 400 | `invalid_scope` | `POST /v1/tokens` (or `mapfused token create`) with a scope that is not `map:read|write|admin[:<map id>]` or `server:admin` |
+    | 415 | `content_type_required` | a request with a body (or a scan with none) and no `Content-Type`: a browser form or `text/plain` beacon must not pass for JSON |
+    | 429 | `rate_limited` | the token made more than `--rate-limit-rps` (200) requests per second beyond a burst of `--rate-limit-burst` (400); `Retry-After` in seconds |
     | 404 | `map_not_found` | no map with this id (or the id is not a positive integer) |
     | 404 | `version_not_found` | the requested version is above the map's latest |
     | 404 | `route_not_found` | no route for this path (and, with a web root, no such static file) |

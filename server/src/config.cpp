@@ -95,8 +95,8 @@ po::options_description SettingOptions() {
        "bearer tokens (`mapfused token create`) on every route but /healthz: auto = required when --host "
        "is not loopback, off on loopback; on = always; off = never (a loud warning beyond loopback)")
     ("allowed-host", text("", "NAME[,NAME...]"),
-       "Host header names accepted besides localhost, 127.0.0.1, [::1] and IP literals (DNS rebinding "
-       "guard; others get 403 host_not_allowed); * accepts any")
+       "Host header names accepted besides localhost, 127.0.0.1, [::1], IP literals and names without a "
+       "dot (DNS rebinding guard; others get 403 host_not_allowed); * accepts any")
     ("allowed-origin", text("", "ORIGIN[,...]"),
        "origins (https://ops.example.com) allowed cross-origin unsafe requests, WebSocket upgrades and CORS; "
        "others get 403 origin_not_allowed. Same-origin and Origin-less requests always pass")

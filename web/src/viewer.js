@@ -11,6 +11,15 @@ import { LeafStore, LeafTable, decodeMfd1, centreOf, depthOf, sizeAt, ancestorOf
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 
+// An API token (docs/security-auth.md), given once as ?token=, kept for this tab in sessionStorage:
+// sent as a header on fetch, and as ?access_token= on the event feed (EventSource sends no headers).
+const token = params.get('token') || sessionStorage.getItem('mapfuse.token') || '';
+if (params.has('token')) sessionStorage.setItem('mapfuse.token', token);
+function apiFetch(url, options = {}) {
+  if (!token) return fetch(url, options);
+  return fetch(url, { ...options, headers: { ...(options.headers || {}), Authorization: `Bearer ${token}` } });
+}
+
 // ---------------------------------------------------------------- state
 
 /** Everything the page knows, also read by the browser tests (window.mapfuseViewer). */
@@ -90,7 +99,7 @@ function setStatus(text, error = false) {
 }
 
 async function getJson(url, options) {
-  const r = await fetch(url, options);
+  const r = await apiFetch(url, options);
   const body = await r.json().catch(() => null);
   if (!r.ok) {
     const code = body && body.error ? body.error.code : r.status;
@@ -134,7 +143,7 @@ async function showList() {
 /** Fetches diff(from, to) of a map and decodes it. */
 async function fetchDiff(mapId, from, to) {
   const url = `/v1/maps/${mapId}/diff?from=${from}&to=${to}`;
-  const r = await fetch(url);
+  const r = await apiFetch(url);
   if (!r.ok) {
     const body = await r.json().catch(() => ({}));
     throw new Error(`${url}: ${body.error ? body.error.code : r.status}`);
@@ -230,7 +239,7 @@ function closeMap() {
 
 function connectEvents() {
   const id = state.map.id;
-  const es = new EventSource(`/v1/maps/${id}/events`);
+  const es = new EventSource(`/v1/maps/${id}/events${token ? `?access_token=${encodeURIComponent(token)}` : ''}`);
   state.events = es;
   es.addEventListener('version', (e) => {
     const data = JSON.parse(e.data);

@@ -19,8 +19,9 @@ struct SecurityOptions {
   /// Every route but GET /healthz needs `Authorization: Bearer <token>` (401 otherwise). The
   /// server turns it on when it listens beyond loopback (--auth auto) or when asked (--auth on).
   bool require_tokens = false;
-  /// Host names accepted in the Host header besides localhost, 127.0.0.1, [::1] and any IP
-  /// literal (a DNS-rebinding page always sends its own name). "*" accepts every host.
+  /// Host names accepted in the Host header besides localhost, *.localhost, 127.0.0.1, [::1], IP
+  /// literals and single-label names (a DNS-rebinding page sends its own public, dotted name).
+  /// "*" accepts every host.
   std::vector<std::string> allowed_hosts;
   /// Origins ("https://ops.example.com") allowed to make cross-origin unsafe requests, WebSocket
   /// upgrades and CORS requests. Same-origin requests and requests without Origin always pass.

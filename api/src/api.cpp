@@ -177,6 +177,7 @@ struct Api::Impl {
   Guard guard;  // tokens, scopes, Host/Origin/Content-Type/CORS, rates (auth.h)
   std::vector<Route> routes;
   Metrics metrics;
+  const std::vector<std::string> serve_list = LoadServeList();
 
   void Add(const std::string& method, const std::string& pattern, const std::string& scope,
            std::function<Response(const Request&, int64_t)> handler) {
@@ -276,7 +277,11 @@ struct Api::Impl {
           char* end = nullptr;
           errno = 0;
           const long long v = std::strtoll(segments[i].c_str(), &end, 10);
-          if (segments[i].empty() || *end != '\0' || errno != 0 || v <= 0) bad_id = &segments[i];
+          // Digits only: strtoll alone takes " 1" and "+1" for map 1.
+          if (segments[i].empty() || *end != '\0' || errno != 0 || v <= 0 ||
+              segments[i].find_first_not_of("0123456789") != std::string::npos) {
+            bad_id = &segments[i];
+          }
           id = v;
         } else {
           match = route.segments[i] == segments[i];
@@ -324,6 +329,38 @@ struct Api::Impl {
     throw Error(ErrorCode::kNotFound, "route_not_found", "no route for " + request.method + " " + request.path);
   }
 
+  // The web root's `serve.list` names what it serves (one path prefix per line, '#' comments; a
+  // prefix ending in '/' is a folder). Without one, every file but hidden ones and node_modules/.
+  // Read once at start: the viewer's files do not change under a running server.
+  std::vector<std::string> LoadServeList() const {
+    std::vector<std::string> prefixes;
+    if (options.web_root.empty()) return prefixes;
+    std::ifstream in(std::filesystem::path(options.web_root) / "serve.list");
+    std::string line;
+    while (std::getline(in, line)) {
+      line.erase(0, line.find_first_not_of(" \t"));
+      line.erase(line.find_last_not_of(" \t\r") + 1);
+      if (!line.empty() && line.front() != '#') prefixes.push_back(line);
+    }
+    return prefixes;
+  }
+
+  // `relative`: the canonical path under the web root ("src/viewer.js").
+  bool IsServed(const std::string& relative) const {
+    if (relative.empty() || relative.rfind("..", 0) == 0) return false;
+    if (serve_list.empty()) {
+      for (const auto& part : std::filesystem::path(relative)) {
+        const std::string name = part.string();
+        if (name.empty() || name.front() == '.' || name == "node_modules") return false;
+      }
+      return true;
+    }
+    for (const std::string& prefix : serve_list) {
+      if (prefix.back() == '/' ? relative.rfind(prefix, 0) == 0 : relative == prefix) return true;
+    }
+    return false;
+  }
+
   Response StaticFile(const Request& request, Principal& who) {
     // The viewer's page is opened as /?token=...: its scripts then come with the cookie set below.
     Guard::Verdict verdict = guard.Authorize(request, "authenticated", 0, TokenSources::kStaticFile);
@@ -342,6 +379,9 @@ struct Api::Impl {
     const auto [root_end, ignored] = std::mismatch(root.begin(), root.end(), path.begin(), path.end());
     if (ec || root_end != root.end() || relative.find('\0') != std::string::npos ||
         std::filesystem::path(relative).is_absolute()) {
+      throw Error(ErrorCode::kNotFound, "route_not_found", "no such file");
+    }
+    if (!IsServed(path.lexically_relative(root).generic_string())) {
       throw Error(ErrorCode::kNotFound, "route_not_found", "no such file");
     }
     std::ifstream in(path, std::ios::binary);
@@ -992,7 +1032,8 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
     char* end = nullptr;
     errno = 0;
     const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
-    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
+    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0 ||
+        segments[2].find_first_not_of("0123456789") != std::string::npos) {
       throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
     }
     Guard::Verdict verdict = impl_->guard.Authorize(upgrade, route.scope, id, TokenSources::kHeader);
@@ -1050,7 +1091,8 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
     char* end = nullptr;
     errno = 0;
     const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
-    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0) {
+    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0 ||
+        segments[2].find_first_not_of("0123456789") != std::string::npos) {
       throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
     }
     // EventSource cannot send headers: ?access_token= is accepted here (docs/security-auth.md).
@@ -1083,4 +1125,3 @@ std::string Api::RouteOf(const Request& request) const { return impl_->RouteOf(r
 Metrics& Api::metrics() { return impl_->metrics; }
 
 }  // namespace mapfuse::api
-

@@ -73,12 +73,12 @@ class StreamHub {
                                             std::string owner = {});
   /// Sessions one owner may hold at once (0: only the server-wide cap). Before any Connect.
   void SetMaxSessionsPerClient(size_t n) { max_sessions_per_client_ = n; }
-
-  MapService& service() { return service_; }
-  double resume_grace_s() const { return resume_grace_s_; }
   /// Bounds the fusion of each frame (api::Limits' scan budgets). Before any Connect.
   void SetFusionBudget(const core::FusionBudget& budget) { fusion_budget_ = budget; }
   const core::FusionBudget& fusion_budget() const { return fusion_budget_; }
+
+  MapService& service() { return service_; }
+  double resume_grace_s() const { return resume_grace_s_; }
   std::shared_ptr<Session> Create(int64_t map_id, SessionConfig config, const std::string& owner = {});
   std::shared_ptr<Session> Find(const std::string& id);
   /// Ends sessions whose connection has been gone longer than the grace period.

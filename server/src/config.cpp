@@ -310,6 +310,7 @@ DaemonOptions Build(const po::variables_map& vm) {
       ParseUnsigned("max-scan-updated-voxels", get("max-scan-updated-voxels"), 1, 1ull << 40);
   o.api.limits.max_import_nodes = ParseUnsigned("max-import-nodes", get("max-import-nodes"), 1, 0xFFFFFFFFull);
   o.api.limits.max_json_grid_cells = ParseUnsigned("max-json-grid-cells", get("max-json-grid-cells"), 1, 1ull << 40);
+
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());
   o.api.web_root = get("web-root");

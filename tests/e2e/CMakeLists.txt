@@ -11,11 +11,11 @@ mapfuse_test(e2e_test
   events_test.cpp
   fuzz_regressions_test.cpp
   auth_test.cpp
-  hardening_test.cpp
   operations_test.cpp
   metrics_test.cpp
   hostile_test.cpp
   chaos_test.cpp
+  hardening_test.cpp
   transport_test.cpp
   ../testing/tls_client.cpp
 )

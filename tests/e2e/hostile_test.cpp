@@ -3,6 +3,7 @@
 // error code, the server still answers /healthz, and nothing stored changed (the map list, each
 // map's version and leaf count, and the .bt export byte for byte).
 #include <gtest/gtest.h>
+#include <unistd.h>
 
 #include <cmath>
 #include <cstring>
@@ -725,6 +726,51 @@ TEST_F(HostileInputTest, BrokenHellosAndControlMessagesCloseWithTheirCodes) {
     ASSERT_EQ(http().Get("/healthz").status, 200);
   }
   EXPECT_EQ(State(), before_);
+}
+
+}  // namespace
+}  // namespace mapfuse::e2e
+
+namespace mapfuse::e2e {
+namespace {
+
+void WriteFile(const std::filesystem::path& path, const std::string& text) {
+  std::filesystem::create_directories(path.parent_path());
+  std::ofstream(path) << text;
+}
+
+// The issue: the web root served node_modules/ (dev packages, lock files) to anyone.
+TEST(WebRootTest, ServesOnlyWhatItsServeListNames) {
+  const std::filesystem::path root = std::filesystem::temp_directory_path() / ("mapfuse-web-" + std::to_string(::getpid()));
+  WriteFile(root / "index.html", "<html>viewer</html>");
+  WriteFile(root / "src/viewer.js", "export {};");
+  WriteFile(root / "package.json", "{}");
+  WriteFile(root / ".env", "SECRET=1");
+  WriteFile(root / "node_modules/three/build/three.module.js", "export const three = 1;");
+  WriteFile(root / "node_modules/three/package.json", "{}");
+  WriteFile(root / "node_modules/playwright-core/lib/server.js", "dev only");
+  WriteFile(root / "serve.list", "# viewer\nindex.html\nsrc/\nnode_modules/three/build/three.module.js\n");
+  testing::ServerProcess server({"--web-root", root.string()});
+  testing::HttpClient http = server.Client();
+  EXPECT_EQ(http.Get("/").body, "<html>viewer</html>");
+  EXPECT_EQ(http.Get("/index.html").status, 200);
+  EXPECT_EQ(http.Get("/src/viewer.js").status, 200);
+  EXPECT_EQ(http.Get("/node_modules/three/build/three.module.js").status, 200);
+  for (const char* refused : {"/package.json", "/.env", "/serve.list", "/node_modules/three/package.json",
+                              "/node_modules/playwright-core/lib/server.js", "/src/../package.json",
+                              "/node_modules/three/build/../package.json", "/src"}) {
+    SCOPED_TRACE(refused);
+    EXPECT_EQ(http.Get(refused).status, 404);
+  }
+  // Without a serve.list: everything but hidden files and node_modules/.
+  std::filesystem::remove(root / "serve.list");
+  server.Restart();
+  testing::HttpClient again = server.Client();
+  EXPECT_EQ(again.Get("/package.json").status, 200);
+  EXPECT_EQ(again.Get("/src/viewer.js").status, 200);
+  EXPECT_EQ(again.Get("/.env").status, 404);
+  EXPECT_EQ(again.Get("/node_modules/three/build/three.module.js").status, 404);
+  std::filesystem::remove_all(root);
 }
 
 }  // namespace

@@ -23,6 +23,8 @@ VOLUME /data
 EXPOSE 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \
   CMD curl -fsS -o /dev/null http://127.0.0.1:8080/healthz || exit 1
-# Exec form: mapfused is PID 1 and receives SIGTERM itself.
+# Exec form: mapfused is PID 1 and receives SIGTERM itself. It must listen on 0.0.0.0 inside the
+# container to be reachable through the published port, so bearer tokens are required (--auth on;
+# create one with `mapfused token create`, README). compose.yaml publishes on the host's loopback only.
 CMD ["/opt/mapfuse/build/server/mapfused", "--host", "0.0.0.0", "--port", "8080", "--db", "/data/mapfuse.db", \
-     "--web-root", "/opt/mapfuse/web"]
+     "--web-root", "/opt/mapfuse/web", "--auth", "on"]

@@ -118,8 +118,10 @@ uint64_t CheckPcd(const std::string& bytes) {
   for (size_t i = 0; i < fields.size(); ++i) {
     const uint64_t size = Count(sizes[i], "SIZE");
     const uint64_t count = counts.empty() ? 1 : Count(counts[i], "COUNT");
+    // TYPE F of SIZE 1 or 2 made PCL's binary reader allocate ~100 TB (cloud_fuzz): floats are 4 or 8.
     if ((size != 1 && size != 2 && size != 4 && size != 8) ||
-        (types[i] != "F" && types[i] != "I" && types[i] != "U") || count == 0 || count > 4096) {
+        (types[i] != "F" && types[i] != "I" && types[i] != "U") ||
+        (types[i] == "F" && size != 4 && size != 8) || count == 0 || count > 4096) {
       Unreadable("bad PCD field " + fields[i]);
     }
     point_size += size * count;

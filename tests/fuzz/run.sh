@@ -21,6 +21,9 @@ jobs="${MAPFUSE_FUZZ_JOBS:-2}"
 
 ALL_TARGETS=(octomap change_set recorded_scan stored_blob mesh cloud stream_frame hello api)
 # Per target: the largest input mutated (bytes). Replayed regressions and seeds may be larger.
+# Per target: extra libFuzzer flags. api: entropic scheduling's bookkeeping over its ~25 000
+# features took half the time (1-3 execs/s instead of ~200).
+declare -A EXTRA=([api]="-entropic=0")
 declare -A MAX_LEN=([octomap]=8192 [change_set]=4096 [recorded_scan]=4096 [stored_blob]=4096 [mesh]=8192
                     [cloud]=8192 [stream_frame]=8192 [hello]=4096 [api]=8192)
 
@@ -94,7 +97,8 @@ run_target() {
       local budget=(-max_total_time="$seconds")
       [[ -n "$runs" ]] && budget=(-runs="$runs")
       echo "== fuzzing (${budget[*]})"
-      "$bin" "${common[@]}" "${budget[@]}" -max_len="${MAX_LEN[$t]:-4096}" "$work" "${dirs[@]}" || status=$?
+      # shellcheck disable=SC2086 # EXTRA holds separate flags
+      "$bin" "${common[@]}" "${budget[@]}" ${EXTRA[$t]:-} -max_len="${MAX_LEN[$t]:-4096}" "$work" "${dirs[@]}" || status=$?
     fi
     echo "== exit $status"
   } >"$logf" 2>&1

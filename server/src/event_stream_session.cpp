@@ -30,7 +30,8 @@ class EventStreamSession final : public api::EventSink,
         remote_(std::move(remote)),
         executor_(std::move(executor)),
         heartbeat_(executor_),
-        probe_(executor_) {}
+        probe_(executor_),
+        write_deadline_(executor_) {}
 
   ~EventStreamSession() override {
     if (registered_) state_.connections.Remove(this);
@@ -101,10 +102,17 @@ class EventStreamSession final : public api::EventSink,
 
   // Each write has a deadline: a watcher that stops reading fills the socket buffers, then its
   // write stalls and it is dropped (it reconnects with Last-Event-ID once it reads again).
+  // The deadline is a timer of its own, not the stream's expiry: that expiry also applies to the
+  // read that is always pending, which then timed out 30 s after a write and cut every feed.
   void WriteNext() {
     writing_ = true;
-    Lowest().expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+    write_deadline_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
         std::chrono::duration<double>(state_.options.event_write_timeout_s)));
+    write_deadline_.async_wait([self = shared_from_this()](boost::system::error_code ec) {
+      if (ec || self->finished_ || !self->writing_) return;
+      self->state_.logger.Log(LogLevel::kWarn, "event stream to " + self->remote_ + " does not read; closing it");
+      self->Finish();
+    });
     auto done = [self = shared_from_this()](boost::system::error_code ec, size_t) { self->OnWrite(ec); };
     if (tls_) {
       asio::async_write(*tls_, asio::buffer(*queue_.front()), std::move(done));
@@ -115,9 +123,7 @@ class EventStreamSession final : public api::EventSink,
 
   void OnWrite(boost::system::error_code ec) {
     writing_ = false;
-    if (ec == beast::error::timeout) {
-      state_.logger.Log(LogLevel::kWarn, "event stream to " + remote_ + " does not read; closing it");
-    }
+    write_deadline_.cancel();
     if (ec) return Finish();
     queued_bytes_ -= queue_.front()->size();
     queue_.pop_front();
@@ -174,6 +180,7 @@ class EventStreamSession final : public api::EventSink,
     subscription_.reset();  // no more events
     heartbeat_.cancel();
     probe_.cancel();
+    write_deadline_.cancel();
     if (started_) {
       boost::system::error_code ignored;
       Lowest().socket().shutdown(tcp::socket::shutdown_both, ignored);
@@ -195,6 +202,7 @@ class EventStreamSession final : public api::EventSink,
   std::unique_ptr<api::EventSubscription> subscription_;
   asio::steady_timer heartbeat_;
   asio::steady_timer probe_;  // ProbeAfterEof()
+  asio::steady_timer write_deadline_;  // WriteNext()
   const std::shared_ptr<const std::string> heartbeat_text_ =
       std::make_shared<const std::string>(": heartbeat\n\n");
   std::deque<std::shared_ptr<const std::string>> queue_;

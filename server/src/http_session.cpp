@@ -124,6 +124,22 @@ bool IsFramingHeader(beast::string_view name) {
          beast::iequals(name, "connection") || beast::iequals(name, "server");
 }
 
+// The request target as logged: the value of an access_token parameter (the event feed's token,
+// EventSource cannot send headers) replaced, so the log holds no credential.
+std::string RedactedTarget(std::string_view target) {
+  std::string out(target);
+  const size_t query = out.find('?');
+  if (query == std::string::npos) return out;
+  for (size_t at = query; at != std::string::npos && at < out.size(); at = out.find('&', at + 1)) {
+    constexpr std::string_view kKey = "access_token=";
+    if (out.compare(at + 1, kKey.size(), kKey) != 0) continue;
+    const size_t value = at + 1 + kKey.size();
+    const size_t end = std::min(out.find('&', value), out.size());
+    out.replace(value, end - value, "REDACTED");
+  }
+  return out;
+}
+
 // Errors meaning the peer went away or the connection ended without a request to answer.
 bool IsDisconnect(const beast::error_code& ec) {
   return ec == http::error::end_of_stream || ec == http::error::partial_message || ec == asio::error::eof ||
@@ -337,7 +353,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     if (ec == asio::error::operation_aborted || phase_ == Phase::kClosed) return CloseNow();  // our own close
     if (ec == beast::error::timeout) {  // the stream has closed the socket already
       if (phase_ == Phase::kReadingBody) {
-        state_.logger.Log(LogLevel::kInfo, remote_ + " " + method_ + " " + target_ +
+        state_.logger.Log(LogLevel::kInfo, remote_ + " " + method_ + " " + RedactedTarget(target_) +
                                                ": request body too slow or timed out after " +
                                                std::to_string(body_bytes_read_) +
                                                " bytes; connection closed");
@@ -576,7 +592,7 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     for (const auto& [name, value] : from_api.headers) {
       if (IsFramingHeader(name) || name.empty() || !HeaderValueIsSafe(name) || !HeaderValueIsSafe(value)) {
         state_.logger.Log(LogLevel::kWarn,
-                          "dropped response header '" + name + "' for " + method_ + " " + target_);
+                          "dropped response header '" + name + "' for " + method_ + " " + RedactedTarget(target_));
         continue;
       }
       response_.insert(name, value);
@@ -686,13 +702,13 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
     if (request_id_.empty()) request_id_ = state_.logger.RequestId({});
     state_.api.metrics().ObserveRequest({method_, route_, status_, latency_s, request_bytes_, bytes});
     if (!log_detail_.empty()) {
-      state_.logger.Log(LogLevel::kError, method_ + " " + target_ + " failed: " + log_detail_, request_id_);
+      state_.logger.Log(LogLevel::kError, method_ + " " + RedactedTarget(target_) + " failed: " + log_detail_, request_id_);
       log_detail_.clear();
     }
     if (!state_.logger.Enabled(LogLevel::kInfo)) return;
     std::string full_note(note);
     if (ec) full_note += ec.message();
-    state_.logger.LogRequest({remote_, method_, target_, route_, request_id_, status_, latency_s * 1e3,
+    state_.logger.LogRequest({remote_, method_, RedactedTarget(target_), route_, request_id_, status_, latency_s * 1e3,
                               request_bytes_, bytes, full_note},
                              log_line_);
   }

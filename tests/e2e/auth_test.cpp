@@ -365,6 +365,22 @@ TEST_F(AuthTest, EventFeedTakesHeaderOrAccessToken) {
   ExpectError(r, 401, "unauthorized");
 }
 
+// The log held every event feed's ?access_token= in its request lines.
+TEST_F(AuthTest, AccessTokenInTheQueryIsNotLogged) {
+  const uint16_t port = server().port();
+  const std::string secret = reader_.substr(reader_.rfind('_') + 1);
+  ASSERT_GE(secret.size(), 20u);
+  EXPECT_EQ(RawStatus(port, EventsRequest(port, MapPath(map_a_, "/events?after=0&access_token=" + reader_), "")), 200);
+  EXPECT_EQ(RawStatus(port, EventsRequest(port, MapPath(map_a_, "/events?access_token=" + reader_ + "x"), "")), 401);
+  std::string log;
+  for (int i = 0; i < 50 && log.find("access_token=REDACTED") == std::string::npos; ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+    log = server().stderr_text();
+  }
+  EXPECT_NE(log.find("access_token=REDACTED"), std::string::npos) << log.substr(log.size() > 2000 ? log.size() - 2000 : 0);
+  EXPECT_EQ(log.find(secret), std::string::npos) << "a token secret is in the log";
+}
+
 TEST_F(AuthTest, RevokedTokenStopsAtOnce) {
   const std::string robot = Create("robot", "map:write:" + std::to_string(map_a_));
   // Known once the server has re-read its tokens.

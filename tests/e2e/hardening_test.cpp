@@ -218,13 +218,13 @@ TEST_F(HardeningTest, ScanThatWouldCreateMillionsOfLeavesIs422AndChangesNothing)
 TEST_F(HardeningTest, ScanWhoseRaysCrossTooManyVoxelsIs413AndChangesNothing) {
   const int64_t id = SmallMap("rays");
   const MapState before = StateOf(id);
-  // 8 000 rays to the corners at 5 cm: some 770 M voxel steps, over the 500 M default.
+  // 8 000 rays to the corners at 5 cm: some 770 M voxel steps, over the 100 M default.
   auto r =
       http().Post(MapPath(id, "/scans?origin=0,0,0"), Floats(DiagonalScan(8000)), "application/octet-stream");
   ExpectError(r, 413, "scan_too_expensive");
   ExpectAlive();
   EXPECT_EQ(StateOf(id), before);
-  EXPECT_EQ(Json(http().Get("/v1/info"))["limits"]["max_scan_ray_voxels"], 500'000'000);
+  EXPECT_EQ(Json(http().Get("/v1/info"))["limits"]["max_scan_ray_voxels"], 100'000'000);
 }
 
 TEST_F(HardeningTest, StreamedFrameOverTheFusionBudgetIsRefusedAndLaterFramesFuse) {

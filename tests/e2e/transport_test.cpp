@@ -457,6 +457,40 @@ TEST(TransportLimitsTest, WatcherThatDoesNotReadIsDroppedAndFreesItsSlot) {
   ::close(fd);
 }
 
+// The soak found every event feed cut 30 s (--event-write-timeout-s) after it opened: the write
+// deadline was the stream's expiry, which also timed out the read that is always pending.
+TEST(TransportLimitsTest, WatcherThatReadsOutlivesTheWriteTimeout) {
+  testing::ServerProcess server({"--event-write-timeout-s", "1"});
+  testing::HttpClient http = server.Client();
+  ASSERT_EQ(http.Post("/v1/maps", R"({"name":"w","resolution_m":0.1})").status, 201);
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  ASSERT_GE(fd, 0);
+  sockaddr_in remote{};
+  remote.sin_family = AF_INET;
+  ::inet_pton(AF_INET, "127.0.0.1", &remote.sin_addr);
+  remote.sin_port = htons(server.port());
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&remote), sizeof remote), 0);
+  const std::string request = "GET /v1/maps/1/events HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n";
+  ASSERT_EQ(::send(fd, request.data(), request.size(), MSG_NOSIGNAL), static_cast<ssize_t>(request.size()));
+  timeval timeout{10, 0};
+  ::setsockopt(fd, SOL_SOCKET, SO_RCVTIMEO, &timeout, sizeof timeout);
+  std::string received;
+  auto read_until = [&](const std::string& needle) {
+    char buffer[4096];
+    while (received.find(needle) == std::string::npos) {
+      const ssize_t n = ::recv(fd, buffer, sizeof buffer, 0);
+      if (n <= 0) return false;  // closed (or 10 s without data)
+      received.append(buffer, static_cast<size_t>(n));
+    }
+    return true;
+  };
+  ASSERT_TRUE(read_until("\r\n\r\n"));
+  std::this_thread::sleep_for(std::chrono::milliseconds(3500));  // over three write timeouts, idle
+  ASSERT_EQ(http.Post("/v1/maps/1/scans", R"({"origin":[0,0,0.05],"points":[[1.05,0.05,0.05]]})").status, 200);
+  EXPECT_TRUE(read_until("\"version\":1")) << "the feed was closed: " << received;
+  ::close(fd);
+}
+
 TEST(TransportLimitsTest, OpenFileLimitIsRaisedToTheHardLimitAtStart) {
   rlimit original{};
   ASSERT_EQ(getrlimit(RLIMIT_NOFILE, &original), 0);

@@ -36,7 +36,7 @@ struct Limits {
   /// Per scan or streamed frame, before it is fused: voxels its rays cross (413 "scan_too_expensive";
   /// about 2.5 s of one core) and distinct voxels it updates, which bounds the leaves it creates
   /// (422 "too_many_new_leaves"; ~160 bytes a new leaf held in memory).
-  uint64_t max_scan_ray_voxels = 500'000'000;
+  uint64_t max_scan_ray_voxels = 100'000'000;  // ~3-10 s of one core; a 640x480 frame at 7 m, 5 cm: ~45 M
   uint64_t max_scan_updated_voxels = 8'000'000;
   /// .bt/.ot import: nodes the file's header may declare (422 "map_too_large", before reading).
   uint64_t max_import_nodes = 20'000'000;

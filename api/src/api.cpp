@@ -778,6 +778,12 @@ struct Api::Impl {
     const uint64_t version = service.Read(id, RequestedVersion(r, &body), [&](const core::OccupancyMap& map, uint64_t v) {
       const double resolution = map.options().resolution_m;
       const double bound = resolution * 32767.0;
+      // Ends outside the volume first: that is the client's mistake, not the request's size.
+      for (const auto& [from, to] : list) {
+        if (from.cwiseAbs().maxCoeff() >= bound || to.cwiseAbs().maxCoeff() >= bound) {
+          ThrowInvalid("out_of_bounds", "segment end outside the map's representable volume");
+        }
+      }
       // The walks cross at most the L1 distance in voxels (+1 per axis): bound the request's total.
       double walk = 0;
       for (const auto& [from, to] : list) walk += (to - from).lpNorm<1>() / resolution + 3;
@@ -787,9 +793,6 @@ struct Api::Impl {
                                             " voxels; send shorter or fewer segments");
       }
       for (const auto& [from, to] : list) {
-        if (from.cwiseAbs().maxCoeff() >= bound || to.cwiseAbs().maxCoeff() >= bound) {
-          ThrowInvalid("out_of_bounds", "segment end outside the map's representable volume");
-        }
         // A segment walk visits length / resolution voxels: bound it like a batch of points.
         if ((to - from).norm() / resolution > static_cast<double>(options.limits.max_points_per_request)) {
           TooLarge("segment_too_long", "a segment crosses more voxels than the point limit");

@@ -16,6 +16,7 @@ using tcp = asio::ip::tcp;
 namespace {
 constexpr size_t kMaxQueuedEvents = 4096;
 constexpr size_t kMaxQueuedBytes = 8u << 20;
+constexpr int kSendBufferBytes = 64 << 10;  // SO_SNDBUF of a watcher's socket
 // Tells EventSource how soon to reconnect after the stream ends.
 constexpr char kRetry[] = "retry: 1000\n\n";
 constexpr auto kEofProbeDelay = std::chrono::milliseconds(500);
@@ -50,6 +51,13 @@ class EventStreamSession final : public api::EventSink,
     connection_slot_ = std::move(connection_slot);
     watcher_slot_ = std::move(watcher_slot);
     Lowest().expires_never();
+    // A small kernel send buffer: events are small, the session's own queue is bounded, and a
+    // watcher that stops reading then stalls a write (and is dropped) after tens of KiB instead of
+    // the megabytes Linux would otherwise buffer per socket.
+    {
+      boost::system::error_code ignored;
+      Lowest().socket().set_option(asio::socket_base::send_buffer_size(kSendBufferBytes), ignored);
+    }
     subscription_ = std::move(subscription);
     if (!state_.connections.Add(this, weak_from_this())) return Finish();
     registered_ = true;

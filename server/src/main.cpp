@@ -1,7 +1,9 @@
 // mapfused: parse the configuration, open the store, load the API, serve until SIGTERM/SIGINT.
 // Exit codes: 0 after a clean shutdown (and for --help/--version), 1 when startup fails (database,
 // address in use...), 2 for a bad configuration.
+#include <csignal>
 #include <cstdio>
+#include <optional>
 #include <cstdlib>
 #include <exception>
 #include <string>
@@ -17,6 +19,11 @@
 namespace {
 
 constexpr int kExitStartupFailed = 1;
+
+void IgnoreStopSignals() {
+  std::signal(SIGTERM, SIG_IGN);
+  std::signal(SIGINT, SIG_IGN);
+}
 constexpr int kExitBadConfig = 2;
 
 }  // namespace
@@ -59,9 +66,18 @@ int main(int argc, char** argv) {
     stage = "cannot load the maps";
     api::Api api(store, options.api);
     stage = "cannot start the server";
-    server::Server server(options.server, api);
-    server.Run();
-    if (const int left = server.handlers_left(); left > 0) {
+    std::optional<server::Server> server(std::in_place, options.server, api);
+    server->Run();
+    // From here on a second SIGTERM/SIGINT (Ctrl-C twice, a supervisor's repeat) must not kill the
+    // process half-way through the API's teardown, where sessions commit what they hold. The
+    // server's signal set restores the default action when it is destroyed: ignore them again then.
+    IgnoreStopSignals();
+    const int left = server->handlers_left();
+    if (left == 0) {
+      server.reset();
+      IgnoreStopSignals();
+    }
+    if (left > 0) {
       // Waiting would break the shutdown bound, and destroying the API under running handlers is not
       // safe: leave now, as after kill -9 (each acknowledged version is durable; their clients were
       // answered 503 shutting_down).

@@ -368,7 +368,7 @@ TEST_F(AuthTest, EventFeedTakesHeaderOrAccessToken) {
 // The log held every event feed's ?access_token= in its request lines.
 TEST_F(AuthTest, AccessTokenInTheQueryIsNotLogged) {
   const uint16_t port = server().port();
-  const std::string secret = reader_.substr(reader_.rfind('_') + 1);
+  const std::string secret = reader_.substr(reader_.find('_', 3) + 1);  // mf_<id>_<secret>
   ASSERT_GE(secret.size(), 20u);
   EXPECT_EQ(RawStatus(port, EventsRequest(port, MapPath(map_a_, "/events?after=0&access_token=" + reader_), "")), 200);
   EXPECT_EQ(RawStatus(port, EventsRequest(port, MapPath(map_a_, "/events?access_token=" + reader_ + "x"), "")), 401);

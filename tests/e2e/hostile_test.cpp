@@ -229,9 +229,16 @@ std::vector<RestCase> QueryCases() {
       {"segments: missing", "POST", g, kJson, "{}", 400, "invalid_field"},
       {"segments: element string", "POST", g, kJson, R"({"segments":["a"]})", 400, "invalid_field"},
       {"segments: no to", "POST", g, kJson, R"({"segments":[{"from":[0,0,0]}]})", 400, "invalid_field"},
-      {"segments: to far", "POST", g, kJson, R"({"segments":[{"from":[0,0,0],"to":[1e9,0,0]}]})", 413, "query_too_expensive"},
-      {"segments: from far", "POST", g, kJson, R"({"segments":[{"from":[-1e9,0,0],"to":[0,0,0]}]})", 413, "query_too_expensive"},
+      {"segments: to far", "POST", g, kJson, R"({"segments":[{"from":[0,0,0],"to":[1e9,0,0]}]})", 400, "out_of_bounds"},
+      {"segments: from far", "POST", g, kJson, R"({"segments":[{"from":[-1e9,0,0],"to":[0,0,0]}]})", 400, "out_of_bounds"},
       {"segments: at the bound", "POST", g, kJson, R"({"segments":[{"from":[-3276.75,0,0],"to":[3276.75,0,0]}]})", 400, "out_of_bounds"},
+      {"segments: too expensive", "POST", g, kJson,
+       [] {
+         std::string body = R"({"segments":[)";
+         for (int i = 0; i < 1200; ++i) body += std::string(i ? "," : "") + R"({"from":[-3000,-3000,-3000],"to":[3000,3000,3000]})";
+         return body + "]}";
+       }(),
+       413, "query_too_expensive"},
       {"segments: unknown key", "POST", g, kJson, R"({"segments":[{"from":[0,0,0],"to":[1,0,0],"via":[0,1,0]}]})", 400, "unknown_field"},
       {"segments: to strings", "POST", g, kJson, R"({"segments":[{"from":[0,0,0],"to":["1","0","0"]}]})", 400, "invalid_field"},
       {"voxels: bbox 5 numbers", "GET", "/v1/maps/{A}/voxels?bbox=0,0,0,1,1", "", "", 400, "invalid_parameter"},

@@ -441,8 +441,9 @@ TEST(TransportLimitsTest, WatcherThatDoesNotReadIsDroppedAndFreesItsSlot) {
     return next.OpenEventStream("/v1/maps/1/events");
   };
   ASSERT_EQ(another_watcher_status(), 503);  // the silent watcher holds the address's only slot
-  // Versions whose events carry a 4 KB source each, until the stalled watcher's slot is free again.
-  const std::string source = json{{"note", std::string(4000, 'x')}}.dump();
+  // Versions whose events carry a 3 KB source each (a source over 4 KiB is left out of events), until
+  // the stalled watcher's slot is free again.
+  const std::string source = json{{"note", std::string(3000, 'x')}}.dump();
   int status = 503;
   for (int i = 0; i < 400 && status != 200; ++i) {
     const std::string scan = R"({"origin":[0,0,0.05],"source":)" + source + R"(,"points":[[)" +
@@ -556,12 +557,13 @@ TEST(TransportShutdownTest, SlowClientsDoNotHoldTheShutdownPastItsTimeout) {
 }
 
 TEST(TransportShutdownTest, HandlerStillRunningAtTheTimeoutIsAnswered503AndTheProcessExits) {
-  testing::ServerProcess server({"--shutdown-timeout-s", "0.2"});
+  testing::ServerProcess server({"--shutdown-timeout-s", "0.1"});
   testing::HttpClient http = server.Client();
   ASSERT_EQ(http.Post("/v1/maps", R"({"name":"busy","resolution_m":0.05})").status, 201);
-  // A scan that takes seconds to fuse: 100 000 rays of 4 m at 5 cm through fresh space.
+  // A scan that takes a second or more to fuse even on an idle machine: 100 000 rays of 8 m at 5 cm
+  // through fresh space (32 M voxel steps, over a million new leaves).
   constexpr int kRays = 100000;
-  constexpr float kRadiusM = 4;
+  constexpr float kRadiusM = 8;
   core::Points3f sphere;
   for (int i = 0; i < kRays; ++i) {
     const float z = 1 - 2 * (i + 0.5f) / kRays, r = std::sqrt(1 - z * z), phi = 2.399963f * i;
@@ -569,7 +571,7 @@ TEST(TransportShutdownTest, HandlerStillRunningAtTheTimeoutIsAnswered503AndThePr
   }
   const std::string body = MapfusedTest::Floats(sphere);
   std::thread terminate([&] {
-    std::this_thread::sleep_for(std::chrono::milliseconds(500));  // the body is in, the handler runs
+    std::this_thread::sleep_for(std::chrono::milliseconds(150));  // the body is in, the handler runs
     ::kill(server.pid(), SIGTERM);
   });
   testing::HttpClient busy(server.port(), 60);

@@ -263,6 +263,10 @@ struct Api::Impl {
     if (request.body.size() > options.limits.max_body_bytes) {
       TooLarge("payload_too_large", "body over the limit of " + std::to_string(options.limits.max_body_bytes) + " bytes");
     }
+    if (request.body.size() > options.limits.max_json_body_bytes && request.ContentType() == "application/json") {
+      TooLarge("json_too_large", "JSON body over the limit of " + std::to_string(options.limits.max_json_body_bytes) +
+                                     " bytes; send points as application/octet-stream float32 triples");
+    }
     const std::vector<std::string> segments = SplitPath(request.path);
     std::string allowed;
     for (const Route& route : routes) {
@@ -537,6 +541,7 @@ struct Api::Impl {
                                 {"max_voxels_per_response", l.max_voxels_per_response},
                                 {"max_grid_cells", l.max_grid_cells},
                                 {"max_json_grid_cells", l.max_json_grid_cells},
+                                {"max_json_body_bytes", l.max_json_body_bytes},
                                 {"max_scan_ray_voxels", l.max_scan_ray_voxels},
                                 {"max_scan_updated_voxels", l.max_scan_updated_voxels},
                                 {"max_import_nodes", l.max_import_nodes}}},

@@ -94,6 +94,7 @@ info:
     | 413 | `grid_too_large` | the map's xy extent (width × height, counted from the voxel keys) has more cells than `max_grid_cells` (64000000) for PGM/PNG/YAML, or than `max_json_grid_cells` (`--max-json-grid-cells`, 4000000) for `format=json`; the message gives the limit |
     | 413 | `query_too_expensive` | a ray query whose rays' `max_range_m` / resolution, or a segment query whose segments' voxels crossed, sum to more than `max_ray_voxels_per_request` (200000000) |
     | 413 | `scan_too_expensive` | a scan or streamed frame whose rays (origin to each end point voxel, cut at `max_range_m`) cross more than `max_scan_ray_voxels` voxels (`--max-scan-ray-voxels`, 100000000); refused before any ray is cast, nothing changed |
+    | 413 | `json_too_large` | an `application/json` body over `max_json_body_bytes` (`--max-json-body-bytes`, 16 MiB): JSON parses to ~20x its size; send points as `application/octet-stream` float32 triples (up to `--max-body-bytes`) |
     | 413 | `too_large` | the request needed more memory than the server could allocate |
     | 415 | `unsupported_media_type` | a `Content-Type` the route does not accept |
     | 431 | `headers_too_large` | answered by the HTTP server: request header over `--max-header-bytes` (default 64 KiB) |
@@ -121,6 +122,7 @@ info:
     | `max_voxels_per_response` | 2000000 |
     | `max_grid_cells` | 64000000 (PGM, PNG, YAML grids) |
     | `max_json_grid_cells` | 4000000 (`format=json` grids; `--max-json-grid-cells`) |
+    | `max_json_body_bytes` | 16777216 (any `application/json` body; `--max-json-body-bytes`; above: 413 `json_too_large`) |
     | `max_ray_voxels_per_request` | 200000000 (ray and segment queries) |
     | `max_scan_ray_voxels` | 100000000 (per scan or streamed frame; `--max-scan-ray-voxels`) |
     | `max_scan_updated_voxels` | 8000000 (per scan or streamed frame; `--max-scan-updated-voxels`) |

@@ -86,6 +86,8 @@ po::options_description SettingOptions() {
        "too_many_new_leaves")
     ("max-import-nodes", text(std::to_string(api.limits.max_import_nodes), "N"),
        "per .bt/.ot import: nodes the file may declare; above: 422 map_too_large")
+    ("max-json-body-bytes", text(std::to_string(api.limits.max_json_body_bytes), "SIZE"),
+       "largest application/json body (JSON parses to ~20x its size); larger gets 413 json_too_large")
     ("max-json-grid-cells", text(std::to_string(api.limits.max_json_grid_cells), "N"),
        "per grid?format=json: cells (width x height); above: 413 grid_too_large (PGM/PNG: 64 M)")
     ("snapshot-every-changed-leaves", text(std::to_string(api.snapshot_every_changed_leaves), "N"),
@@ -310,6 +312,7 @@ DaemonOptions Build(const po::variables_map& vm) {
       ParseUnsigned("max-scan-updated-voxels", get("max-scan-updated-voxels"), 1, 1ull << 40);
   o.api.limits.max_import_nodes = ParseUnsigned("max-import-nodes", get("max-import-nodes"), 1, 0xFFFFFFFFull);
   o.api.limits.max_json_grid_cells = ParseUnsigned("max-json-grid-cells", get("max-json-grid-cells"), 1, 1ull << 40);
+  o.api.limits.max_json_body_bytes = ParseBytes("max-json-body-bytes", get("max-json-body-bytes"), 1024, 1ull << 40);
 
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());

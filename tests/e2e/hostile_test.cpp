@@ -204,6 +204,7 @@ std::vector<RestCase> QueryCases() {
       {"points: unknown key", "POST", p, kJson, R"({"points":[[1,0,0]],"radius":1})", 400, "unknown_field"},
       {"points bin: 5 bytes", "POST", p, kOctet, "abcde", 400, "invalid_binary"},
       {"points bin: NaN", "POST", p, kOctet, FloatBytes({NAN, 0, 0}), 400, "invalid_points"},
+      {"points: 17 MiB of JSON", "POST", p, kJson, R"({"points":[)" + std::string(17 << 20, ' ') + "]}", 413, "json_too_large"},
       {"points: text/csv", "POST", p, "text/csv", "1,0,0", 415, "unsupported_media_type"},
       {"points: far away is unknown, not an error", "POST", p, kJson, R"({"points":[[1e30,0,0]]})", 200, ""},
       {"rays: missing", "POST", r, kJson, "{}", 400, "invalid_field"},

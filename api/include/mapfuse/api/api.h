@@ -33,6 +33,9 @@ struct Limits {
   /// JSON grids (format=json, the default): a cell costs ~20 bytes while the body is built; 413
   /// "grid_too_large" above.
   uint64_t max_json_grid_cells = 4'000'000;
+  /// JSON bodies parse into a DOM of ~20x their size (a 128 MB points query took 13 GB): 413
+  /// json_too_large above; the binary forms (float32 points) take up to max_body_bytes.
+  uint64_t max_json_body_bytes = 16ull << 20;
   /// Per scan or streamed frame, before it is fused: voxels its rays cross (413 "scan_too_expensive";
   /// about 2.5 s of one core) and distinct voxels it updates, which bounds the leaves it creates
   /// (422 "too_many_new_leaves"; ~160 bytes a new leaf held in memory).

@@ -2,6 +2,7 @@
 // request leaves the map and its versions as they were.
 #include "mapfuse/api/api.h"
 
+#include <cerrno>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -76,6 +77,15 @@ Response ErrorResponse(int status, const std::string& code, const std::string& m
 }
 
 bool IsOctetStream(const std::string& type) { return type == "application/octet-stream"; }
+
+// A map id in a path: digits only (strtoll alone takes " 1" and "+1" for map 1), 1 to INT64_MAX.
+std::optional<int64_t> ParseMapId(const std::string& text) {
+  if (text.empty() || text.find_first_not_of("0123456789") != std::string::npos) return std::nullopt;
+  errno = 0;
+  const long long v = std::strtoll(text.c_str(), nullptr, 10);
+  if (errno != 0 || v <= 0) return std::nullopt;
+  return v;
+}
 
 // Little-endian float32 triples (x86 and ARM hosts are little-endian; checked at compile time).
 static_assert(std::endian::native == std::endian::little, "binary forms assume a little-endian host");
@@ -278,15 +288,11 @@ struct Api::Impl {
         if (route.segments[i] == "{ig}" || route.segments[i] == "{token}") {
           continue;  // the handler parses it (initial_guess_not_found, token_not_found)
         } else if (route.segments[i] == "{id}") {
-          char* end = nullptr;
-          errno = 0;
-          const long long v = std::strtoll(segments[i].c_str(), &end, 10);
-          // Digits only: strtoll alone takes " 1" and "+1" for map 1.
-          if (segments[i].empty() || *end != '\0' || errno != 0 || v <= 0 ||
-              segments[i].find_first_not_of("0123456789") != std::string::npos) {
+          if (const auto parsed = ParseMapId(segments[i])) {
+            id = *parsed;
+          } else {
             bad_id = &segments[i];
           }
-          id = v;
         } else {
           match = route.segments[i] == segments[i];
         }
@@ -298,7 +304,7 @@ struct Api::Impl {
         allowed += (allowed.empty() ? "" : ", ") + route.method;
         continue;
       }
-      // EventSource cannot send headers: the event feed also takes ?access_token= (docs/security-auth.md).
+      // EventSource cannot send headers: the event feed also takes ?access_token= (docs/security.md).
       Guard::Verdict verdict = guard.Authorize(
           request, route.info.scope, id,
           route.info.pattern == "/v1/maps/{id}/events" ? TokenSources::kHeaderOrQuery : TokenSources::kHeader);
@@ -420,7 +426,7 @@ struct Api::Impl {
   void AddRoutes() {
     Add("GET", "/healthz", "public", [](const Request&, int64_t) { return JsonResponse(200, {{"status", "ok"}}); });
     Add("GET", "/metrics", "server:admin", [this](const Request&, int64_t) { return MetricsText(); });
-    // Scopes (docs/security-auth.md): map:read < map:write < map:admin, each on every map or on
+    // Scopes (docs/security.md): map:read < map:write < map:admin, each on every map or on
     // listed ones; server:admin includes them all. Routes without a map need an all-maps scope.
     Add("GET", "/v1/info", "authenticated", [this](const Request&, int64_t) { return Info(); });
     Add("POST", "/v1/maps", "map:write", [this](const Request& r, int64_t) { return CreateMap(r); });
@@ -1037,13 +1043,9 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
       result.rejection = std::move(refused);
       return result;
     }
-    char* end = nullptr;
-    errno = 0;
-    const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
-    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0 ||
-        segments[2].find_first_not_of("0123456789") != std::string::npos) {
-      throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
-    }
+    const std::optional<int64_t> parsed = ParseMapId(segments.at(2));
+    if (!parsed) throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
+    const int64_t id = *parsed;
     Guard::Verdict verdict = impl_->guard.Authorize(upgrade, route.scope, id, TokenSources::kHeader);
     if (verdict.rejection) {
       result.rejection = std::move(verdict.rejection);
@@ -1096,14 +1098,10 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
       result.rejection = std::move(refused);
       return result;
     }
-    char* end = nullptr;
-    errno = 0;
-    const long long id = std::strtoll(segments.at(2).c_str(), &end, 10);
-    if (segments[2].empty() || *end != '\0' || errno != 0 || id <= 0 ||
-        segments[2].find_first_not_of("0123456789") != std::string::npos) {
-      throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
-    }
-    // EventSource cannot send headers: ?access_token= is accepted here (docs/security-auth.md).
+    const std::optional<int64_t> parsed = ParseMapId(segments.at(2));
+    if (!parsed) throw Error(ErrorCode::kNotFound, "map_not_found", "map '" + segments[2] + "' not found");
+    const int64_t id = *parsed;
+    // EventSource cannot send headers: ?access_token= is accepted here (docs/security.md).
     Guard::Verdict verdict = impl_->guard.Authorize(request, route.scope, id, TokenSources::kHeaderOrQuery);
     if (verdict.rejection) {
       result.rejection = std::move(verdict.rejection);

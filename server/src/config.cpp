@@ -228,7 +228,7 @@ void RequireNonEmpty(const std::string& key, const std::string& value) {
   if (value.empty()) Fail(key, value, "a non-empty path");
 }
 
-// --auth, the browser checks and the per-client limits (issue 9; docs/security-auth.md).
+// --auth, the browser checks and the per-client limits (issue 9; docs/security.md).
 void BuildSecurity(const po::variables_map& vm, DaemonOptions& o) {
   auto get = [&vm](const char* key) { return vm[key].as<std::string>(); };
   api::SecurityOptions& sec = o.api.security;

@@ -82,6 +82,30 @@ size_t Utf8Length(std::string_view text, size_t i) {
 
 // A JSON string of `text`; bytes that are not UTF-8 (a client's target may hold any) become U+FFFD,
 // so every line parses.
+
+void AppendJsonField(std::string& out, std::string_view name, std::string_view value) {
+  out += ",\"";
+  out += name;
+  out += "\":";
+  AppendJsonString(out, value);
+}
+
+// {"time":"…","level":"…"
+void BeginJson(std::string& out, LogLevel level) {
+  out = "{\"time\":\"";
+  AppendTime(out);
+  out += "\",\"level\":\"";
+  out += JsonLevelName(level);
+  out += '"';
+}
+
+bool IsRequestIdChar(char c) {
+  return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '.' || c == '_' ||
+         c == ':' || c == '-';
+}
+
+}  // namespace
+
 void AppendJsonString(std::string& out, std::string_view text) {
   out.push_back('"');
   for (size_t i = 0; i < text.size();) {
@@ -126,29 +150,6 @@ void AppendJsonString(std::string& out, std::string_view text) {
   }
   out.push_back('"');
 }
-
-void AppendJsonField(std::string& out, std::string_view name, std::string_view value) {
-  out += ",\"";
-  out += name;
-  out += "\":";
-  AppendJsonString(out, value);
-}
-
-// {"time":"…","level":"…"
-void BeginJson(std::string& out, LogLevel level) {
-  out = "{\"time\":\"";
-  AppendTime(out);
-  out += "\",\"level\":\"";
-  out += JsonLevelName(level);
-  out += '"';
-}
-
-bool IsRequestIdChar(char c) {
-  return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '.' || c == '_' ||
-         c == ':' || c == '-';
-}
-
-}  // namespace
 
 Logger::Logger(LogLevel level, LogFormat format) : level_(level), format_(format) {
   std::random_device device;

@@ -16,6 +16,9 @@
 namespace mapfuse::server {
 
 /// Thread safe: any thread may log at any time; whole lines never interleave.
+/// Appends `text` as a JSON string literal (quotes, escapes; invalid UTF-8 becomes U+FFFD).
+void AppendJsonString(std::string& out, std::string_view text);
+
 class Logger {
  public:
   explicit Logger(LogLevel level, LogFormat format = LogFormat::kText);

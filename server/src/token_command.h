@@ -1,5 +1,5 @@
 // `mapfused token create|list|revoke`: manages the API tokens in the database, also while a server
-// runs on it (the server re-reads tokens every second; docs/security-auth.md).
+// runs on it (the server re-reads tokens every second; docs/security.md).
 #pragma once
 
 namespace mapfuse::server {

@@ -513,7 +513,7 @@ constexpr char kHello[] = R"({"op":"hello","protocol":1,"robot":"hostile","pose_
 
 struct FrameCase {
   std::string name;
-  std::string frame;  ///< the binary message; seq placeholder 0 is replaced by the next sequence number
+  std::string frame;  ///< the binary message; its sequence number (0 here) is set to the next one when sent
   std::string code;   ///< the error the frame gets; the session goes on
 };
 

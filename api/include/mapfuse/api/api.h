@@ -57,7 +57,7 @@ struct RouteInfo {
   std::string method;
   std::string pattern;
   /// "public", "authenticated", "map:read", "map:write", "map:admin" or "server:admin"
-  /// (api/src/auth.h, docs/security-auth.md).
+  /// (api/src/auth.h, docs/security.md).
   std::string scope;
 };
 

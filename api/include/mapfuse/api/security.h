@@ -1,7 +1,7 @@
 // Who may call the API and from where (issue 9): bearer tokens with scopes, the browser checks
 // (Host allow-list, Origin, explicit Content-Type, CORS by allow-list) and per-client limits. The
 // checks run inside api::Api (Handle, OpenStream, OpenEvents), so every transport gets them.
-// docs/security-auth.md describes the model; api/src/auth.cpp implements it.
+// docs/security.md describes the model; api/src/auth.cpp implements it.
 #pragma once
 
 #include <cstddef>

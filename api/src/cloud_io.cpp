@@ -2,6 +2,7 @@
 
 #include <pcl/io/pcd_io.h>
 #include <pcl/io/ply_io.h>
+#include <pcl/PCLPointCloud2.h>
 #include <pcl/point_types.h>
 #include <unistd.h>
 
@@ -113,7 +114,7 @@ uint64_t CheckPcd(const std::string& bytes) {
   }
   if (!has_points) points = width * height;
   if (points != width * height) Unreadable("PCD POINTS is not WIDTH x HEIGHT");
-  uint64_t point_size = 0;
+  uint64_t point_size = 0, values = 0;
   bool x = false, y = false, z = false;
   for (size_t i = 0; i < fields.size(); ++i) {
     const uint64_t size = Count(sizes[i], "SIZE");
@@ -125,6 +126,7 @@ uint64_t CheckPcd(const std::string& bytes) {
       Unreadable("bad PCD field " + fields[i]);
     }
     point_size += size * count;
+    values += count;
     if (point_size > kMaxPointBytes)
       Unreadable("PCD points are larger than " + std::to_string(kMaxPointBytes) + " bytes");
     x = x || fields[i] == "x";
@@ -143,7 +145,28 @@ uint64_t CheckPcd(const std::string& bytes) {
     if (remaining - 8 < compressed || uncompressed != points * point_size) {
       Unreadable("PCD compressed data does not match its header");
     }
-  } else if (data != "ascii") {
+  } else if (data == "ascii") {
+    // PCL reads short or long lines leniently (and a body whose lines all mismatched COUNT gave an
+    // empty cloud its conversion indexed, cloud_fuzz): each point is one line of exactly the values
+    // the header announces.
+    uint64_t lines = 0;
+    for (size_t at = pos; at < bytes.size();) {
+      size_t eol = bytes.find('\n', at);
+      if (eol == std::string::npos) eol = bytes.size();
+      const auto w = Words(bytes.substr(at, eol - at));
+      at = eol + 1;
+      if (w.empty()) continue;
+      if (w.size() != values) {
+        Unreadable("PCD line " + std::to_string(lines + 1) + " holds " + std::to_string(w.size()) +
+                   " values, the header announces " + std::to_string(values));
+      }
+      if (++lines > points) break;
+    }
+    if (lines != points) {
+      Unreadable("PCD data holds " + std::to_string(lines) + " points, the header announces " +
+                 std::to_string(points));
+    }
+  } else {
     Unreadable("PCD DATA must be ascii, binary or binary_compressed");
   }
   return points;
@@ -207,15 +230,17 @@ uint64_t CheckPly(const std::string& bytes) {
 LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
   if (bytes.empty()) core::ThrowInvalid("invalid_cloud", "empty point cloud file");
   const uint64_t announced = format == CloudFormat::kPcd ? CheckPcd(bytes) : CheckPly(bytes);
-  // PCL's conversion takes &cloud[0] of an empty cloud (an out-of-range operator[]; found by
-  // cloud_fuzz): a file without points is an empty cloud, PCL need not see it.
   if (announced == 0) return {};
   TempFile file(bytes, format == CloudFormat::kPcd ? ".pcd" : ".ply");
-  pcl::PointCloud<pcl::PointXYZ> cloud;
+  // PCL reads into its untyped PCLPointCloud2; the typed conversion (fromPCLPointCloud2) trusts
+  // width x height against the bytes read and took &cloud[0] of an empty cloud when an ASCII body's
+  // lines did not match COUNT (cloud_fuzz). The x, y, z floats are taken out here, every offset
+  // checked against the bytes PCL actually holds.
+  pcl::PCLPointCloud2 blob;
   int rc = -1;
   try {
-    rc = format == CloudFormat::kPcd ? pcl::io::loadPCDFile(file.path(), cloud)
-                                     : pcl::io::loadPLYFile(file.path(), cloud);
+    rc = format == CloudFormat::kPcd ? pcl::io::loadPCDFile(file.path(), blob)
+                                     : pcl::io::loadPLYFile(file.path(), blob);
   } catch (const std::exception& e) {
     rc = -1;
   }
@@ -223,17 +248,59 @@ LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
     core::ThrowInvalid("invalid_cloud", format == CloudFormat::kPcd ? "PCL could not read the PCD file"
                                                                     : "PCL could not read the PLY file");
   }
+  const uint64_t width = blob.width, height = blob.height, step = blob.point_step;
+  const uint64_t n = width * height;
+  if (n != announced) {
+    Unreadable("the file holds " + std::to_string(n) + " points, its header announces " +
+               std::to_string(announced));
+  }
+  if (step == 0 || blob.row_step < width * step ||
+      blob.data.size() < blob.row_step * (height - 1) + width * step) {
+    Unreadable("the point data does not match the file's header");
+  }
+  struct Axis {
+    uint64_t offset = 0;
+    bool is_double = false;
+    bool found = false;
+  } axes[3];
+  for (const auto& f : blob.fields) {
+    const int a = f.name == "x" ? 0 : f.name == "y" ? 1 : f.name == "z" ? 2 : -1;
+    if (a < 0) continue;
+    if (f.datatype != pcl::PCLPointField::FLOAT32 && f.datatype != pcl::PCLPointField::FLOAT64)
+      Unreadable("the " + f.name + " field is not a float");
+    axes[a].is_double = f.datatype == pcl::PCLPointField::FLOAT64;
+    axes[a].offset = f.offset;
+    axes[a].found = true;
+    if (f.count < 1 || axes[a].offset + (axes[a].is_double ? 8 : 4) > step)
+      Unreadable("the " + f.name + " field lies outside its point");
+  }
+  if (!axes[0].found || !axes[1].found || !axes[2].found) Unreadable("the file has no x, y, z fields");
   LoadedCloud out;
-  out.points.reserve(cloud.size());
-  for (const auto& p : cloud.points) {
-    if (std::isnan(p.x) || std::isnan(p.y) || std::isnan(p.z)) {
-      ++out.skipped_nan;
-      continue;
+  out.points.reserve(n);
+  for (uint64_t row = 0; row < height; ++row) {
+    const uint8_t* row_data = blob.data.data() + row * blob.row_step;
+    for (uint64_t col = 0; col < width; ++col) {
+      const uint8_t* point = row_data + col * step;
+      double v[3];
+      for (int a = 0; a < 3; ++a) {
+        if (axes[a].is_double) {
+          std::memcpy(&v[a], point + axes[a].offset, 8);
+        } else {
+          float f;
+          std::memcpy(&f, point + axes[a].offset, 4);
+          v[a] = f;
+        }
+      }
+      if (std::isnan(v[0]) || std::isnan(v[1]) || std::isnan(v[2])) {
+        ++out.skipped_nan;
+        continue;
+      }
+      if (!std::isfinite(v[0]) || !std::isfinite(v[1]) || !std::isfinite(v[2]) ||
+          std::abs(v[0]) > 3.0e38 || std::abs(v[1]) > 3.0e38 || std::abs(v[2]) > 3.0e38) {
+        core::ThrowInvalid("invalid_points", "point cloud has infinite coordinates");
+      }
+      out.points.emplace_back(static_cast<float>(v[0]), static_cast<float>(v[1]), static_cast<float>(v[2]));
     }
-    if (!std::isfinite(p.x) || !std::isfinite(p.y) || !std::isfinite(p.z)) {
-      core::ThrowInvalid("invalid_points", "point cloud has infinite coordinates");
-    }
-    out.points.emplace_back(p.x, p.y, p.z);
   }
   return out;
 }

@@ -79,6 +79,30 @@ TEST_F(MapfusedTest, FuzzRegressionCloudFilesWithoutPointsAreEmptyScans) {
   EXPECT_EQ(Json(http().Get(MapPath(id)))["version"], 0);
 }
 
+// cloud_fuzz: an ASCII PCD whose lines hold fewer values than COUNT announces passed our header
+// check; PCL skipped every line and its typed conversion indexed element 0 of the empty cloud. The
+// points are now taken from PCL's untyped cloud with every offset checked, and a body that holds
+// fewer points than its header is refused.
+TEST_F(MapfusedTest, FuzzRegressionPcdBodyThatDoesNotMatchCountIsRefused) {
+  const int64_t id = CreateMap("pcd-count", kResolution);
+  const std::string header =
+      "VERSION .7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 2 1 1 1\nWIDTH 2\n"
+      "HEIGHT 1\nPOINTS 2\nDATA ascii\n";
+  const auto bad = http().Post(MapPath(id, "/scans?origin=0,0,0"), header + "0 1 2 0\n0.5 0.75 2 1\n",
+                               "application/x-pcd");
+  EXPECT_EQ(bad.status, 400) << bad.body;
+  EXPECT_EQ(Json(bad)["error"].value("code", ""), "invalid_cloud") << bad.body;
+  // The same header with lines of five values is a cloud of two points (x is the first of its two).
+  const auto good = http().Post(MapPath(id, "/scans?origin=0,0,0"),
+                                header + "0.5 9 0.25 0.75 1\n-0.5 9 0.25 0.75 1\n", "application/x-pcd");
+  ASSERT_EQ(good.status, 200) << good.body;
+  EXPECT_EQ(Json(good).value("points", -1), 2) << good.body;
+  const json hit = PostJson(MapPath(id, "/query/points"), {{"points", {{0.55, 0.25, 0.75}, {-0.45, 0.25, 0.75}}}});
+  EXPECT_EQ(hit["results"][0].value("state", ""), "occupied") << hit.dump();
+  EXPECT_EQ(hit["results"][1].value("state", ""), "occupied") << hit.dump();
+  EXPECT_EQ(Json(http().Get(MapPath(id)))["version"], 1);
+}
+
 // hello_fuzz (UBSan): a statistical_outlier.mean_k of 1e300 was cast to int before its range check.
 TEST_F(MapfusedTest, FuzzRegressionHelloWithHugeMeanKIsRefused) {
   const int64_t id = CreateMap("huge-mean-k", kResolution);

@@ -1,6 +1,6 @@
 #include "cloud_io.h"
 
-#include <pcl/io/pcd_io.h>
+#include <pcl/io/lzf.h>
 #include <pcl/io/ply_io.h>
 #include <pcl/PCLPointCloud2.h>
 #include <pcl/point_types.h>
@@ -72,9 +72,51 @@ uint64_t Count(const std::string& text, const char* what) {
   return v;
 }
 
-// PCL 1.13 trusts a PCD header and crashes on a body shorter than it announces: check the header
-// against the bytes before PCL sees them. Returns the number of points announced.
-uint64_t CheckPcd(const std::string& bytes) {
+// A PCD file read by us, not by PCL: PCL 1.13's PCDReader trusts its header (a body shorter than
+// announced, mismatched ASCII lines, and, found by cloud_fuzz, a valid-looking binary file that
+// made it allocate ~100 TB). The header is parsed strictly, the body is checked against it, and x, y,
+// z are taken out with every offset bounded. binary_compressed bodies are LZF-decompressed with
+// PCL's lzfDecompress (bounded by the output size the header implies).
+struct PcdField {
+  std::string name;
+  uint64_t size = 0;
+  char type = 'F';
+  uint64_t count = 1;
+  uint64_t offset = 0;  ///< within a point (binary, ascii: index of its first value)
+};
+
+double ValueAt(const uint8_t* p, const PcdField& f) {
+  if (f.type == 'F') {
+    if (f.size == 4) {
+      float v;
+      std::memcpy(&v, p, 4);
+      return v;
+    }
+    double v;
+    std::memcpy(&v, p, 8);
+    return v;
+  }
+  uint64_t bits = 0;
+  std::memcpy(&bits, p, f.size);  // little-endian
+  if (f.type == 'U') return static_cast<double>(bits);
+  const int shift = static_cast<int>(64 - 8 * f.size);
+  return static_cast<double>(static_cast<int64_t>(bits << shift) >> shift);
+}
+
+void AddPoint(const double v[3], LoadedCloud& out) {
+  if (std::isnan(v[0]) || std::isnan(v[1]) || std::isnan(v[2])) {
+    ++out.skipped_nan;
+    return;
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (!std::isfinite(v[a]) || std::abs(v[a]) > 3.0e38) {
+      core::ThrowInvalid("invalid_points", "point cloud has infinite coordinates");
+    }
+  }
+  out.points.emplace_back(static_cast<float>(v[0]), static_cast<float>(v[1]), static_cast<float>(v[2]));
+}
+
+LoadedCloud ReadPcd(const std::string& bytes) {
   size_t pos = 0;
   std::vector<std::string> fields, sizes, types, counts;
   uint64_t width = 0, height = 1, points = 0;
@@ -88,14 +130,19 @@ uint64_t CheckPcd(const std::string& bytes) {
     const auto w = Words(line);
     if (w.empty() || w[0][0] == '#') continue;
     const std::vector<std::string> rest(w.begin() + 1, w.end());
+    auto once = [&](std::vector<std::string>& into) {
+      if (!into.empty()) Unreadable("PCD header has two " + w[0] + " lines");
+      if (rest.empty()) Unreadable("PCD header line " + w[0] + " is empty");
+      into = rest;
+    };
     if (w[0] == "FIELDS")
-      fields = rest;
+      once(fields);
     else if (w[0] == "SIZE")
-      sizes = rest;
+      once(sizes);
     else if (w[0] == "TYPE")
-      types = rest;
+      once(types);
     else if (w[0] == "COUNT")
-      counts = rest;
+      once(counts);
     else if (w[0] == "WIDTH" && rest.size() == 1)
       width = Count(rest[0], "WIDTH");
     else if (w[0] == "HEIGHT" && rest.size() == 1)
@@ -112,43 +159,86 @@ uint64_t CheckPcd(const std::string& bytes) {
       (!counts.empty() && counts.size() != fields.size())) {
     Unreadable("PCD header FIELDS, SIZE, TYPE and COUNT do not match");
   }
+  if (width > kMaxFilePoints || height > kMaxFilePoints || width * height > kMaxFilePoints)
+    Unreadable("PCD WIDTH x HEIGHT is too large");
   if (!has_points) points = width * height;
   if (points != width * height) Unreadable("PCD POINTS is not WIDTH x HEIGHT");
+  std::vector<PcdField> layout(fields.size());
   uint64_t point_size = 0, values = 0;
-  bool x = false, y = false, z = false;
+  const PcdField* axis[3] = {nullptr, nullptr, nullptr};
   for (size_t i = 0; i < fields.size(); ++i) {
-    const uint64_t size = Count(sizes[i], "SIZE");
-    const uint64_t count = counts.empty() ? 1 : Count(counts[i], "COUNT");
+    PcdField& f = layout[i];
+    f.name = fields[i];
+    f.size = Count(sizes[i], "SIZE");
+    f.count = counts.empty() ? 1 : Count(counts[i], "COUNT");
+    f.type = types[i].size() == 1 ? types[i][0] : '?';
     // TYPE F of SIZE 1 or 2 made PCL's binary reader allocate ~100 TB (cloud_fuzz): floats are 4 or 8.
-    if ((size != 1 && size != 2 && size != 4 && size != 8) ||
-        (types[i] != "F" && types[i] != "I" && types[i] != "U") ||
-        (types[i] == "F" && size != 4 && size != 8) || count == 0 || count > 4096) {
-      Unreadable("bad PCD field " + fields[i]);
+    if ((f.size != 1 && f.size != 2 && f.size != 4 && f.size != 8) ||
+        (f.type != 'F' && f.type != 'I' && f.type != 'U') || (f.type == 'F' && f.size != 4 && f.size != 8) ||
+        f.count == 0 || f.count > 4096) {
+      Unreadable("bad PCD field " + f.name);
     }
-    point_size += size * count;
-    values += count;
+    f.offset = point_size;
+    point_size += f.size * f.count;
+    values += f.count;
     if (point_size > kMaxPointBytes)
       Unreadable("PCD points are larger than " + std::to_string(kMaxPointBytes) + " bytes");
-    x = x || fields[i] == "x";
-    y = y || fields[i] == "y";
-    z = z || fields[i] == "z";
+    const int a = f.name == "x" ? 0 : f.name == "y" ? 1 : f.name == "z" ? 2 : -1;
+    if (a >= 0) {
+      if (axis[a] != nullptr) Unreadable("PCD file has two " + f.name + " fields");
+      axis[a] = &f;
+    }
   }
-  if (!x || !y || !z) Unreadable("PCD file has no x, y, z fields");
+  if (!axis[0] || !axis[1] || !axis[2]) Unreadable("PCD file has no x, y, z fields");
+  LoadedCloud out;
+  if (points == 0) return out;
   const uint64_t remaining = bytes.size() - pos;
+  const auto* body = reinterpret_cast<const uint8_t*>(bytes.data() + pos);
   if (data == "binary") {
     if (remaining < points * point_size) Unreadable("PCD binary data is shorter than its header says");
+    out.points.reserve(points);
+    for (uint64_t i = 0; i < points; ++i) {
+      const uint8_t* point = body + i * point_size;
+      double v[3];
+      for (int a = 0; a < 3; ++a) v[a] = ValueAt(point + axis[a]->offset, *axis[a]);
+      AddPoint(v, out);
+    }
   } else if (data == "binary_compressed") {
+    // [uint32 compressed size][uint32 uncompressed size][LZF]; decompressed, the fields lie one after
+    // the other, each for all points (structure of arrays).
     if (remaining < 8) Unreadable("PCD compressed data is truncated");
     uint32_t compressed = 0, uncompressed = 0;
-    std::memcpy(&compressed, bytes.data() + pos, 4);
-    std::memcpy(&uncompressed, bytes.data() + pos + 4, 4);
+    std::memcpy(&compressed, body, 4);
+    std::memcpy(&uncompressed, body + 4, 4);
     if (remaining - 8 < compressed || uncompressed != points * point_size) {
       Unreadable("PCD compressed data does not match its header");
     }
+    std::vector<uint8_t> raw(uncompressed);
+    errno = 0;
+    if (pcl::lzfDecompress(body + 8, compressed, raw.data(), uncompressed) != uncompressed) {
+      Unreadable("PCD compressed data is corrupt");
+    }
+    out.points.reserve(points);
+    for (uint64_t i = 0; i < points; ++i) {
+      double v[3];
+      for (int a = 0; a < 3; ++a) {
+        const PcdField& f = *axis[a];
+        v[a] = ValueAt(raw.data() + f.offset * points + i * f.size * f.count, f);
+      }
+      AddPoint(v, out);
+    }
   } else if (data == "ascii") {
-    // PCL reads short or long lines leniently (and a body whose lines all mismatched COUNT gave an
-    // empty cloud its conversion indexed, cloud_fuzz): each point is one line of exactly the values
-    // the header announces.
+    // Each point is one line of exactly the values the header announces (PCL read mismatched lines
+    // leniently; when all mismatched its conversion indexed an empty cloud: cloud_fuzz).
+    uint64_t index[3];
+    for (int a = 0; a < 3; ++a) {
+      index[a] = 0;
+      for (const auto& f : layout) {
+        if (&f == axis[a]) break;
+        index[a] += f.count;
+      }
+    }
+    out.points.reserve(points);
     uint64_t lines = 0;
     for (size_t at = pos; at < bytes.size();) {
       size_t eol = bytes.find('\n', at);
@@ -156,11 +246,19 @@ uint64_t CheckPcd(const std::string& bytes) {
       const auto w = Words(bytes.substr(at, eol - at));
       at = eol + 1;
       if (w.empty()) continue;
+      if (++lines > points) Unreadable("PCD data holds more points than its header announces");
       if (w.size() != values) {
-        Unreadable("PCD line " + std::to_string(lines + 1) + " holds " + std::to_string(w.size()) +
+        Unreadable("PCD line " + std::to_string(lines) + " holds " + std::to_string(w.size()) +
                    " values, the header announces " + std::to_string(values));
       }
-      if (++lines > points) break;
+      double v[3];
+      for (int a = 0; a < 3; ++a) {
+        const std::string& text = w[index[a]];
+        char* end = nullptr;
+        v[a] = std::strtod(text.c_str(), &end);
+        if (end == text.c_str() || *end != '\0') Unreadable("PCD line " + std::to_string(lines) + ": bad number");
+      }
+      AddPoint(v, out);
     }
     if (lines != points) {
       Unreadable("PCD data holds " + std::to_string(lines) + " points, the header announces " +
@@ -169,7 +267,7 @@ uint64_t CheckPcd(const std::string& bytes) {
   } else {
     Unreadable("PCD DATA must be ascii, binary or binary_compressed");
   }
-  return points;
+  return out;
 }
 
 uint64_t PlyTypeSize(const std::string& t) {
@@ -229,24 +327,22 @@ uint64_t CheckPly(const std::string& bytes) {
 
 LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
   if (bytes.empty()) core::ThrowInvalid("invalid_cloud", "empty point cloud file");
-  const uint64_t announced = format == CloudFormat::kPcd ? CheckPcd(bytes) : CheckPly(bytes);
+  if (format == CloudFormat::kPcd) return ReadPcd(bytes);
+  const uint64_t announced = CheckPly(bytes);
   if (announced == 0) return {};
-  TempFile file(bytes, format == CloudFormat::kPcd ? ".pcd" : ".ply");
-  // PCL reads into its untyped PCLPointCloud2; the typed conversion (fromPCLPointCloud2) trusts
-  // width x height against the bytes read and took &cloud[0] of an empty cloud when an ASCII body's
-  // lines did not match COUNT (cloud_fuzz). The x, y, z floats are taken out here, every offset
-  // checked against the bytes PCL actually holds.
+  TempFile file(bytes, ".ply");
+  // PCL reads the PLY into its untyped PCLPointCloud2; its typed conversion (fromPCLPointCloud2)
+  // trusts width x height against the bytes read (it took &cloud[0] of an empty cloud: cloud_fuzz).
+  // The x, y, z floats are taken out here, every offset checked against the bytes PCL holds.
   pcl::PCLPointCloud2 blob;
   int rc = -1;
   try {
-    rc = format == CloudFormat::kPcd ? pcl::io::loadPCDFile(file.path(), blob)
-                                     : pcl::io::loadPLYFile(file.path(), blob);
+    rc = pcl::io::loadPLYFile(file.path(), blob);
   } catch (const std::exception& e) {
     rc = -1;
   }
   if (rc < 0) {
-    core::ThrowInvalid("invalid_cloud", format == CloudFormat::kPcd ? "PCL could not read the PCD file"
-                                                                    : "PCL could not read the PLY file");
+    core::ThrowInvalid("invalid_cloud", "PCL could not read the PLY file");
   }
   const uint64_t width = blob.width, height = blob.height, step = blob.point_step;
   const uint64_t n = width * height;

@@ -92,6 +92,29 @@ TEST_F(MapfusedTest, RealOfficePcdMatchesStock) {
   octomap::OcTree stock = StockTree(resolution);
   stock.insertPointCloud(points, octomap::point3d(0, 0, 0), -1, false, true);
   ExpectSameAsStock(Fetch(id, resolution), stock);
+  // The same cloud as PCL writes it in the two other encodings (our PCD reader, not PCL's, reads
+  // uploads): the same map.
+  pcl::PointCloud<pcl::PointXYZRGB> full;
+  ASSERT_EQ(pcl::io::loadPCDFile(path.string(), full), 0);
+  for (const bool binary : {false, true}) {
+    SCOPED_TRACE(binary ? "binary" : "ascii");
+    const std::string file = (::testing::TempDir() + "/office1-") + (binary ? "binary" : "ascii") + ".pcd";
+    ASSERT_EQ(pcl::io::savePCDFile(file, full, binary), 0);
+    const int64_t again = CreateMap(binary ? "office-binary" : "office-ascii", resolution);
+    r = http().Post(MapPath(again, "/scans?origin=0,0,0"), ReadFile(file), "application/x-pcd");
+    ASSERT_EQ(r.status, 200) << r.body.substr(0, 300);
+    EXPECT_EQ(Json(r)["points"], 254456);
+    // PCL's ASCII writer keeps 8 digits: compare with what PCL itself reads back from this file.
+    pcl::PointCloud<pcl::PointXYZ> written;
+    ASSERT_EQ(pcl::io::loadPCDFile(file, written), 0);
+    octomap::Pointcloud written_points;
+    for (const auto& p : written.points)
+      if (std::isfinite(p.x)) written_points.push_back(p.x, p.y, p.z);
+    octomap::OcTree written_stock = StockTree(resolution);
+    written_stock.insertPointCloud(written_points, octomap::point3d(0, 0, 0), -1, false, true);
+    ExpectSameAsStock(Fetch(again, resolution), written_stock);
+    std::remove(file.c_str());
+  }
 }
 
 TEST_F(MapfusedTest, RealScanDatMatchesStock) {

@@ -7,6 +7,7 @@ add_library(mapfuse_api
   src/http.cpp
   src/api.cpp
   src/map_service.cpp
+  src/refusion.cpp
   src/json_io.cpp
   src/cloud_io.cpp
   src/grid_io.cpp

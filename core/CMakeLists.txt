@@ -8,6 +8,7 @@ add_library(mapfuse_core
   src/octomap_io.cpp
   src/fusion.cpp
   src/recorded_scan.cpp
+  src/relative_scan.cpp
   src/queries.cpp
   src/shared_map.cpp
   src/pose.cpp

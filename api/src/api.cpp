@@ -17,6 +17,7 @@
 #include "initial_guess.h"
 #include "json_io.h"
 #include "map_service.h"
+#include "refusion.h"
 #include "stream_session.h"
 #include "mapfuse/core/error.h"
 #include "mapfuse/storage/store.h"
@@ -176,12 +177,14 @@ struct Api::Impl {
         guesses(service, options.limits),
         guard(store, options.security) {
     streams.SetMaxSessionsPerClient(options.security.max_sessions_per_client);
+    streams.SetRefusion(&refusion);
     streams.SetFusionBudget({options.limits.max_scan_ray_voxels, options.limits.max_scan_updated_voxels});
     AddRoutes();
   }
 
   ApiOptions options;
   MapService service;
+  Refusion refusion{service};  // after service, before streams: sessions submit corrections to it
   StreamHub streams;  // after service: sessions commit through it, so they end first
   InitialGuessRoutes guesses;
   Guard guard;  // tokens, scopes, Host/Origin/Content-Type/CORS, rates (auth.h)
@@ -233,7 +236,7 @@ struct Api::Impl {
       bool match = true;
       for (size_t i = 0; i < segments.size() && match; ++i) {
         match = route.segments[i] == "{id}" || route.segments[i] == "{ig}" || route.segments[i] == "{token}" ||
-                route.segments[i] == segments[i];
+                route.segments[i] == "{sid}" || route.segments[i] == segments[i];
       }
       if (!match) continue;
       if (route.method == request.method || (route.method == "GET" && request.method == "HEAD")) {
@@ -285,7 +288,7 @@ struct Api::Impl {
       bool match = true;
       const std::string* bad_id = nullptr;
       for (size_t i = 0; i < segments.size() && match; ++i) {
-        if (route.segments[i] == "{ig}" || route.segments[i] == "{token}") {
+        if (route.segments[i] == "{ig}" || route.segments[i] == "{token}" || route.segments[i] == "{sid}") {
           continue;  // the handler parses it (initial_guess_not_found, token_not_found)
         } else if (route.segments[i] == "{id}") {
           if (const auto parsed = ParseMapId(segments[i])) {
@@ -414,7 +417,10 @@ struct Api::Impl {
     j["state"] = "ready";
     try {
       const auto stats = service.StatsOf(record.id);
-      j["stats"] = {{"leaves", stats.leaves}, {"nodes", stats.nodes}, {"memory_bytes", stats.memory_bytes}};
+      j["stats"] = {{"leaves", stats.leaves},
+                    {"nodes", stats.nodes},
+                    {"memory_bytes", stats.memory_bytes},
+                    {"stored_bytes", service.store().MapBytes(record.id)}};
       j["version"] = stats.version;  // the published version: what queries answer
       j["live_sessions"] = streams.LiveSessions(record.id);
     } catch (const Error&) {
@@ -498,8 +504,12 @@ struct Api::Impl {
       (void)service.Get(id);  // 404 for an unknown map
       const std::string trajectory = QueryParam(r, "trajectory", "true");
       if (trajectory != "true" && trajectory != "false") ThrowInvalid("invalid_parameter", "trajectory must be true or false");
-      return JsonResponse(200, streams.SessionsJson(id, trajectory == "true"));
+      return JsonResponse(200, SessionsPage(r, id, trajectory == "true"));
     });
+    Add("GET", "/v1/maps/{id}/sessions/{sid}/trajectory", "map:read",
+        [this](const Request& r, int64_t id) { return GetTrajectory(r, id); });
+    Add("PUT", "/v1/maps/{id}/sessions/{sid}/trajectory", "map:write",
+        [this](const Request& r, int64_t id) { return PutTrajectory(r, id); });
     Add("GET", "/v1/maps/{id}/events", "map:read", [this](const Request& r, int64_t id) {
       struct Collect final : EventSink {
         std::string body;
@@ -514,6 +524,121 @@ struct Api::Impl {
       response.headers.emplace_back("Cache-Control", "no-cache");
       return response;
     });
+  }
+
+  // ---- sessions and trajectories (docs/refusion.md) ----
+
+  static std::string SessionIdOf(const Request& r, int64_t map_id) {
+    const std::vector<std::string> parts = SplitPath(r.path);
+    const std::string& sid = parts.size() > 4 ? parts[4] : std::string();
+    const bool ok = !sid.empty() && sid.size() <= 64 && std::all_of(sid.begin(), sid.end(), [](char c) {
+      return std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_';
+    });
+    if (!ok) {
+      throw Error(ErrorCode::kNotFound, "session_not_found", "map " + std::to_string(map_id) + " has no session '" + sid + "'");
+    }
+    return sid;
+  }
+
+  static json StoredSessionJson(const storage::SessionRecord& s) {
+    return {{"id", s.id},
+            {"robot", s.robot},
+            {"pose_source", s.pose_source},
+            {"started_ms", s.started_ms},
+            {"ended_ms", s.ended_ms ? json(*s.ended_ms) : json(nullptr)},
+            {"nodes", s.nodes}};
+  }
+
+  // Stored sessions (live and ended) by start time, paged; live ones carry their live state.
+  json SessionsPage(const Request& r, int64_t id, bool with_trajectory) {
+    const uint64_t limit = ParseUnsigned(QueryParam(r, "limit", "100"), "limit");
+    if (limit < 1 || limit > 1000) ThrowInvalid("invalid_parameter", "limit must be 1..1000");
+    const std::string after = QueryParam(r, "after");
+    std::vector<storage::SessionRecord> stored = service.store().ListSessions(id, after, limit + 1);
+    const bool more = stored.size() > limit;
+    if (more) stored.pop_back();
+    json live = streams.SessionsJson(id, with_trajectory);
+    std::map<std::string, json> by_id;
+    for (auto& s : live["sessions"]) by_id[s.value("id", "")] = s;
+    json list = json::array();
+    for (const auto& s : stored) {
+      json j = StoredSessionJson(s);
+      if (auto it = by_id.find(s.id); it != by_id.end()) {
+        for (auto& [key, value] : it->second.items()) j[key] = value;
+        j["live"] = true;
+      } else {
+        j["live"] = false;
+        j["connected"] = false;
+        j["finished"] = true;
+      }
+      list.push_back(std::move(j));
+    }
+    json out = {{"map_id", id}, {"live_sessions", live["live_sessions"]}, {"sessions", list}};
+    out["next_after"] = more && !stored.empty() ? json(stored.back().id) : json(nullptr);
+    return out;
+  }
+
+  Response GetTrajectory(const Request& r, int64_t id) {
+    const std::string sid = SessionIdOf(r, id);
+    const storage::SessionRecord session = service.store().GetSession(id, sid);
+    const std::string format = QueryParam(r, "format", "json");
+    if (format != "json" && format != "tum") ThrowInvalid("invalid_parameter", "format must be json or tum");
+    const std::vector<storage::NodePose> nodes = service.store().LoadTrajectory(id, sid);
+    if (format == "tum") {
+      std::string text = "# mapfuse map " + std::to_string(id) + " session " + sid +
+                         ": timestamp tx ty tz qx qy qz qw (T_map_base; timestamp in s)\n";
+      char line[256];
+      for (const auto& n : nodes) {
+        const auto p = core::PoseToArray(n.T_map_base);
+        std::snprintf(line, sizeof line, "%lld.%09lld %.17g %.17g %.17g %.17g %.17g %.17g %.17g\n",
+                      static_cast<long long>(n.stamp_ns / 1'000'000'000), static_cast<long long>(std::llabs(n.stamp_ns % 1'000'000'000)),
+                      p[0], p[1], p[2], p[3], p[4], p[5], p[6]);
+        text += line;
+      }
+      Response response;
+      response.content_type = "text/plain; charset=utf-8";
+      response.body = std::move(text);
+      return response;
+    }
+    json list = json::array();
+    for (const auto& n : nodes) {
+      list.push_back({{"node", n.node}, {"stamp_ns", n.stamp_ns}, {"T_map_base", core::PoseToArray(n.T_map_base)}});
+    }
+    json out = StoredSessionJson(session);
+    out["map_id"] = id;
+    out["trajectory"] = std::move(list);
+    return JsonResponse(200, out);
+  }
+
+  Response PutTrajectory(const Request& r, int64_t id) {
+    const std::string sid = SessionIdOf(r, id);
+    (void)service.store().GetSession(id, sid);  // 404 session_not_found (also for another map's session)
+    std::vector<storage::NodePose> by_node;
+    std::vector<StampedPose> by_stamp;
+    double tolerance_s = 0.001;
+    const std::string type = r.ContentType();
+    if (type == "text/plain") {
+      if (r.query.count("stamp_tolerance_s")) tolerance_s = ParseFiniteDouble(QueryParam(r, "stamp_tolerance_s"), "stamp_tolerance_s");
+      by_stamp = ParseTum(r.body);
+    } else if (type == "application/json") {
+      const json body = ParseJsonObject(r);
+      RejectUnknownKeys(body, {"nodes", "stamp_tolerance_s"}, "trajectory");
+      const json* nodes = Member(body, "nodes");
+      if (nodes == nullptr) ThrowInvalid("invalid_correction", "nodes is required");
+      if (const json* t = Member(body, "stamp_tolerance_s")) tolerance_s = FiniteNumber(*t, "stamp_tolerance_s");
+      ParseCorrectionEntries(*nodes, sid, by_node, by_stamp);
+    } else {
+      throw Error(ErrorCode::kUnsupportedMediaType, "unsupported_media_type",
+                  "a trajectory is application/json or TUM text (text/plain)");
+    }
+    if (by_node.size() + by_stamp.size() == 0) ThrowInvalid("invalid_correction", "the correction has no poses");
+    if (by_node.size() + by_stamp.size() > 200'000) {
+      throw Error(ErrorCode::kPayloadTooLarge, "too_many_nodes", "a correction may set at most 200000 nodes (split it)");
+    }
+    MatchStamps(service.store(), id, sid, by_stamp, tolerance_s, by_node);
+    const CorrectionOutcome outcome = refusion.Correct(id, std::move(by_node));
+    if (outcome.error) throw *outcome.error;
+    return JsonResponse(200, OutcomeJson(outcome));
   }
 
   std::unique_ptr<EventSubscription> SubscribeEvents(const Request& r, int64_t id, std::shared_ptr<EventSink> sink) {
@@ -1025,7 +1150,10 @@ Response Api::Handle(const Request& request) { return impl_->Handle(request); }
 
 void Api::DetachStreams() { impl_->streams.DetachAll(); }
 
-void Api::BeginShutdown() { impl_->guesses.CancelAll(); }
+void Api::BeginShutdown() {
+  impl_->guesses.CancelAll();
+  impl_->refusion.BeginShutdown();
+}
 
 bool Api::IsStreamRequest(const Request& request) {
   const auto segments = SplitPath(request.path);

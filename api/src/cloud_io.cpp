@@ -1,53 +1,19 @@
 #include "cloud_io.h"
 
 #include <pcl/io/lzf.h>
-#include <pcl/io/ply_io.h>
-#include <pcl/PCLPointCloud2.h>
-#include <pcl/point_types.h>
-#include <unistd.h>
 
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
 #include <sstream>
 
 #include "mapfuse/core/error.h"
+#include "mapfuse/core/mesh.h"
 
 namespace mapfuse::api {
 namespace {
-
-// PCL reads files only: the body goes through a private temporary file, removed on every path.
-class TempFile {
- public:
-  explicit TempFile(const std::string& bytes, const char* suffix) {
-    std::string pattern =
-        (std::filesystem::temp_directory_path() / "mapfuse-upload-XXXXXX").string() + suffix;
-    std::vector<char> name(pattern.begin(), pattern.end());
-    name.push_back('\0');
-    const int fd = ::mkstemps(name.data(), static_cast<int>(std::strlen(suffix)));
-    if (fd < 0) throw core::Error(core::ErrorCode::kInternal, "internal", "cannot create a temporary file");
-    path_ = name.data();
-    size_t written = 0;
-    while (written < bytes.size()) {
-      const ssize_t n = ::write(fd, bytes.data() + written, bytes.size() - written);
-      if (n <= 0) {
-        ::close(fd);
-        throw core::Error(core::ErrorCode::kInternal, "internal", "cannot write a temporary file");
-      }
-      written += static_cast<size_t>(n);
-    }
-    ::close(fd);
-  }
-  ~TempFile() { std::remove(path_.c_str()); }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
-};
 
 [[noreturn]] void Unreadable(const std::string& why) { core::ThrowInvalid("invalid_cloud", why); }
 
@@ -270,134 +236,22 @@ LoadedCloud ReadPcd(const std::string& bytes) {
   return out;
 }
 
-uint64_t PlyTypeSize(const std::string& t) {
-  if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
-  if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
-  if (t == "int" || t == "uint" || t == "float" || t == "int32" || t == "uint32" || t == "float32") return 4;
-  if (t == "double" || t == "float64") return 8;
-  Unreadable("unknown PLY property type '" + t + "'");
-}
-
-// The same for PLY: the header's elements must fit in the bytes that follow it. Returns the number
-// of vertices announced.
-uint64_t CheckPly(const std::string& bytes) {
-  if (bytes.rfind("ply", 0) != 0) Unreadable("not a PLY file");
-  size_t pos = 0;
-  bool binary = false, ended = false, has_vertex = false, in_vertex = false;
-  int vertex_xyz = 0;
-  uint64_t minimum = 0, element_count = 0, vertices = 0;
-  while (!ended) {
-    const size_t eol = bytes.find('\n', pos);
-    if (eol == std::string::npos) Unreadable("PLY header has no end_header");
-    const auto w = Words(bytes.substr(pos, eol - pos));
-    pos = eol + 1;
-    if (w.empty()) continue;
-    if (w[0] == "format") {
-      if (w.size() < 2 ||
-          (w[1] != "ascii" && w[1] != "binary_little_endian" && w[1] != "binary_big_endian")) {
-        Unreadable("bad PLY format line");
-      }
-      binary = w[1] != "ascii";
-    } else if (w[0] == "element") {
-      if (w.size() != 3) Unreadable("bad PLY element line");
-      element_count = Count(w[2], "PLY element count");
-      in_vertex = w[1] == "vertex";
-      if (in_vertex && has_vertex) Unreadable("PLY file has two vertex elements");
-      has_vertex = has_vertex || in_vertex;
-      if (in_vertex) vertices = element_count;
-    } else if (w[0] == "property") {
-      if (w.size() >= 5 && w[1] == "list") {
-        minimum += element_count * PlyTypeSize(w[2]);  // at least the list lengths
-      } else if (w.size() == 3) {
-        minimum += element_count * PlyTypeSize(w[1]);
-        if (in_vertex && (w[2] == "x" || w[2] == "y" || w[2] == "z")) ++vertex_xyz;
-      } else {
-        Unreadable("bad PLY property line");
-      }
-    } else if (w[0] == "end_header") {
-      ended = true;
-    }
-  }
-  if (!has_vertex || vertex_xyz != 3) Unreadable("PLY file has no vertex element with x, y, z");
-  if (binary && bytes.size() - pos < minimum) Unreadable("PLY binary data is shorter than its header says");
-  return vertices;
-}
-
 }  // namespace
 
 LoadedCloud ReadCloud(const std::string& bytes, CloudFormat format) {
   if (bytes.empty()) core::ThrowInvalid("invalid_cloud", "empty point cloud file");
   if (format == CloudFormat::kPcd) return ReadPcd(bytes);
-  const uint64_t announced = CheckPly(bytes);
-  if (announced == 0) return {};
-  TempFile file(bytes, ".ply");
-  // PCL reads the PLY into its untyped PCLPointCloud2; its typed conversion (fromPCLPointCloud2)
-  // trusts width x height against the bytes read (it took &cloud[0] of an empty cloud: cloud_fuzz).
-  // The x, y, z floats are taken out here, every offset checked against the bytes PCL holds.
-  pcl::PCLPointCloud2 blob;
-  int rc = -1;
+  // PLY through core's strict reader (the one meshes use, fuzzed by mesh_fuzz): PCL's PLY reader
+  // aborted the process on an empty obj_info line (an assert inside libpcl_io; cloud_fuzz).
+  core::PlyCloud cloud;
   try {
-    rc = pcl::io::loadPLYFile(file.path(), blob);
-  } catch (const std::exception& e) {
-    rc = -1;
+    cloud = core::ReadPlyCloud(bytes);
+  } catch (const core::Error& e) {
+    core::ThrowInvalid("invalid_cloud", e.what());
   }
-  if (rc < 0) {
-    core::ThrowInvalid("invalid_cloud", "PCL could not read the PLY file");
-  }
-  const uint64_t width = blob.width, height = blob.height, step = blob.point_step;
-  const uint64_t n = width * height;
-  if (n != announced) {
-    Unreadable("the file holds " + std::to_string(n) + " points, its header announces " +
-               std::to_string(announced));
-  }
-  if (step == 0 || blob.row_step < width * step ||
-      blob.data.size() < blob.row_step * (height - 1) + width * step) {
-    Unreadable("the point data does not match the file's header");
-  }
-  struct Axis {
-    uint64_t offset = 0;
-    bool is_double = false;
-    bool found = false;
-  } axes[3];
-  for (const auto& f : blob.fields) {
-    const int a = f.name == "x" ? 0 : f.name == "y" ? 1 : f.name == "z" ? 2 : -1;
-    if (a < 0) continue;
-    if (f.datatype != pcl::PCLPointField::FLOAT32 && f.datatype != pcl::PCLPointField::FLOAT64)
-      Unreadable("the " + f.name + " field is not a float");
-    axes[a].is_double = f.datatype == pcl::PCLPointField::FLOAT64;
-    axes[a].offset = f.offset;
-    axes[a].found = true;
-    if (f.count < 1 || axes[a].offset + (axes[a].is_double ? 8 : 4) > step)
-      Unreadable("the " + f.name + " field lies outside its point");
-  }
-  if (!axes[0].found || !axes[1].found || !axes[2].found) Unreadable("the file has no x, y, z fields");
   LoadedCloud out;
-  out.points.reserve(n);
-  for (uint64_t row = 0; row < height; ++row) {
-    const uint8_t* row_data = blob.data.data() + row * blob.row_step;
-    for (uint64_t col = 0; col < width; ++col) {
-      const uint8_t* point = row_data + col * step;
-      double v[3];
-      for (int a = 0; a < 3; ++a) {
-        if (axes[a].is_double) {
-          std::memcpy(&v[a], point + axes[a].offset, 8);
-        } else {
-          float f;
-          std::memcpy(&f, point + axes[a].offset, 4);
-          v[a] = f;
-        }
-      }
-      if (std::isnan(v[0]) || std::isnan(v[1]) || std::isnan(v[2])) {
-        ++out.skipped_nan;
-        continue;
-      }
-      if (!std::isfinite(v[0]) || !std::isfinite(v[1]) || !std::isfinite(v[2]) ||
-          std::abs(v[0]) > 3.0e38 || std::abs(v[1]) > 3.0e38 || std::abs(v[2]) > 3.0e38) {
-        core::ThrowInvalid("invalid_points", "point cloud has infinite coordinates");
-      }
-      out.points.emplace_back(static_cast<float>(v[0]), static_cast<float>(v[1]), static_cast<float>(v[2]));
-    }
-  }
+  out.points = std::move(cloud.points);
+  out.skipped_nan = cloud.skipped_nan;
   return out;
 }
 

@@ -1,4 +1,4 @@
-// Private: point cloud files (PCD, PLY) read with PCL, and the PCD export of occupied voxels.
+// Private: point cloud files (PCD: our reader; PLY: core's PLY reader), and the PCD export of occupied voxels.
 // PCL's headers stay in cloud_io.cpp.
 #pragma once
 

@@ -147,7 +147,8 @@ std::shared_ptr<MapService::LiveMap> MapService::Find(int64_t id) {
 
 MapService::CommitResult MapService::Modify(int64_t id, const std::string& source_json,
                                             const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate,
-                                            const std::vector<core::RecordedScan>* measurements) {
+                                            const std::vector<core::RecordedScan>* measurements,
+                                            const std::vector<storage::NodePose>* pose_updates) {
   auto live = Find(id);
   std::lock_guard commit(live->commit_mutex);
   {
@@ -180,8 +181,10 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   result.version = write->base_version();
   if (changes.empty()) {
     // A scan that changed nothing (a saturated map) is still evidence for a later re-fusion.
-    if (measurements != nullptr && !measurements->empty())
-      store_.AppendMeasurements(id, result.version, *measurements);
+    if ((measurements != nullptr && !measurements->empty()) || (pose_updates != nullptr && !pose_updates->empty())) {
+      static const std::vector<core::RecordedScan> kNone;
+      store_.AppendMeasurements(id, result.version, measurements != nullptr ? *measurements : kNone, pose_updates);
+    }
     return result;
   }
   result.version += 1;
@@ -193,7 +196,7 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   if (snapshot_due) snapshot = write->map().Snapshot();
   // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
   store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr,
-                       measurements);
+                       measurements, pose_updates);
   write->Publish(result.version);
   feed_.PublishVersion(id, result.version, result.changed_leaves, source_json);  // watchers pull the diff
   live->changed_since_snapshot = snapshot_due ? 0 : live->changed_since_snapshot + changes.size();
@@ -226,6 +229,10 @@ std::shared_ptr<const core::OccupancyMap> MapService::Materialize(LiveMap& live,
   cache_.emplace_front(key, map);
   while (cache_.size() > options_.materialized_cache_entries) cache_.pop_back();
   return map;
+}
+
+core::OccupancyMap MapService::BuildAt(int64_t id, uint64_t version) {
+  return Read(id, version, [](const core::OccupancyMap& map, uint64_t) { return map.Clone(); });
 }
 
 core::ChangeSet MapService::Diff(int64_t id, uint64_t from, uint64_t to) {

@@ -72,7 +72,11 @@ class MapService {
   /// `mutate` returns, so `mutate` may complete it.
   CommitResult Modify(int64_t id, const std::string& source_json,
                       const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate,
-                      const std::vector<core::RecordedScan>* measurements = nullptr);
+                      const std::vector<core::RecordedScan>* measurements = nullptr,
+                      const std::vector<storage::NodePose>* pose_updates = nullptr);
+
+  /// A private copy of the map at `version` (re-fusion builds on it). Throws like Read.
+  [[nodiscard]] core::OccupancyMap BuildAt(int64_t id, uint64_t version);
 
   /// Runs f(map, version) at `version` (latest if nullopt). Latest never waits for writers; a past
   /// version is materialised (and cached). Throws kNotFound "version_not_found".

@@ -1,5 +1,7 @@
 #include "stream_session.h"
 
+#include "refusion.h"
+
 #include <algorithm>
 #include <cmath>
 #include <random>
@@ -69,7 +71,7 @@ bool InBounds(const core::Points3f& points, const Eigen::Vector3f& origin, doubl
 SessionConfig ParseHello(const json& hello) {
   if (!hello.is_object()) BadHello("hello must be a JSON object");
   RejectUnknownKeys(hello, {"op", "protocol", "robot", "pose_source", "T_map_odom", "sensors", "filters", "commit",
-                            "queue", "resume", "pose_timeout_s"},
+                            "queue", "resume", "pose_timeout_s", "record"},
                     "hello");
   SessionConfig c;
   if (const json* p = Member(hello, "protocol"); p != nullptr && !(p->is_number_integer() && p->get<int>() == 1)) {
@@ -210,6 +212,16 @@ SessionConfig ParseHello(const json& hello) {
     }
     c.commit_every_frames = static_cast<uint32_t>(frames);
   }
+  if (const json* rec = Member(hello, "record")) {
+    if (!rec->is_object()) BadHello("record must be an object");
+    RejectUnknownKeys(*rec, {"cell_m", "quantum_m"}, "record");
+    c.record.cell_m = Number(*rec, "cell_m", c.record.cell_m, "record");
+    c.record.quantum_m = Number(*rec, "quantum_m", c.record.quantum_m, "record");
+    if (Member(*rec, "cell_m") != nullptr && !(c.record.cell_m >= 0 && c.record.cell_m <= 10)) {
+      BadHello("record.cell_m must be in [0, 10] (0: keep every point)");
+    }
+    if (!(c.record.quantum_m >= 1e-4 && c.record.quantum_m <= 0.01)) BadHello("record.quantum_m must be in [0.0001, 0.01]");
+  }
   if (const json* q = Member(hello, "queue")) {
     if (!q->is_object()) BadHello("queue must be an object");
     RejectUnknownKeys(*q, {"max_frames"}, "queue");
@@ -264,6 +276,7 @@ class Connection : public StreamConnection {
       return Hello(message);
     }
     if (op == "stats" || op == "flush" || op == "bye") return session_->OnControl(op);
+    if (op == "pose_correction") return session_->OnPoseCorrection(message);
     if (op == "hello") {
       sink_->SendText(json{{"op", "error"}, {"code", "invalid_hello"}, {"message", "hello was already sent"}}.dump());
       return;
@@ -363,6 +376,10 @@ class Connection : public StreamConnection {
 // ---------------------------------------------------------------- hub
 
 StreamHub::StreamHub(MapService& service, double resume_grace_s) : service_(service), resume_grace_s_(resume_grace_s) {
+  // No session survives a restart: those the store still holds as open ended with the last server.
+  service_.store().EndOpenSessions(std::chrono::duration_cast<std::chrono::milliseconds>(
+                                       std::chrono::system_clock::now().time_since_epoch())
+                                       .count());
   // Ending a session joins its worker, which may be busy for a while: never on an io thread.
   reaper_ = std::thread([this] {
     std::unique_lock lock(reaper_mutex_);
@@ -528,7 +545,22 @@ void Session::Start() {
   const storage::MapRecord record = hub_.service().Get(map_id_);
   version_ = record.version;
   resolution_m_ = record.resolution_m;
+  if (config_.record.cell_m < 0) config_.record.cell_m = resolution_m_ / 2;
+  started_ms_ = std::chrono::duration_cast<std::chrono::milliseconds>(
+                    std::chrono::system_clock::now().time_since_epoch())
+                    .count();
+  hub_.service().store().SaveSession(map_id_, StoredRecord(std::nullopt));
   worker_ = std::thread([this] { Run(); });
+}
+
+storage::SessionRecord Session::StoredRecord(std::optional<int64_t> ended_ms) const {
+  storage::SessionRecord r;
+  r.id = id_;
+  r.robot = config_.robot;
+  r.pose_source = config_.pose_source == PoseSource::kClient ? "client" : "odometry";
+  r.started_ms = started_ms_;
+  r.ended_ms = ended_ms;
+  return r;
 }
 
 void Session::Stop() {
@@ -538,6 +570,17 @@ void Session::Stop() {
   }
   wake_.notify_all();
   if (worker_.joinable() && worker_.get_id() != std::this_thread::get_id()) worker_.join();
+  if (started_ms_ != 0 && !end_saved_.exchange(true)) {
+    try {
+      const int64_t now = std::chrono::duration_cast<std::chrono::milliseconds>(
+                              std::chrono::system_clock::now().time_since_epoch())
+                              .count();
+      hub_.service().store().SaveSession(map_id_, StoredRecord(now));
+    } catch (const core::Error&) {
+      // The map was deleted (its sessions with it), or the store failed: the end time is lost,
+      // nothing else.
+    }
+  }
 }
 
 void Session::Attach(std::shared_ptr<StreamSink> sink, std::optional<uint64_t> last_acked) {
@@ -680,6 +723,60 @@ void Session::OnControl(const std::string& op) {
   if (op == "flush" && !queue_.empty() && queue_.back().kind == Item::kFlush) return;
   queue_.push_back({op == "bye" ? Item::kBye : op == "shutdown" ? Item::kShutdown : Item::kFlush, {}, 0, Clock::now(), {}});
   wake_.notify_one();
+}
+
+void Session::OnPoseCorrection(const json& message) {
+  std::string correction_id;
+  auto fail = [&](const core::Error& e) {
+    std::lock_guard lock(mutex_);
+    ++errors_;
+    Send(json{{"op", "error"}, {"code", e.reason()}, {"message", e.what()}, {"correction", correction_id}}.dump());
+  };
+  try {
+    RejectUnknownKeys(message, {"op", "id", "session", "nodes", "stamp_tolerance_s"}, "pose_correction");
+    if (const json* id = Member(message, "id")) {
+      if (!id->is_string() || id->get<std::string>().size() > 64) {
+        ThrowInvalid("invalid_correction", "pose_correction.id must be a string of at most 64 bytes");
+      }
+      correction_id = id->get<std::string>();
+    }
+    std::string session = id_;
+    if (const json* s = Member(message, "session")) {
+      if (!s->is_string()) ThrowInvalid("invalid_correction", "pose_correction.session must be a session id");
+      session = s->get<std::string>();
+      (void)hub_.service().store().GetSession(map_id_, session);  // 404 for another map's session
+    }
+    const json* nodes = Member(message, "nodes");
+    if (nodes == nullptr) ThrowInvalid("invalid_correction", "pose_correction needs nodes");
+    double tolerance_s = 0.001;
+    if (const json* t = Member(message, "stamp_tolerance_s")) tolerance_s = Number(message, "stamp_tolerance_s", 0.001, "pose_correction");
+    std::vector<storage::NodePose> by_node;
+    std::vector<StampedPose> by_stamp;
+    ParseCorrectionEntries(*nodes, session, by_node, by_stamp);
+    MatchStamps(hub_.service().store(), map_id_, session, by_stamp, tolerance_s, by_node);
+    if (hub_.refusion() == nullptr) throw core::Error(core::ErrorCode::kUnavailable, "unavailable", "corrections are not served");
+    std::weak_ptr<Session> weak = weak_from_this();
+    hub_.refusion()->Submit(map_id_, std::move(by_node), [weak, correction_id](const CorrectionOutcome& outcome) {
+      auto self = weak.lock();
+      if (!self) return;
+      std::lock_guard lock(self->mutex_);
+      if (outcome.error) {
+        ++self->errors_;
+        self->Send(json{{"op", "error"},
+                        {"code", outcome.error->reason()},
+                        {"message", outcome.error->what()},
+                        {"correction", correction_id}}
+                       .dump());
+        return;
+      }
+      json answer = OutcomeJson(outcome);
+      answer["op"] = "correction_applied";
+      answer["id"] = correction_id;
+      self->Send(answer.dump());
+    });
+  } catch (const core::Error& e) {
+    fail(e);
+  }
 }
 
 std::string Session::StatsJson() {
@@ -879,15 +976,31 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
   }
   const auto& pt = config_.filters.pass_through;
   if (pt && !pt->in_map_frame) points_sensor = core::PassThrough(points_sensor, pt->min, pt->max);
-  core::Points3f points_map = core::Transform(points_sensor, T_map_sensor);
-  if (pt && pt->in_map_frame) points_map = core::PassThrough(points_map, pt->min, pt->max);
-  points_map = core::ApplyCloudFilters(points_map, config_.filters);
-  ready.origin_map = T_map_sensor.translation().cast<float>();
-  if (!InBounds(points_map, ready.origin_map, resolution_m_)) {
+  // The frame is recorded in its sensor frame (docs/refusion.md). Filters that work in the map frame
+  // (a map-frame box, outlier removal, voxel grid, MLS) run at the pose the frame arrived with and
+  // their output is taken back to the sensor frame; without them the sensor-frame points are
+  // recorded as they are, so a record does not depend on the pose it first had.
+  const auto& f = config_.filters;
+  const bool map_frame_filters = (pt && pt->in_map_frame) || f.statistical_outlier || f.voxel_grid || f.mls;
+  if (map_frame_filters) {
+    core::Points3f points_map = core::Transform(points_sensor, T_map_sensor);
+    if (pt && pt->in_map_frame) points_map = core::PassThrough(points_map, pt->min, pt->max);
+    points_map = core::ApplyCloudFilters(points_map, config_.filters);
+    points_sensor = core::Transform(points_map, T_map_sensor.inverse());
+  } else {
+    std::erase_if(points_sensor, [](const Eigen::Vector3f& p) { return !p.allFinite(); });
+  }
+  auto relative = std::make_shared<const core::RelativeScan>(
+      core::MakeRelativeScan(points_sensor, sensor.T_base_sensor, max_range, config_.record));
+  ready.points_map = core::PointsInMap(*relative, T_map_base);
+  ready.origin_map = core::OriginInMap(*relative, T_map_base);
+  if (!InBounds(ready.points_map, ready.origin_map, resolution_m_)) {
     ThrowInvalid("out_of_bounds", "points or sensor origin outside the map's representable volume");
   }
-  ready.points_map = std::move(points_map);
   ready.max_range_m = max_range;
+  ready.stamp_ns = header.stamp_ns;
+  ready.T_map_base = T_map_base;
+  ready.relative = std::move(relative);
   ready.fuses = true;
   return true;
 }
@@ -949,6 +1062,8 @@ void Session::Commit() {
               try {
                 changes = map.InsertPointCloud(r.points_map, r.origin_map, r.max_range_m, &measured.emplace_back(),
                                                hub_.fusion_budget());
+                measured.back().node = core::RecordedScan::Node{id_, r.seq, r.stamp_ns, r.T_map_base};
+                measured.back().relative = r.relative;
               } catch (const core::Error& e) {
                 if (e.code() != core::ErrorCode::kPayloadTooLarge && e.code() != core::ErrorCode::kUnprocessable) throw;
                 measured.pop_back();

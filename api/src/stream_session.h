@@ -54,6 +54,9 @@ struct SessionConfig {
   double commit_every_s = 1.0;
   uint32_t queue_max_frames = 64;
   double pose_timeout_s = 2.0;
+  /// How frames are recorded relative to their node (docs/refusion.md); cell_m < 0 until the
+  /// session knows its map: half the map resolution.
+  core::RelativeScanOptions record{-1.0, 0.001};
 };
 
 /// Parses and validates a hello message (throws core::Error "invalid_hello").
@@ -78,6 +81,9 @@ class StreamHub {
   const core::FusionBudget& fusion_budget() const { return fusion_budget_; }
 
   MapService& service() { return service_; }
+  /// Where pose_correction ops go (Api sets it before any Connect).
+  void SetRefusion(class Refusion* refusion) { refusion_ = refusion; }
+  class Refusion* refusion() const { return refusion_; }
   double resume_grace_s() const { return resume_grace_s_; }
   std::shared_ptr<Session> Create(int64_t map_id, SessionConfig config, const std::string& owner = {});
   std::shared_ptr<Session> Find(const std::string& id);
@@ -98,6 +104,7 @@ class StreamHub {
 
  private:
   MapService& service_;
+  class Refusion* refusion_ = nullptr;
   double resume_grace_s_;
   core::FusionBudget fusion_budget_;
   std::mutex mutex_;
@@ -118,7 +125,7 @@ class Session : public std::enable_shared_from_this<Session> {
   ~Session();
 
   void Start();
-  /// Stops the worker after committing what is pending.
+  /// Stops the worker after committing what is pending; the stored session gets its end time.
   void Stop();
 
   const std::string& id() const { return id_; }
@@ -135,6 +142,9 @@ class Session : public std::enable_shared_from_this<Session> {
   /// Connection thread: a binary frame with its header (read by the connection) / a control op.
   void OnFrame(const FrameHeader& header, std::string bytes);
   void OnControl(const std::string& op);
+  /// Connection thread: a pose_correction op (docs/protocol.md). Answered later, from the
+  /// re-fusion's thread, with correction_applied or an error naming the correction.
+  void OnPoseCorrection(const nlohmann::json& message);
   /// The resume token handed out in welcome (constant-length comparison).
   bool TokenMatches(const std::string& token);
   /// The map is gone: tell the client, close, stop taking frames.
@@ -161,6 +171,9 @@ class Session : public std::enable_shared_from_this<Session> {
     Eigen::Vector3f origin_map = Eigen::Vector3f::Zero();
     double max_range_m = -1.0;
     bool fuses = true;  ///< false: odometry, colour, intrinsics (acked, nothing to insert)
+    int64_t stamp_ns = 0;
+    core::Pose3 T_map_base = core::Pose3::Identity();
+    std::shared_ptr<const core::RelativeScan> relative;  ///< what the log stores (points_map derive from it)
   };
   struct Waiting {  // a frame waiting for odometry at its stamp
     Item item;
@@ -179,10 +192,13 @@ class Session : public std::enable_shared_from_this<Session> {
   void SendFrameError(uint64_t seq, const std::string& code, const std::string& message);  // mutex_ held
   void Send(std::string text);
   std::string StatsJson();
+  storage::SessionRecord StoredRecord(std::optional<int64_t> ended_ms) const;
 
   StreamHub& hub_;
   const std::string id_;
   const int64_t map_id_;
+  int64_t started_ms_ = 0;
+  std::atomic<bool> end_saved_{false};
   SessionConfig config_;  // sensors' intrinsics change with intrinsics frames (worker thread only)
   core::OdometryBuffer odometry_;
 

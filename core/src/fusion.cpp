@@ -459,6 +459,7 @@ ChangeSet OccupancyMap::InsertPointCloud(const Points3f& points_map, const Eigen
 }
 
 ChangeSet OccupancyMap::Replay(const RecordedScan& scan, std::optional<UpdateWeights> weights) {
+  if (scan.relative) return Replay(Resolve(scan), weights);
   Tree& tree = *tree_;
   const octomap::point3d origin = CheckedOrigin(tree, scan.origin_map);
   const UpdateWeights w = weights.value_or(DefaultWeights(tree));
@@ -469,7 +470,20 @@ ChangeSet OccupancyMap::Replay(const RecordedScan& scan, std::optional<UpdateWei
 RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,
                                   double max_range_m) const {
   CheckedOrigin(*tree_, origin_map);
-  return {origin_map, max_range_m, EndpointCodes(*tree_, points_map)};
+  RecordedScan record;
+  record.origin_map = origin_map;
+  record.max_range_m = max_range_m;
+  record.endpoints = EndpointCodes(*tree_, points_map);
+  return record;
+}
+
+RecordedScan OccupancyMap::Resolve(const RecordedScan& scan) const {
+  if (!scan.relative) return scan;
+  const Pose3 T_map_base = scan.node ? scan.node->T_map_base : Pose3::Identity();
+  RecordedScan out = Record(PointsInMap(*scan.relative, T_map_base), OriginInMap(*scan.relative, T_map_base),
+                            scan.relative->max_range_m);
+  out.node = scan.node;
+  return out;
 }
 
 ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans,
@@ -478,7 +492,9 @@ ChangeSet OccupancyMap::InsertAsOneCloud(const std::vector<RecordedScan>& scans,
   const UpdateWeights w = weights.value_or(DefaultWeights(tree));
   CheckWeights(w);
   std::vector<uint64_t> all;
-  for (const RecordedScan& scan : scans) {
+  for (const RecordedScan& given : scans) {
+    const RecordedScan resolved = given.relative ? Resolve(given) : RecordedScan{};
+    const RecordedScan& scan = given.relative ? resolved : given;
     const octomap::point3d origin = CheckedOrigin(tree, scan.origin_map);
     const std::vector<uint64_t> codes = ScanCodes(tree, origin, scan.endpoints, scan.max_range_m);
     all.insert(all.end(), codes.begin(), codes.end());

@@ -300,10 +300,16 @@ struct PlyElement {
 /// Reads PLY values from the body: ascii tokens or little-endian binary, bounds checked.
 class PlyBody {
  public:
-  PlyBody(std::string_view body, bool binary) : body_(body), binary_(binary), text_(body) {}
+  PlyBody(std::string_view body, bool binary, bool allow_nan = false)
+      : body_(body), binary_(binary), allow_nan_(allow_nan), text_(body) {}
 
   double Read(PlyType t) {
-    if (!binary_) return ParseDouble(text_.NextToken(), "PLY value");
+    if (!binary_) {
+      const std::string_view token = text_.NextToken();
+      // A point cloud's "no return" (PCL writes nan); meshes refuse it.
+      if (allow_nan_ && (token == "nan" || token == "-nan" || token == "NaN")) return std::nan("");
+      return ParseDouble(token, "PLY value");
+    }
     const size_t n = PlySize(t);
     if (body_.size() - pos_ < n) Invalid("PLY body shorter than its header says");
     const char* p = body_.data() + pos_;
@@ -353,11 +359,14 @@ class PlyBody {
 
   std::string_view body_;
   bool binary_;
+  bool allow_nan_;
   TextReader text_;
   size_t pos_ = 0;
 };
 
-ParsedMesh ReadPly(std::string_view bytes) {
+// A mesh, or with `cloud` the vertices only (faces read and ignored, NaN vertices counted and
+// skipped): the point clouds of POST .../scans, which PCL's PLY reader aborted on (cloud_fuzz).
+ParsedMesh ReadPly(std::string_view bytes, PlyCloud* cloud = nullptr) {
   const size_t header_end = bytes.find("end_header");
   if (!StartsWith(bytes, "ply") || header_end == std::string_view::npos) Invalid("PLY header missing");
   TextReader header(bytes.substr(0, header_end));
@@ -404,7 +413,7 @@ ParsedMesh ReadPly(std::string_view bytes) {
   if (body_start < bytes.size() && bytes[body_start] == '\r') ++body_start;
   if (body_start >= bytes.size() || bytes[body_start] != '\n')
     Invalid("PLY end_header not followed by a newline");
-  PlyBody body(bytes.substr(body_start + 1), *binary);
+  PlyBody body(bytes.substr(body_start + 1), *binary, cloud != nullptr);
 
   MeshBuilder b;
   bool have_vertices = false;
@@ -416,7 +425,7 @@ ParsedMesh ReadPly(std::string_view bytes) {
     if (e.count > body.Remaining() / min_row + 1)
       Invalid("PLY element '" + e.name + "' count does not fit the file");
     const bool is_vertex = e.name == "vertex";
-    const bool is_face = e.name == "face";
+    const bool is_face = e.name == "face" && cloud == nullptr;
     int ix = -1, iy = -1, iz = -1, iface = -1;
     for (int k = 0; k < static_cast<int>(e.properties.size()); ++k) {
       const PlyProperty& p = e.properties[k];
@@ -427,8 +436,10 @@ ParsedMesh ReadPly(std::string_view bytes) {
     }
     if (is_vertex) {
       if (ix < 0 || iy < 0 || iz < 0) Invalid("PLY vertex element without x, y, z");
+      if (have_vertices) Invalid("PLY file has two vertex elements");
       have_vertices = true;
-      b.ReserveVertices(e.count);
+      if (cloud == nullptr) b.ReserveVertices(e.count);
+      else cloud->points.reserve(e.count);
     }
     if (is_face) {
       if (iface < 0) Invalid("PLY face element without a vertex_indices list");
@@ -464,14 +475,34 @@ ParsedMesh ReadPly(std::string_view bytes) {
         }
         if (k == iface) b.AddPolygon(face);
       }
-      if (is_vertex) b.AddVertex(v);
+      if (is_vertex && cloud != nullptr) {
+        if (v.array().isNaN().any()) {
+          ++cloud->skipped_nan;  // "no return" in organised clouds
+        } else if (!v.allFinite() || v.cwiseAbs().maxCoeff() > 3.0e38) {
+          Invalid("non-finite vertex coordinate");
+        } else {
+          cloud->points.emplace_back(v.cast<float>());
+        }
+      } else if (is_vertex) {
+        b.AddVertex(v);
+      }
     }
+  }
+  if (cloud != nullptr) {
+    if (!have_vertices) Invalid("PLY file has no vertex element with x, y, z");
+    return {};
   }
   if (!have_faces) Invalid("PLY without faces (a point cloud, not a mesh)");
   return std::move(b).Finish();
 }
 
 }  // namespace
+
+PlyCloud ReadPlyCloud(std::string_view bytes) {
+  PlyCloud cloud;
+  (void)ReadPly(bytes, &cloud);
+  return cloud;
+}
 
 std::optional<MeshFormat> DetectMeshFormat(std::string_view bytes) {
   if (StartsWith(bytes, "ply")) return MeshFormat::kPly;

@@ -1828,9 +1828,12 @@ paths:
       operationId: getMapSessions
       summary: Streaming sessions of a map, with poses and trajectories
       description: |
-        The map's streaming sessions (docs/protocol.md) the server still holds (live, or ended
-        but not yet reaped, or waiting for a resume): counters, the current base pose
-        `T_map_base` and a downsampled trajectory. A trajectory point is kept when the base
+        The map's streaming sessions (docs/protocol.md), stored ones included: every session that
+        ever streamed into the map, live or ended (they outlive a restart; docs/refusion.md), by
+        start time, paged with `limit` and `after`. Each has its stored fields (`started_ms`,
+        `ended_ms`, `nodes`: trajectory nodes stored); a live one (`live: true`) also its
+        counters, the current base pose `T_map_base` and a downsampled trajectory (the full stored
+        trajectory: `GET .../sessions/{sid}/trajectory`). A trajectory point is kept when the base
         moved 5 cm or turned 0.1 rad since the last kept one; when 2048 are kept, every second
         one is dropped and both steps double (`trajectory_step_m`), so memory per session is
         bounded and the trail stays even over a long run.
@@ -1843,6 +1846,15 @@ paths:
             type: string
             enum: ["true", "false"]
             default: "true"
+        - name: limit
+          in: query
+          required: false
+          schema: {type: integer, minimum: 1, maximum: 1000, default: 100}
+        - name: after
+          in: query
+          required: false
+          description: A session id from `next_after`; the page starts after it.
+          schema: {type: string}
       responses:
         "200":
           description: The sessions.
@@ -1850,7 +1862,7 @@ paths:
             application/json:
               schema:
                 type: object
-                required: [map_id, live_sessions, sessions]
+                required: [map_id, live_sessions, sessions, next_after]
                 properties:
                   map_id:
                     type: integer
@@ -1858,16 +1870,25 @@ paths:
                   live_sessions:
                     type: integer
                     description: Sessions not finished.
+                  next_after:
+                    type: string
+                    nullable: true
+                    description: Pass as `after` for the next page; null on the last one.
                   sessions:
                     type: array
                     items:
                       type: object
-                      required: [id, robot, map_id, pose_source, connected, finished, frames_received, frames_fused, version, pose, poses_seen, trajectory_points, trajectory_step_m]
+                      required: [id, robot, pose_source, started_ms, ended_ms, nodes, live, connected, finished]
+                      description: Stored fields always; the counters, pose and trail only while `live`.
                       properties:
+                        live: {type: boolean, description: The server holds the session now.}
+                        started_ms: {type: integer, format: int64}
+                        ended_ms: {type: integer, format: int64, nullable: true}
+                        nodes: {type: integer, description: Trajectory nodes stored (one per fused frame).}
                         id: {type: string}
                         robot: {type: string}
                         map_id: {type: integer, format: int64}
-                        pose_source: {type: string, enum: [client, odometry]}
+                        pose_source: {type: string, enum: [client, odometry, unknown]}
                         connected: {type: boolean, description: A WebSocket is attached now.}
                         finished: {type: boolean}
                         frames_received: {type: integer}
@@ -1992,6 +2013,139 @@ paths:
         "404":
           $ref: "#/components/responses/RouteNotFound"
 
+  /v1/maps/{id}/sessions/{sid}/trajectory:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+      - name: sid
+        in: path
+        required: true
+        description: A session id (`s-` and 12 hex digits).
+        schema: {type: string, maxLength: 64}
+    get:
+      tags: [streaming]
+      operationId: getSessionTrajectory
+      summary: A session's stored trajectory (JSON or TUM text)
+      description: |
+        Every node of the session (docs/refusion.md): one per fused frame, its id the frame's
+        `seq`, with its stamp and current `T_map_base` (after any correction). `?format=tum`
+        gives TUM text, `timestamp tx ty tz qx qy qz qw` per line (seconds; 17 significant digits,
+        so a trajectory read and sent back moves nothing). 404 `session_not_found` for an unknown
+        session or one of another map.
+      parameters:
+        - name: format
+          in: query
+          required: false
+          schema: {type: string, enum: [json, tum], default: json}
+      responses:
+        "200":
+          description: The trajectory.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [id, robot, pose_source, started_ms, ended_ms, nodes, map_id, trajectory]
+                properties:
+                  id: {type: string}
+                  robot: {type: string}
+                  pose_source: {type: string}
+                  started_ms: {type: integer, format: int64}
+                  ended_ms: {type: integer, format: int64, nullable: true}
+                  nodes: {type: integer}
+                  map_id: {type: integer, format: int64}
+                  trajectory:
+                    type: array
+                    items:
+                      type: object
+                      required: [node, stamp_ns, T_map_base]
+                      properties:
+                        node: {type: integer, format: int64}
+                        stamp_ns: {type: integer, format: int64}
+                        T_map_base:
+                          type: array
+                          minItems: 7
+                          maxItems: 7
+                          items: {type: number}
+            text/plain:
+              schema: {type: string}
+        "400": {$ref: "#/components/responses/RefusionError"}
+        "404": {$ref: "#/components/responses/RefusionError"}
+    put:
+      tags: [streaming]
+      operationId: correctSessionTrajectory
+      summary: Correct a session's poses; the map is re-fused (one version, kind refusion)
+      description: |
+        New `T_map_base` for nodes of the session, by node id or by stamp (docs/refusion.md). The
+        map is rebuilt from the version before the earliest moved frame by replaying every
+        recorded frame in its original order at the current poses, and committed as one version
+        (`source.kind` `refusion`) together with the new poses; the answer comes once it is
+        durable. Exact: the map then equals a fresh fusion of the same records at these poses.
+        Queries and streams go on meanwhile; corrections that arrive during a re-fusion are
+        merged into the next one. Scope `map:write`.
+      parameters:
+        - name: stamp_tolerance_s
+          in: query
+          required: false
+          description: For TUM text, the largest stamp difference that matches a node (default 0.001).
+          schema: {type: number, minimum: 0, maximum: 10}
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              type: object
+              required: [nodes]
+              additionalProperties: false
+              properties:
+                stamp_tolerance_s: {type: number, minimum: 0, maximum: 10}
+                nodes:
+                  type: array
+                  maxItems: 200000
+                  items:
+                    type: object
+                    additionalProperties: false
+                    required: [T_map_base]
+                    description: Exactly one of node, stamp_ns, stamp.
+                    properties:
+                      node: {type: integer, format: int64, minimum: 0}
+                      stamp_ns: {type: integer, format: int64}
+                      stamp: {type: number, description: seconds}
+                      T_map_base:
+                        type: array
+                        minItems: 7
+                        maxItems: 7
+                        items: {type: number}
+            example:
+              nodes:
+                - {node: 4, T_map_base: [-0.9, -0.2, 1.0, -0.5, 0.5, -0.5, 0.5]}
+          text/plain:
+            schema: {type: string, description: "TUM: timestamp tx ty tz qx qy qz qw per line, # comments"}
+      responses:
+        "200":
+          description: The correction is in the map (or moved nothing).
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  version: {type: integer, format: int64}
+                  created_version: {type: boolean}
+                  changed_leaves: {type: integer}
+                  nodes_given: {type: integer}
+                  nodes_moved: {type: integer}
+                  max_translation_m: {type: number}
+                  max_rotation_deg: {type: number}
+                  from_version: {type: integer, format: int64}
+                  frames_replayed: {type: integer}
+                  frames_moved: {type: integer}
+                  corrections_merged: {type: integer}
+                  seconds: {type: number}
+        "400": {$ref: "#/components/responses/RefusionError"}
+        "404": {$ref: "#/components/responses/RefusionError"}
+        "409": {$ref: "#/components/responses/RefusionError"}
+        "413": {$ref: "#/components/responses/RefusionError"}
+        "415": {$ref: "#/components/responses/RefusionError"}
+        "422": {$ref: "#/components/responses/RefusionError"}
+        "503": {$ref: "#/components/responses/RefusionError"}
 components:
   parameters:
     MapId:
@@ -2048,6 +2202,12 @@ components:
           memory_bytes: 320
 
   responses:
+    RefusionError:
+      description: "A refused correction or trajectory read (docs/refusion.md): `session_not_found`, `node_not_found`, `invalid_pose`, `invalid_correction`, `ambiguous_stamp`, `stamp_not_matched`, `too_many_nodes`, `correction_out_of_bounds`, `refusion_conflict`, `refusion_busy`, `shutting_down`. Nothing changed."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
     MapNotFound:
       description: "`map_not_found`."
       content:

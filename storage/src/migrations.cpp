@@ -97,6 +97,35 @@ CREATE TABLE tokens (
   revoked      INTEGER NOT NULL DEFAULT 0 CHECK (revoked IN (0, 1))
 );
 )sql",
+    // 4: trajectories (issue 10, docs/refusion.md). A streaming session's row outlives the session;
+    //    each fused frame hangs from a node (its frame seq) whose T_map_base can be corrected. A
+    //    streamed frame's measurement is stored relative to its node (core::RelativeScan, "MFR1")
+    //    with the node named in session/node; REST scans keep map-frame records (session NULL).
+    //    A node's pose is stored exactly as fusion used it: T_map_base's rotation matrix (row-major)
+    //    and translation, 12 float64 LE, so a replay at the stored pose is bit-identical.
+    R"sql(
+CREATE TABLE stream_sessions (
+  map_id      INTEGER NOT NULL REFERENCES maps (id) ON DELETE CASCADE,
+  id          TEXT    NOT NULL,
+  robot       TEXT    NOT NULL,
+  pose_source TEXT    NOT NULL,
+  started_ms  INTEGER NOT NULL,
+  ended_ms    INTEGER,
+  PRIMARY KEY (map_id, id)
+);
+CREATE TABLE trajectory_nodes (
+  map_id   INTEGER NOT NULL,
+  session  TEXT    NOT NULL,
+  node     INTEGER NOT NULL CHECK (node >= 0),
+  stamp_ns INTEGER NOT NULL,
+  pose     BLOB    NOT NULL CHECK (length(pose) = 96),
+  PRIMARY KEY (map_id, session, node),
+  FOREIGN KEY (map_id, session) REFERENCES stream_sessions (map_id, id) ON DELETE CASCADE
+);
+ALTER TABLE measurements ADD COLUMN session TEXT;
+ALTER TABLE measurements ADD COLUMN node INTEGER;
+CREATE INDEX measurements_by_node ON measurements (map_id, session, node);
+)sql",
 };
 
 }  // namespace

@@ -18,6 +18,7 @@
 #include "db_lock.h"
 #include "mapfuse/core/error.h"
 #include "migrations.h"
+#include "node_pose.h"
 #include "sqlite.h"
 
 namespace mapfuse::storage {
@@ -173,13 +174,45 @@ struct Store::Impl {
     last.BindInt64(1, map_id);
     int64_t seq = last.Step() ? last.ColumnInt64(0) : 0;
     for (size_t i = 0; i < data.size(); ++i) {
-      db.Prepare("INSERT INTO measurements (map_id, seq, version, endpoints, data) VALUES (?, ?, ?, ?, ?)")
-          .BindInt64(1, map_id)
+      const core::RecordedScan& scan = scans[i];
+      auto insert = db.Prepare(
+          "INSERT INTO measurements (map_id, seq, version, endpoints, data, session, node) VALUES (?, ?, ?, ?, ?, ?, ?)");
+      insert.BindInt64(1, map_id)
           .BindInt64(2, ++seq)
           .BindInt64(3, ToSql(version))
-          .BindInt64(4, ToSql(scans[i].endpoints.size()))
-          .BindBlob(5, data[i])
-          .Run();
+          .BindInt64(4, ToSql(scan.relative ? scan.relative->points.size() : scan.endpoints.size()))
+          .BindBlob(5, data[i]);
+      if (scan.node) {
+        insert.BindText(6, scan.node->session).BindInt64(7, ToSql(scan.node->node));
+        // The session's row normally exists from its hello (SaveSession); a bare one keeps the
+        // foreign key whatever the caller did.
+        db.Prepare(
+              "INSERT OR IGNORE INTO stream_sessions (map_id, id, robot, pose_source, started_ms) VALUES (?, ?, '', "
+              "'unknown', ?)")
+            .BindInt64(1, map_id)
+            .BindText(2, scan.node->session)
+            .BindInt64(3, NowMs())
+            .Run();
+        auto node = db.Prepare(
+            "INSERT OR REPLACE INTO trajectory_nodes (map_id, session, node, stamp_ns, pose) VALUES (?, ?, ?, ?, ?)");
+        node.BindInt64(1, map_id).BindText(2, scan.node->session).BindInt64(3, ToSql(scan.node->node));
+        node.BindInt64(4, scan.node->stamp_ns).BindBlob(5, EncodeNodePose(scan.node->T_map_base));
+        node.Run();
+      }
+      insert.Run();
+    }
+  }
+
+  void UpdatePoses(int64_t map_id, const std::vector<NodePose>& poses) {
+    for (const NodePose& p : poses) {
+      auto update = db.Prepare("UPDATE trajectory_nodes SET pose = ? WHERE map_id = ? AND session = ? AND node = ?");
+      update.BindBlob(1, EncodeNodePose(p.T_map_base));
+      update.BindInt64(2, map_id).BindText(3, p.session).BindInt64(4, ToSql(p.node));
+      update.Run();
+      if (db.Changes() == 0) {
+        throw core::Error(core::ErrorCode::kNotFound, "node_not_found",
+                          "session " + p.session + " has no node " + std::to_string(p.node));
+      }
     }
   }
 
@@ -188,6 +221,12 @@ struct Store::Impl {
   std::mutex mutex;                    ///< guards db and every transaction on it
   Connection db;
 };
+
+namespace {
+std::string EncodeMeasurement(const core::RecordedScan& m, int level) {
+  return Store::Compress(m.relative ? core::EncodeRelativeScan(*m.relative) : core::EncodeRecordedScan(m), level);
+}
+}  // namespace
 
 Store::Store(const StoreOptions& options) : impl_(std::make_unique<Impl>(options)) {}
 
@@ -273,7 +312,8 @@ void Store::DeleteMap(int64_t id) {
 
 void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, const std::string& source_json,
                           const core::ChangeSet& changes, const core::ChangeSet* snapshot,
-                          const std::vector<core::RecordedScan>* measurements) {
+                          const std::vector<core::RecordedScan>* measurements,
+                          const std::vector<NodePose>* pose_updates) {
   // The history is only replayable if every stored set keeps ChangeSet's ordering invariant.
   assert(IsNormalized(changes) && "CommitVersion: changes must be sorted by address and unique");
   assert((snapshot == nullptr || IsNormalized(*snapshot)) && "CommitVersion: snapshot must be normalized");
@@ -283,7 +323,7 @@ void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, con
   std::vector<std::string> measurement_data;
   if (measurements != nullptr) {
     measurement_data.reserve(measurements->size());
-    for (const core::RecordedScan& m : *measurements) measurement_data.push_back(Compress(core::EncodeRecordedScan(m), level));
+    for (const core::RecordedScan& m : *measurements) measurement_data.push_back(EncodeMeasurement(m, level));
   }
 
   std::lock_guard lock(impl_->mutex);
@@ -304,6 +344,7 @@ void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, con
         .Run();
   }
   if (measurements != nullptr) impl_->InsertMeasurements(map_id, version, *measurements, measurement_data);
+  if (pose_updates != nullptr) impl_->UpdatePoses(map_id, *pose_updates);
   impl_->db.Prepare("UPDATE maps SET head_version = ?, updated_ms = ? WHERE id = ?")
       .BindInt64(1, ToSql(version))
       .BindInt64(2, NowMs())
@@ -458,9 +499,10 @@ std::string Store::Decompress(const std::string& compressed, uint64_t max_bytes)
   return out;
 }
 
-void Store::AppendMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& measurements) {
+void Store::AppendMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& measurements,
+                               const std::vector<NodePose>* pose_updates) {
   std::vector<std::string> data;
-  for (const core::RecordedScan& m : measurements) data.push_back(Compress(core::EncodeRecordedScan(m), impl_->options.zstd_level));
+  for (const core::RecordedScan& m : measurements) data.push_back(EncodeMeasurement(m, impl_->options.zstd_level));
   std::lock_guard lock(impl_->mutex);
   Transaction transaction(impl_->db, TransactionMode::kImmediate);
   const uint64_t head = impl_->HeadLocked(map_id);
@@ -468,41 +510,94 @@ void Store::AppendMeasurements(int64_t map_id, uint64_t version, const std::vect
     throw core::Error(core::ErrorCode::kConflict, "version_conflict", "cannot append measurements to a future version");
   }
   impl_->InsertMeasurements(map_id, version, measurements, data);
+  if (pose_updates != nullptr) impl_->UpdatePoses(map_id, *pose_updates);
   transaction.Commit();
 }
 
-void Store::ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
-                               const std::function<void(const core::RecordedScan&)>& f) {
+namespace {
+
+struct StoredRecord {
+  uint64_t version = 0;
+  std::string data;
+  std::optional<NodePose> node;
+};
+
+core::RecordedScan DecodeStored(int64_t map_id, const StoredRecord& stored) {
+  core::RecordedScan scan;
+  try {
+    const std::string raw = Store::Decompress(stored.data);
+    if (core::IsRelativeScan(raw)) {
+      if (!stored.node) throw core::Error(core::ErrorCode::kInvalidArgument, "invalid_measurement", "relative record without a node");
+      scan.relative = std::make_shared<const core::RelativeScan>(core::DecodeRelativeScan(raw));
+      scan.node = stored.node;
+      scan.max_range_m = scan.relative->max_range_m;
+    } else {
+      scan = core::DecodeRecordedScan(raw);
+    }
+  } catch (const core::Error& e) {
+    // Stored bytes that do not decode are the store's failure, not the request's.
+    throw core::Error(core::ErrorCode::kStorage, "storage_error", "a stored measurement is corrupt",
+                      "map " + std::to_string(map_id) + ": " + e.what());
+  }
+  return scan;
+}
+
+}  // namespace
+
+void Store::ForEachRecord(int64_t map_id, uint64_t from_version, uint64_t to_version,
+                          const std::function<void(const core::RecordedScan&, uint64_t version)>& f) {
   constexpr int64_t kChunk = 64;
   int64_t after = 0;
   for (;;) {
-    std::vector<std::string> chunk;
+    std::vector<StoredRecord> chunk;
     {
       std::lock_guard lock(impl_->mutex);
       Transaction transaction(impl_->db, TransactionMode::kDeferred);
       (void)impl_->HeadLocked(map_id);
       auto statement = impl_->db.Prepare(
-          "SELECT seq, data FROM measurements WHERE map_id = ? AND seq > ? AND version <= ? ORDER BY seq LIMIT ?");
-      statement.BindInt64(1, map_id).BindInt64(2, after).BindInt64(3, ToSql(up_to_version)).BindInt64(4, kChunk);
+          "SELECT m.seq, m.version, m.data, m.session, m.node, n.stamp_ns, n.pose, n.node IS NOT NULL "
+          "FROM measurements m LEFT JOIN trajectory_nodes n "
+          "  ON n.map_id = m.map_id AND n.session = m.session AND n.node = m.node "
+          "WHERE m.map_id = ? AND m.seq > ? AND m.version BETWEEN ? AND ? ORDER BY m.seq LIMIT ?");
+      statement.BindInt64(1, map_id)
+          .BindInt64(2, after)
+          .BindInt64(3, ToSql(from_version))
+          .BindInt64(4, ToSql(to_version))
+          .BindInt64(5, kChunk);
       while (statement.Step()) {
         after = statement.ColumnInt64(0);
-        chunk.push_back(statement.ColumnBlob(1));
+        StoredRecord record;
+        record.version = static_cast<uint64_t>(statement.ColumnInt64(1));
+        record.data = statement.ColumnBlob(2);
+        if (!statement.ColumnIsNull(3) && statement.ColumnInt64(7) != 0) {
+          NodePose node;
+          node.session = statement.ColumnText(3);
+          node.node = static_cast<uint64_t>(statement.ColumnInt64(4));
+          node.stamp_ns = statement.ColumnInt64(5);
+          node.T_map_base = DecodeNodePose(statement.ColumnBlob(6));
+          record.node = std::move(node);
+        }
+        chunk.push_back(std::move(record));
       }
     }
     // Decoded outside the lock: other requests use the store meanwhile.
-    for (const std::string& data : chunk) {
-      core::RecordedScan scan;
-      try {
-        scan = core::DecodeRecordedScan(Decompress(data));
-      } catch (const core::Error& e) {
-        // Stored bytes that do not decode are the store's failure, not the request's.
-        throw core::Error(core::ErrorCode::kStorage, "storage_error", "a stored measurement is corrupt",
-                          "map " + std::to_string(map_id) + ": " + e.what());
-      }
-      f(scan);
-    }
+    for (const StoredRecord& stored : chunk) f(DecodeStored(map_id, stored), stored.version);
     if (static_cast<int64_t>(chunk.size()) < kChunk) return;
   }
+}
+
+void Store::ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
+                               const std::function<void(const core::RecordedScan&)>& f) {
+  std::optional<core::OccupancyMap> resolver;  // only for its key arithmetic at the map's resolution
+  ForEachRecord(map_id, 0, up_to_version, [&](const core::RecordedScan& scan, uint64_t) {
+    if (!scan.relative) return f(scan);
+    if (!resolver) {
+      core::OccupancyMap::Options options;
+      options.resolution_m = GetMap(map_id).resolution_m;
+      resolver.emplace(options);
+    }
+    f(resolver->Resolve(scan));
+  });
 }
 
 uint64_t Store::CountUnloggedVersions(int64_t map_id) {

@@ -17,10 +17,11 @@ mapfuse_test(e2e_test
   chaos_test.cpp
   hardening_test.cpp
   transport_test.cpp
+  refusion_test.cpp
   ../testing/tls_client.cpp
 )
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
-target_link_libraries(e2e_test PRIVATE mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json
+target_link_libraries(e2e_test PRIVATE mapfuse_tools mapfuse_storage mapfuse_core mapfuse_octomap nlohmann_json::nlohmann_json
   ${PCL_LIBRARIES})
 # sqlite3 directly: operations_test damages a stopped server's database as a failing disk would.
 target_link_libraries(e2e_test PRIVATE PkgConfig::SQLITE3)

@@ -103,6 +103,29 @@ TEST_F(MapfusedTest, FuzzRegressionPcdBodyThatDoesNotMatchCountIsRefused) {
   EXPECT_EQ(Json(http().Get(MapPath(id)))["version"], 1);
 }
 
+// cloud_fuzz: an empty obj_info line made PCL's PLY reader abort the process (an assert inside
+// libpcl_io). PLY clouds are read by core's PLY reader now (the one meshes use).
+TEST_F(MapfusedTest, FuzzRegressionPlyWithEmptyObjInfoIsReadNotAborted) {
+  const int64_t id = CreateMap("ply-obj-info", kResolution);
+  const std::string ply =
+      "ply\nformat ascii 1.0\nobj_info\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+      "end_header\n0.55 0.25 0.75\nnan nan nan\n";
+  const auto r = http().Post(MapPath(id, "/scans?origin=0,0,0"), ply, "application/x-ply");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(Json(r).value("points", -1), 1);
+  EXPECT_EQ(Json(r).value("skipped_points", -1), 1);
+  const json hit = PostJson(MapPath(id, "/query/points"), {{"points", {{0.55, 0.25, 0.75}}}});
+  EXPECT_EQ(hit["results"][0].value("state", ""), "occupied") << hit.dump();
+  // A PLY whose vertex count overstates its body is refused, and the map is unchanged.
+  const auto bad = http().Post(MapPath(id, "/scans?origin=0,0,0"),
+                               "ply\nformat binary_little_endian 1.0\nelement vertex 1000\nproperty float x\n"
+                               "property float y\nproperty float z\nend_header\n" + std::string(24, '\0'),
+                               "application/x-ply");
+  EXPECT_EQ(bad.status, 400) << bad.body;
+  EXPECT_EQ(Json(bad)["error"].value("code", ""), "invalid_cloud") << bad.body;
+  EXPECT_EQ(Json(http().Get(MapPath(id)))["version"], 1);
+}
+
 // hello_fuzz (UBSan): a statistical_outlier.mean_k of 1e300 was cast to int before its range check.
 TEST_F(MapfusedTest, FuzzRegressionHelloWithHugeMeanKIsRefused) {
   const int64_t id = CreateMap("huge-mean-k", kResolution);

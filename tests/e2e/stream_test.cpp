@@ -95,9 +95,13 @@ TEST_F(MapfusedTest, StreamedDepthFramesGiveTheSameMapAsRestClouds) {
     const core::Pose3 T = CameraPose(i);
     const std::vector<uint16_t> depth = RenderDepth(k, T);
     ws.SendBinary(Frame(kDepth, i + 1, 1000000000LL * i, 0, DepthPayload(depth, k.width, k.height, 5000.0f), &T));
-    // The same frame through REST: back-projected and transformed with the same functions.
-    const core::Points3f points_map = core::Transform(core::BackProject(depth.data(), k.width, k.height, k, 5000.0f, {}), T);
-    InsertBinary(posted, points_map, T.translation().cast<float>());
+    // The same frame through REST: back-projected with the same function, recorded relative to its
+    // node as the session records it (docs/refusion.md: one point per half-voxel cube, 1 mm), and
+    // placed at the pose.
+    const core::RelativeScan record = core::MakeRelativeScan(
+        core::BackProject(depth.data(), k.width, k.height, k, 5000.0f, {}), core::Pose3::Identity(), -1.0,
+        {kResolution / 2, 0.001});
+    InsertBinary(posted, core::PointsInMap(record, T), T.translation().cast<float>());
   }
   std::vector<uint64_t> versions;
   for (int i = 0; i < kFrames; ++i) {
@@ -237,7 +241,11 @@ TEST_F(MapfusedTest, StreamResumesAfterADroppedConnection) {
   EXPECT_EQ(stats["fused"], 9);
   ws.SendText(R"({"op":"bye"})");
   ReceiveOp(ws, "bye");
-  for (int i = 1; i <= 9; ++i) expected.InsertPointCloud(core::Transform(wall(i), T), T.translation().cast<float>());
+  // Each frame as the session records it (relative to its node, docs/refusion.md) and fuses it.
+  for (int i = 1; i <= 9; ++i) {
+    const core::RelativeScan record = core::MakeRelativeScan(wall(i), core::Pose3::Identity(), -1.0, {kResolution / 2, 0.001});
+    expected.InsertPointCloud(core::PointsInMap(record, T), T.translation().cast<float>());
+  }
   EXPECT_EQ(Bt(Fetch(id, kResolution)), Bt(expected));
   EXPECT_EQ(Json(http().Get(MapPath(id)))["version"], 9);  // one version per frame, none twice
 }
@@ -275,7 +283,10 @@ TEST_F(MapfusedTest, OdometryPosesAreInterpolatedAtScanStamps) {
     target.precision(9);
     const Eigen::Vector3f o = T_map_laser.translation().cast<float>();
     target << MapPath(posted, "/scans") << "?origin=" << o.x() << "," << o.y() << "," << o.z() << "&max_range_m=" << sp.max_range_m;
-    auto r = http().Post(target.str(), Floats(core::Transform(sp.points_sensor, T_map_laser)), "application/octet-stream");
+    // As the session records the scan (relative to its node, docs/refusion.md) and fuses it.
+    const core::RelativeScan record =
+        core::MakeRelativeScan(sp.points_sensor, T_base_laser, sp.max_range_m, {kResolution / 2, 0.001});
+    auto r = http().Post(target.str(), Floats(core::PointsInMap(record, T_map_base)), "application/octet-stream");
     ASSERT_EQ(r.status, 200) << r.body;
   }
   ws.SendText(R"({"op":"bye"})");  // commits now (the cadence would wait 30 s)

@@ -27,6 +27,7 @@
 #include "mapfuse/core/change_set.h"
 #include "mapfuse/core/mesh.h"
 #include "mapfuse/core/occupancy_map.h"
+#include "mapfuse/core/relative_scan.h"
 #include "mapfuse/storage/store.h"
 
 namespace fs = std::filesystem;
@@ -189,6 +190,15 @@ void CodecSeeds() {
   unlimited.max_range_m = -1.0;
   Write("recorded_scan", "unlimited", core::EncodeRecordedScan(unlimited));
   Write("recorded_scan", "empty", core::EncodeRecordedScan({}));
+  // Relative records of streamed frames (docs/refusion.md): a small laser-like fan and an empty one.
+  {
+    core::Points3f fan;
+    for (int b = 0; b < 12; ++b) fan.emplace_back(2.0f * std::cos(0.2f * b), 2.0f * std::sin(0.2f * b), 0.0f);
+    core::Pose3 mount = core::Pose3::Identity();
+    mount.translation() = Eigen::Vector3d(0.1, 0.0, 0.3);
+    Write("recorded_scan", "relative-fan", core::EncodeRelativeScan(core::MakeRelativeScan(fan, mount, 8.0, {0.05, 0.001})));
+    Write("recorded_scan", "relative-empty", core::EncodeRelativeScan(core::MakeRelativeScan({}, mount, -1.0, {0.0, 0.001})));
+  }
 
   Write("stored_blob", "snapshot", Selector(0, storage::Store::Compress(snapshot)));
   Write("stored_blob", "version", Selector(0, storage::Store::Compress(core::Encode(versions[0]))));

@@ -700,10 +700,12 @@ TEST_F(StoreTest, SchemaOneDatabaseIsUpgradedKeepingItsMaps) {
   {
     // What a schema-1 database is: the same without the tables migration 2 adds.
     RawDb raw(DbPath());
-    raw.Exec("DROP TABLE measurements; DROP TABLE initial_guesses; DROP TABLE tokens; PRAGMA user_version = 1;");
+    raw.Exec(
+        "DROP TABLE trajectory_nodes; DROP TABLE stream_sessions; DROP TABLE measurements; DROP TABLE initial_guesses; "
+        "DROP TABLE tokens; PRAGMA user_version = 1;");
   }
   auto store = Open();
-  EXPECT_EQ(store->SchemaVersion(), 3);  // 1 -> 2 -> 3 (tokens)
+  EXPECT_EQ(store->SchemaVersion(), 4);  // 1 -> 2 -> 3 (tokens) -> 4 (trajectories)
   EXPECT_EQ(store->GetMap(id).version, 1u);
   EXPECT_EQ(store->LoadChanges(id, 0, 1).at(0), MakeChanges(1, 10));
   EXPECT_EQ(store->CountMeasurements(id).scans, 0u);  // scans fused before the upgrade were not recorded

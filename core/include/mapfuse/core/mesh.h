@@ -50,6 +50,15 @@ struct ParsedMesh {
 /// triangle. Zero-area triangles are dropped and counted. Pure function, thread safe.
 [[nodiscard]] ParsedMesh ReadMeshWithStats(std::string_view bytes, MeshFormat format);
 
+/// The vertices of a PLY file as a point cloud (ascii or binary_little_endian; other elements, faces
+/// included, are read and ignored). NaN vertices are skipped and counted; infinite ones are refused.
+/// Throws Error(kInvalidArgument, "invalid_mesh") like ReadMesh.
+struct PlyCloud {
+  std::vector<Eigen::Vector3f> points;
+  size_t skipped_nan = 0;
+};
+[[nodiscard]] PlyCloud ReadPlyCloud(std::string_view bytes);
+
 /// ReadMeshWithStats without the stats.
 [[nodiscard]] TriangleMesh ReadMesh(std::string_view bytes, MeshFormat format);
 

@@ -12,6 +12,8 @@
 
 #include "mapfuse/core/change_set.h"
 #include "mapfuse/core/geometry.h"
+#include "mapfuse/core/pose.h"
+#include "mapfuse/core/relative_scan.h"
 #include "mapfuse/core/sensor_model.h"
 
 namespace octomap {
@@ -77,6 +79,19 @@ struct RecordedScan {
   Eigen::Vector3f origin_map = Eigen::Vector3f::Zero();
   double max_range_m = -1.0;
   std::vector<uint64_t> endpoints;  ///< sorted, unique Morton codes of full-depth keys
+
+  /// A streamed frame hangs from a trajectory node (docs/refusion.md): its session, node id, stamp
+  /// and the node's pose T_map_base (as fused, or as stored now when read back from the log).
+  struct Node {
+    std::string session;
+    uint64_t node = 0;
+    int64_t stamp_ns = 0;
+    Pose3 T_map_base = Pose3::Identity();
+  };
+  std::optional<Node> node;
+  /// With `node`: the frame in its sensor frame, what the log stores. origin_map and endpoints are
+  /// then those at node->T_map_base (OccupancyMap::Resolve computes them; empty when read back).
+  std::shared_ptr<const RelativeScan> relative;
 };
 
 /// The stored form of a record (documented in core/src/recorded_scan.cpp); Decode throws
@@ -153,8 +168,12 @@ class OccupancyMap {
                                     double max_range_m = -1.0) const;
 
   /// Inserts a recorded scan again: the same update as the original InsertPointCloud, with the map's
-  /// sensor model or the given weights.
+  /// sensor model or the given weights. A relative record is fused at its node's pose (Resolve).
   ChangeSet Replay(const RecordedScan& scan, std::optional<UpdateWeights> weights = std::nullopt);
+
+  /// The map-frame form of a record: a relative one's end points at its node's pose, discretised as
+  /// InsertPointCloud does; any other record as it is. Throws like Record (out_of_bounds).
+  [[nodiscard]] RecordedScan Resolve(const RecordedScan& scan) const;
 
   /// Inserts several scans as one cloud, as when the accumulated cloud of a whole SLAM run is
   /// inserted at once: every voxel is updated at most once, occupied if any scan ends in it, else

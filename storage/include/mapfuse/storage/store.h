@@ -90,6 +90,19 @@ struct TokenRecord {
   bool revoked = false;
 };
 
+/// A streaming session as stored (schema 4): it outlives the session itself.
+struct SessionRecord {
+  std::string id;
+  std::string robot;
+  std::string pose_source;  ///< "client", "odometry", ...
+  int64_t started_ms = 0;
+  std::optional<int64_t> ended_ms;
+  uint64_t nodes = 0;  ///< trajectory nodes stored (read only)
+};
+
+/// A trajectory node's pose, as stored or as a correction sets it (stamp ignored by updates).
+using NodePose = core::RecordedScan::Node;
+
 /// Thread safe: every public method may be called from any thread; writes are serialised inside.
 /// Throws core::Error: kNotFound ("map_not_found", "version_not_found"), kConflict
 /// ("version_conflict"), kInsufficientStorage ("insufficient_storage": the disk is full, the call
@@ -119,17 +132,46 @@ class Store {
   /// this version). Durable when it returns.
   /// `measurements`, if given, are the scans this version fused, appended to the map's measurement
   /// log in the same transaction.
+  /// A measurement with a `node` (and `relative`) is stored in its relative form and its node's row
+  /// (stamp, pose as fused) is written too. `pose_updates` (a re-fusion) set the poses of existing
+  /// nodes in the same transaction (kNotFound "node_not_found" if one is missing: nothing written).
   void CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, const std::string& source_json,
                      const core::ChangeSet& changes, const core::ChangeSet* snapshot,
-                     const std::vector<core::RecordedScan>* measurements = nullptr);
+                     const std::vector<core::RecordedScan>* measurements = nullptr,
+                     const std::vector<NodePose>* pose_updates = nullptr);
 
-  /// Appends measurements to the log under an existing version (scans that changed nothing).
-  void AppendMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& measurements);
+  /// Appends measurements to the log under an existing version (scans that changed nothing), and
+  /// sets `pose_updates` (a re-fusion that changed no leaf), in one transaction.
+  void AppendMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& measurements,
+                          const std::vector<NodePose>* pose_updates = nullptr);
 
-  /// Calls f for every recorded scan of the map fused in versions <= up_to_version, in fusion order.
+  /// Calls f for every recorded scan of the map fused in versions <= up_to_version, in fusion order,
+  /// relative records resolved to the map frame at their node's stored pose (what merges use).
   /// Reads in chunks (memory is one chunk, not the log). kNotFound for an unknown map.
   void ForEachMeasurement(int64_t map_id, uint64_t up_to_version,
                           const std::function<void(const core::RecordedScan&)>& f);
+  /// Every record fused in versions [from_version, to_version], in fusion order, as stored: relative
+  /// records keep `relative`, with `node` holding the node's stored pose. f gets the record's version.
+  void ForEachRecord(int64_t map_id, uint64_t from_version, uint64_t to_version,
+                     const std::function<void(const core::RecordedScan&, uint64_t version)>& f);
+
+  /// Sessions (storage/src/trajectories.cpp). SaveSession inserts or updates robot, pose source and
+  /// ended_ms. ListSessions: by start, then id, after `after_id` (paging), at most `limit`.
+  void SaveSession(int64_t map_id, const SessionRecord& session);
+  /// Sessions without an end time get `ended_ms` (at start: after a crash no session is live).
+  void EndOpenSessions(int64_t ended_ms);
+  [[nodiscard]] std::vector<SessionRecord> ListSessions(int64_t map_id, const std::string& after_id, size_t limit);
+  /// kNotFound "session_not_found".
+  [[nodiscard]] SessionRecord GetSession(int64_t map_id, const std::string& id);
+  /// A session's nodes by node id, at most `limit` after `after_node` (-1: from the start).
+  [[nodiscard]] std::vector<NodePose> LoadTrajectory(int64_t map_id, const std::string& session,
+                                                     int64_t after_node = -1, size_t limit = SIZE_MAX);
+  /// The stored poses of these nodes; kNotFound "node_not_found" naming the first one missing.
+  [[nodiscard]] std::vector<NodePose> FindNodes(int64_t map_id, const std::vector<NodePose>& nodes);
+  /// The earliest version that holds a measurement of one of these nodes; nullopt if none does.
+  [[nodiscard]] std::optional<uint64_t> EarliestVersionOfNodes(int64_t map_id, const std::vector<NodePose>& nodes);
+  /// Stored bytes of a map: change sets, snapshots, measurements, initial guesses.
+  [[nodiscard]] uint64_t MapBytes(int64_t map_id);
   /// Versions after the map's latest merge (kind "merge") that are neither a merge nor fused from
   /// recorded scans: imports, and versions written before schema 2. A merge rebuilds from the log and
   /// would drop what they hold.

@@ -1,0 +1,183 @@
+// Sessions and trajectories (schema 4, docs/refusion.md): the stored rows of streaming sessions and
+// their nodes' poses. Measurements hang from nodes; store.cpp writes both with each version.
+#include <algorithm>
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "mapfuse/core/error.h"
+#include "mapfuse/storage/store.h"
+#include "node_pose.h"
+#include "sqlite.h"
+
+namespace mapfuse::storage {
+namespace {
+
+int64_t ToSql(uint64_t value) {
+  if (value > static_cast<uint64_t>(INT64_MAX)) {
+    throw core::Error(core::ErrorCode::kInvalidArgument, "invalid_field", "value out of range");
+  }
+  return static_cast<int64_t>(value);
+}
+
+constexpr char kSessionColumns[] =
+    "s.id, s.robot, s.pose_source, s.started_ms, s.ended_ms, "
+    "(SELECT COUNT(*) FROM trajectory_nodes n WHERE n.map_id = s.map_id AND n.session = s.id)";
+
+SessionRecord ReadSession(const sqlite::Statement& statement) {
+  SessionRecord s;
+  s.id = statement.ColumnText(0);
+  s.robot = statement.ColumnText(1);
+  s.pose_source = statement.ColumnText(2);
+  s.started_ms = statement.ColumnInt64(3);
+  if (!statement.ColumnIsNull(4)) s.ended_ms = statement.ColumnInt64(4);
+  s.nodes = static_cast<uint64_t>(statement.ColumnInt64(5));
+  return s;
+}
+
+void CheckMap(sqlite::Connection& db, int64_t map_id) {
+  auto statement = db.Prepare("SELECT 1 FROM maps WHERE id = ?");
+  statement.BindInt64(1, map_id);
+  if (!statement.Step()) {
+    throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(map_id) + " not found");
+  }
+}
+
+NodePose ReadNode(const sqlite::Statement& statement, const std::string& session, int first) {
+  NodePose node;
+  node.session = session;
+  node.node = static_cast<uint64_t>(statement.ColumnInt64(first));
+  node.stamp_ns = statement.ColumnInt64(first + 1);
+  node.T_map_base = DecodeNodePose(statement.ColumnBlob(first + 2));
+  return node;
+}
+
+}  // namespace
+
+void Store::EndOpenSessions(int64_t ended_ms) {
+  RunLocked(true, [&](sqlite::Connection& db) {
+    db.Prepare("UPDATE stream_sessions SET ended_ms = ? WHERE ended_ms IS NULL").BindInt64(1, ended_ms).Run();
+  });
+}
+
+void Store::SaveSession(int64_t map_id, const SessionRecord& session) {
+  RunLocked(true, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    auto statement = db.Prepare(
+        "INSERT INTO stream_sessions (map_id, id, robot, pose_source, started_ms, ended_ms) VALUES (?, ?, ?, ?, ?, ?) "
+        "ON CONFLICT (map_id, id) DO UPDATE SET robot = excluded.robot, pose_source = excluded.pose_source, "
+        "ended_ms = excluded.ended_ms");
+    statement.BindInt64(1, map_id)
+        .BindText(2, session.id)
+        .BindText(3, session.robot)
+        .BindText(4, session.pose_source)
+        .BindInt64(5, session.started_ms);
+    if (session.ended_ms) statement.BindInt64(6, *session.ended_ms);
+    statement.Run();
+  });
+}
+
+std::vector<SessionRecord> Store::ListSessions(int64_t map_id, const std::string& after_id, size_t limit) {
+  std::vector<SessionRecord> out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    std::string sql = std::string("SELECT ") + kSessionColumns + " FROM stream_sessions s WHERE s.map_id = ?1 ";
+    if (!after_id.empty()) {
+      sql +=
+          "AND (s.started_ms, s.id) > (SELECT started_ms, id FROM stream_sessions WHERE map_id = ?1 AND id = ?2) ";
+    }
+    sql += "ORDER BY s.started_ms, s.id LIMIT ?3";
+    auto statement = db.Prepare(sql);
+    statement.BindInt64(1, map_id);
+    if (!after_id.empty()) statement.BindText(2, after_id);
+    statement.BindInt64(3, static_cast<int64_t>(std::min<size_t>(limit, INT64_MAX)));
+    while (statement.Step()) out.push_back(ReadSession(statement));
+  });
+  return out;
+}
+
+SessionRecord Store::GetSession(int64_t map_id, const std::string& id) {
+  SessionRecord out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    auto statement =
+        db.Prepare(std::string("SELECT ") + kSessionColumns + " FROM stream_sessions s WHERE s.map_id = ? AND s.id = ?");
+    statement.BindInt64(1, map_id).BindText(2, id);
+    if (!statement.Step()) {
+      throw core::Error(core::ErrorCode::kNotFound, "session_not_found",
+                        "map " + std::to_string(map_id) + " has no session " + id);
+    }
+    out = ReadSession(statement);
+  });
+  return out;
+}
+
+std::vector<NodePose> Store::LoadTrajectory(int64_t map_id, const std::string& session, int64_t after_node,
+                                            size_t limit) {
+  std::vector<NodePose> out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    auto statement = db.Prepare(
+        "SELECT node, stamp_ns, pose FROM trajectory_nodes "
+        "WHERE map_id = ? AND session = ? AND node > ? ORDER BY node LIMIT ?");
+    statement.BindInt64(1, map_id)
+        .BindText(2, session)
+        .BindInt64(3, after_node)
+        .BindInt64(4, static_cast<int64_t>(std::min<size_t>(limit, INT64_MAX)));
+    while (statement.Step()) out.push_back(ReadNode(statement, session, 0));
+  });
+  return out;
+}
+
+std::vector<NodePose> Store::FindNodes(int64_t map_id, const std::vector<NodePose>& nodes) {
+  std::vector<NodePose> out;
+  out.reserve(nodes.size());
+  RunLocked(false, [&](sqlite::Connection& db) {
+    for (const NodePose& wanted : nodes) {
+      auto statement = db.Prepare(
+          "SELECT node, stamp_ns, pose FROM trajectory_nodes "
+          "WHERE map_id = ? AND session = ? AND node = ?");
+      statement.BindInt64(1, map_id).BindText(2, wanted.session).BindInt64(3, ToSql(wanted.node));
+      if (!statement.Step()) {
+        throw core::Error(core::ErrorCode::kNotFound, "node_not_found",
+                          "session " + wanted.session + " has no node " + std::to_string(wanted.node));
+      }
+      out.push_back(ReadNode(statement, wanted.session, 0));
+    }
+  });
+  return out;
+}
+
+std::optional<uint64_t> Store::EarliestVersionOfNodes(int64_t map_id, const std::vector<NodePose>& nodes) {
+  std::optional<uint64_t> earliest;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    for (const NodePose& n : nodes) {
+      auto statement =
+          db.Prepare("SELECT MIN(version) FROM measurements WHERE map_id = ? AND session = ? AND node = ?");
+      statement.BindInt64(1, map_id).BindText(2, n.session).BindInt64(3, ToSql(n.node));
+      if (statement.Step() && !statement.ColumnIsNull(0)) {
+        const auto v = static_cast<uint64_t>(statement.ColumnInt64(0));
+        earliest = earliest ? std::min(*earliest, v) : v;
+      }
+    }
+  });
+  return earliest;
+}
+
+uint64_t Store::MapBytes(int64_t map_id) {
+  uint64_t bytes = 0;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    auto statement = db.Prepare(
+        "SELECT (SELECT COALESCE(SUM(length(diff)), 0) FROM versions WHERE map_id = ?1) + "
+        "(SELECT COALESCE(SUM(length(data)), 0) FROM snapshots WHERE map_id = ?1) + "
+        "(SELECT COALESCE(SUM(length(data)), 0) FROM measurements WHERE map_id = ?1) + "
+        "(SELECT COALESCE(SUM(length(data)), 0) FROM initial_guesses WHERE map_id = ?1) + "
+        "(SELECT COUNT(*) * 140 FROM trajectory_nodes WHERE map_id = ?1)");
+    statement.BindInt64(1, map_id);
+    if (statement.Step()) bytes = static_cast<uint64_t>(statement.ColumnInt64(0));
+  });
+  return bytes;
+}
+
+}  // namespace mapfuse::storage

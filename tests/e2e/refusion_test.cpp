@@ -381,6 +381,47 @@ TEST_F(RefusionTest, KillDuringRefusionLeavesTheVersionBeforeOrAfter) {
             << saw_after << " after\n";
 }
 
+TEST_F(RefusionTest, CorrectionsArrivingDuringARefusionCoalesce) {
+  const int64_t map = CreateMap("m", 0.05);
+  const int64_t truth = CreateMap("truth", 0.05);
+  constexpr int kMany = 60;
+  const std::string session = StreamDepth(map, kMany, [](int i) { return Drifted(CameraPose(i % 12), i); });
+  StreamDepth(truth, kMany, [](int i) { return CameraPose(i % 12); });
+  const uint64_t before = Version(map);
+  // A long first correction (every node), then two halves of the true poses while it runs: they
+  // are applied together in one second run.
+  json first = NodesOf(kMany, [](int i) { return Drifted(CameraPose(i % 12), 2 * i); });
+  json low = json::array(), high = json::array();
+  for (int i = 0; i < kMany; ++i) {
+    (i < kMany / 2 ? low : high).push_back({{"node", i + 1}, {"T_map_base", PoseJson(CameraPose(i % 12))}});
+  }
+  json first_answer;
+  std::thread a([&] {
+    testing::HttpClient client = server().Client(60);
+    const auto r = client.Put(MapPath(map, "/sessions/" + session + "/trajectory"), json{{"nodes", first}}.dump(),
+                              "application/json");
+    first_answer = json::parse(r.body, nullptr, false);
+  });
+  // The halves come over a stream (the op does not hold an HTTP worker), naming the session.
+  testing::WsClient ws(server().port(), MapPath(map, "/stream"));
+  ws.SendText(R"({"op":"hello","protocol":1,"robot":"fixer","sensors":[{"id":0,"type":"cloud"}]})");
+  ReceiveOp(ws, "welcome");
+  std::this_thread::sleep_for(std::chrono::milliseconds(150));
+  ws.SendText(json{{"op", "pose_correction"}, {"id", "low"}, {"session", session}, {"nodes", low}}.dump());
+  ws.SendText(json{{"op", "pose_correction"}, {"id", "high"}, {"session", session}, {"nodes", high}}.dump());
+  const json applied[2] = {ReceiveOp(ws, "correction_applied"), ReceiveOp(ws, "correction_applied")};
+  a.join();
+  EXPECT_EQ(first_answer.value("version", uint64_t{0}), before + 1) << first_answer.dump();
+  EXPECT_EQ(first_answer.value("corrections_merged", 0), 1);
+  for (const json& answer : applied) {
+    EXPECT_EQ(answer.value("version", uint64_t{0}), before + 2) << answer.dump();
+    EXPECT_EQ(answer.value("corrections_merged", 0), 2) << answer.dump();
+    EXPECT_EQ(answer.value("nodes_given", 0), kMany / 2);
+  }
+  EXPECT_EQ(Version(map), before + 2);
+  ExpectSameMap(map, truth);
+}
+
 // Real data: the Intel lab CARMEN log (its FLASER poses are the corrected trajectory), streamed with
 // seeded noise on every pose (σ 5 cm, 1°), then corrected by stamp with the log's own poses (TUM
 // text): the map equals the replay at the log's poses, exactly.

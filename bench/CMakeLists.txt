@@ -26,3 +26,14 @@ target_link_libraries(initial_guess_bench PRIVATE mapfuse_core ${PCL_LIBRARIES})
 add_executable(merge_report merge_report.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp)
 target_include_directories(merge_report PRIVATE ${CMAKE_SOURCE_DIR}/tests)
 target_link_libraries(merge_report PRIVATE mapfuse_core mapfuse_octomap)
+
+# Pose corrections and re-fusion end to end (issue 10, docs/refusion.md) on the real TUM frame, Intel
+# log and office1.pcd; also computes record sizes with the core API.
+if(TARGET mapfuse_testing)
+  find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
+  add_executable(refusion_bench refusion_bench.cpp)
+  target_include_directories(refusion_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(refusion_bench PRIVATE MAPFUSE_BENCH_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
+  target_link_libraries(refusion_bench PRIVATE mapfuse_testing mapfuse_tools mapfuse_storage mapfuse_core
+                        nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS})
+endif()

@@ -208,11 +208,14 @@ CorrectionOutcome Refusion::Apply(int64_t map_id, const std::map<NodeKey, core::
 
   std::string source_text;
   std::optional<core::OccupancyMap> rebuilt;
+  const auto rebuild_started = std::chrono::steady_clock::now();
   if (earliest) {
     out.from_version = *earliest - 1;
     rebuilt.emplace(service_.BuildAt(map_id, out.from_version));
     replay(*rebuilt, *earliest, head);
   }
+  const auto commit_started = std::chrono::steady_clock::now();
+  out.rebuild_seconds = std::chrono::duration<double>(commit_started - rebuild_started).count();
   const auto result = service_.Modify(
       map_id, source_text,
       [&](core::OccupancyMap& map) -> core::ChangeSet {
@@ -236,6 +239,7 @@ CorrectionOutcome Refusion::Apply(int64_t map_id, const std::map<NodeKey, core::
         return changes;
       },
       nullptr, &moved);
+  out.commit_seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - commit_started).count();
   out.version = result.version;
   out.created_version = result.created_version;
   out.changed_leaves = result.changed_leaves;
@@ -372,7 +376,9 @@ json OutcomeJson(const CorrectionOutcome& o) {
           {"frames_replayed", o.frames_replayed},
           {"frames_moved", o.frames_moved},
           {"corrections_merged", o.corrections_merged},
-          {"seconds", o.seconds}};
+          {"seconds", o.seconds},
+          {"rebuild_seconds", o.rebuild_seconds},
+          {"commit_seconds", o.commit_seconds}};
 }
 
 }  // namespace mapfuse::api

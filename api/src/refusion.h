@@ -41,6 +41,8 @@ struct CorrectionOutcome {
   size_t frames_moved = 0;       ///< records hanging from moved nodes
   size_t corrections_merged = 1; ///< corrections applied in this run (coalesced)
   double seconds = 0;
+  double rebuild_seconds = 0;  ///< of which: the replay off the commit lock
+  double commit_seconds = 0;   ///< of which: under the lock (catch-up, diff, commit)
   std::optional<core::Error> error;  ///< set if the correction was not applied
 };
 

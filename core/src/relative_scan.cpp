@@ -1,5 +1,6 @@
-// The relative record of a streamed frame ("MFR1"): magic, T_base_sensor as 7 float64 LE
-// ([tx ty tz qx qy qz qw]), max range (float64 LE), quantum (float32 LE), point count (varint), then
+// The relative record of a streamed frame ("MFR1"): magic, T_base_sensor as 12 float64 LE (its
+// rotation matrix row-major, then its translation: exact, so a replay fuses the very points the
+// original fusion did; a quaternion would round), max range (float64 LE), quantum (float32 LE), point count (varint), then
 // per point the zigzag varint deltas of its quantised x, y, z from the previous point (the first
 // from 0). Points are sorted by their thinning cell, so neighbours are close and most deltas take one
 // byte before zstd.
@@ -138,7 +139,9 @@ bool IsRelativeScan(std::string_view bytes) {
 std::string EncodeRelativeScan(const RelativeScan& scan) {
   std::string out(kMagic, sizeof(kMagic));
   out.reserve(80 + 3 * scan.points.size());
-  for (double v : PoseToArray(scan.T_base_sensor)) PutRaw(out, v);
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) PutRaw(out, scan.T_base_sensor.linear()(r, c));
+  for (int k = 0; k < 3; ++k) PutRaw(out, scan.T_base_sensor.translation()[k]);
   PutRaw(out, scan.max_range_m);
   PutRaw(out, scan.quantum_m);
   PutVarint(out, scan.points.size());
@@ -156,13 +159,19 @@ RelativeScan DecodeRelativeScan(std::string_view bytes) {
   if (!IsRelativeScan(bytes)) Corrupt("bad magic");
   size_t pos = sizeof(kMagic);
   RelativeScan scan;
-  std::array<double, 7> pose{};
-  for (double& v : pose) v = GetRaw<double>(bytes, pos);
-  try {
-    scan.T_base_sensor = PoseFromArray(pose);
-  } catch (const Error&) {
-    Corrupt("bad sensor pose");
+  Pose3 T = Pose3::Identity();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) T.linear()(r, c) = GetRaw<double>(bytes, pos);
+  for (int k = 0; k < 3; ++k) T.translation()[k] = GetRaw<double>(bytes, pos);
+  if (!T.matrix().allFinite()) Corrupt("non-finite sensor pose");
+  // A rotation: orthonormal with determinant 1 (to rounding).
+  const Eigen::Matrix3d R = T.linear();
+  if (!((R * R.transpose() - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() < 1e-6) ||
+      !(std::abs(R.determinant() - 1.0) < 1e-6)) {
+    Corrupt("sensor pose is not a rotation");
   }
+  if (!(T.translation().cwiseAbs().maxCoeff() < 1e6)) Corrupt("sensor offset out of range");
+  scan.T_base_sensor = T;
   scan.max_range_m = GetRaw<double>(bytes, pos);
   if (std::isnan(scan.max_range_m)) Corrupt("NaN max range");
   scan.quantum_m = GetRaw<float>(bytes, pos);

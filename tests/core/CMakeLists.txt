@@ -18,6 +18,7 @@ mapfuse_test(core_test
   octomap_io_test.cpp
   queries_test.cpp
   fusion_budget_test.cpp
+  relative_scan_test.cpp
   ../testing/room_sim.cpp
 )
 target_include_directories(core_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})

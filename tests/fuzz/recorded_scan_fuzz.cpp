@@ -23,7 +23,7 @@ void RelativeRecord(std::string_view bytes) {
   if (!(scan.quantum_m >= 1e-4f && scan.quantum_m <= 0.01f)) fuzz::Fail("decoded a quantum out of range");
   const core::RelativeScan again = core::DecodeRelativeScan(core::EncodeRelativeScan(scan));
   if (again.points != scan.points || again.quantum_m != scan.quantum_m ||
-      core::PoseToArray(again.T_base_sensor) != core::PoseToArray(scan.T_base_sensor) ||
+      again.T_base_sensor.matrix() != scan.T_base_sensor.matrix() ||
       std::memcmp(&again.max_range_m, &scan.max_range_m, sizeof(double)) != 0) {
     fuzz::Fail("DecodeRelativeScan(EncodeRelativeScan(scan)) != scan");
   }

@@ -43,7 +43,7 @@ struct RelativeScanOptions {
 /// The sensor origin in the map frame.
 [[nodiscard]] Eigen::Vector3f OriginInMap(const RelativeScan& scan, const Pose3& T_map_base);
 
-/// Stored form ("MFR1", core/src/relative_scan.cpp). Decode throws Error(kInvalidArgument,
+/// Stored form ("MFR1", core/src/relative_scan.cpp); exact: Decode(Encode(s)) equals s bit for bit. Decode throws Error(kInvalidArgument,
 /// "invalid_measurement") on corrupt bytes (fuzzed by recorded_scan_fuzz).
 [[nodiscard]] std::string EncodeRelativeScan(const RelativeScan& scan);
 [[nodiscard]] RelativeScan DecodeRelativeScan(std::string_view bytes);

@@ -178,13 +178,17 @@ struct Api::Impl {
         guard(store, options.security) {
     streams.SetMaxSessionsPerClient(options.security.max_sessions_per_client);
     streams.SetRefusion(&refusion);
+    refusion.SetLiveCheck([this](const std::string& session) {
+      const auto live = streams.Find(session);
+      return live != nullptr && !live->finished();
+    });
     streams.SetFusionBudget({options.limits.max_scan_ray_voxels, options.limits.max_scan_updated_voxels});
     AddRoutes();
   }
 
   ApiOptions options;
   MapService service;
-  Refusion refusion{service};  // after service, before streams: sessions submit corrections to it
+  Refusion refusion{service, RefusionOptions{200'000, 1'000'000, options.retention_sweep_s}};  // before streams
   StreamHub streams;  // after service: sessions commit through it, so they end first
   InitialGuessRoutes guesses;
   Guard guard;  // tokens, scopes, Host/Origin/Content-Type/CORS, rates (auth.h)
@@ -510,6 +514,30 @@ struct Api::Impl {
         [this](const Request& r, int64_t id) { return GetTrajectory(r, id); });
     Add("PUT", "/v1/maps/{id}/sessions/{sid}/trajectory", "map:write",
         [this](const Request& r, int64_t id) { return PutTrajectory(r, id); });
+    Add("POST", "/v1/maps/{id}/sessions/{sid}/freeze", "map:write", [this](const Request& r, int64_t id) {
+      const std::string sid = SessionIdOf(r, id);
+      const storage::FreezeResult f = refusion.Freeze(id, sid);
+      json out = StoredSessionJson(service.store().GetSession(id, sid));
+      out["records_compacted"] = f.records;
+      out["bytes_before"] = f.bytes_before;
+      out["bytes_after"] = f.bytes_after;
+      return JsonResponse(200, out);
+    });
+    Add("GET", "/v1/maps/{id}/retention", "map:read",
+        [this](const Request&, int64_t id) { return JsonResponse(200, RetentionJson(id)); });
+    Add("PUT", "/v1/maps/{id}/retention", "map:write", [this](const Request& r, int64_t id) {
+      const json body = ParseJsonObject(r);
+      RejectUnknownKeys(body, {"freeze_ended_sessions_after_s"}, "retention");
+      storage::RetentionPolicy policy;
+      if (const json* f = Member(body, "freeze_ended_sessions_after_s"); f != nullptr && !f->is_null()) {
+        if (!f->is_number_unsigned() || f->get<uint64_t>() > 10ull * 365 * 86400) {
+          ThrowInvalid("invalid_field", "freeze_ended_sessions_after_s must be null or 0..315360000 seconds");
+        }
+        policy.freeze_ended_after_s = f->get<int64_t>();
+      }
+      service.store().SetRetention(id, policy);
+      return JsonResponse(200, RetentionJson(id));
+    });
     Add("GET", "/v1/maps/{id}/events", "map:read", [this](const Request& r, int64_t id) {
       struct Collect final : EventSink {
         std::string body;
@@ -546,7 +574,14 @@ struct Api::Impl {
             {"pose_source", s.pose_source},
             {"started_ms", s.started_ms},
             {"ended_ms", s.ended_ms ? json(*s.ended_ms) : json(nullptr)},
+            {"frozen_ms", s.frozen_ms ? json(*s.frozen_ms) : json(nullptr)},
             {"nodes", s.nodes}};
+  }
+
+  json RetentionJson(int64_t id) {
+    const storage::RetentionPolicy p = service.store().GetRetention(id);
+    return {{"map_id", id},
+            {"freeze_ended_sessions_after_s", p.freeze_ended_after_s ? json(*p.freeze_ended_after_s) : json(nullptr)}};
   }
 
   // Stored sessions (live and ended) by start time, paged; live ones carry their live state.

@@ -41,13 +41,16 @@ Refusion::~Refusion() {
 
 void Refusion::BeginShutdown() {
   std::map<int64_t, Pending> failed;
+  std::deque<std::function<void(bool)>> freezes;
   {
     std::lock_guard lock(mutex_);
     if (stopping_) return;
     stopping_ = true;
     failed.swap(pending_);
     order_.clear();
+    freezes.swap(freezes_);
   }
+  for (auto& freeze : freezes) freeze(true);  // 503 shutting_down
   wake_.notify_all();
   CorrectionOutcome outcome;
   try {
@@ -75,6 +78,11 @@ void Refusion::Submit(int64_t map_id, std::vector<storage::NodePose> poses,
   (void)service_.LatestVersion(map_id);       // 404 map_not_found
   (void)service_.store().FindNodes(map_id, poses);  // 404 node_not_found, before anything is queued
   {
+    std::map<NodeKey, core::Pose3> keys;
+    for (const auto& p : poses) keys.emplace(NodeKey{p.session, p.node}, p.T_map_base);
+    ThrowIfFrozen(map_id, keys);  // 409 session_frozen (checked again when it runs)
+  }
+  {
     std::lock_guard lock(mutex_);
     if (stopping_) ThrowShuttingDown();
     Pending& pending = pending_[map_id];
@@ -98,21 +106,38 @@ CorrectionOutcome Refusion::Correct(int64_t map_id, std::vector<storage::NodePos
 }
 
 void Refusion::Run() {
+  auto next_sweep = std::chrono::steady_clock::now() + std::chrono::duration<double>(options_.retention_sweep_s);
   for (;;) {
-    int64_t map_id;
+    int64_t map_id = 0;
     Pending job;
+    std::function<void(bool)> freeze;
     {
       std::unique_lock lock(mutex_);
-      wake_.wait(lock, [&] { return stopping_ || !order_.empty(); });
+      wake_.wait_until(lock, next_sweep, [&] { return stopping_ || !order_.empty() || !freezes_.empty(); });
       if (stopping_) return;
-      map_id = order_.front();
-      order_.pop_front();
-      job = std::move(pending_[map_id]);
-      pending_.erase(map_id);
+      if (!freezes_.empty()) {
+        freeze = std::move(freezes_.front());
+        freezes_.pop_front();
+      } else if (!order_.empty()) {
+        map_id = order_.front();
+        order_.pop_front();
+        job = std::move(pending_[map_id]);
+        pending_.erase(map_id);
+      }
+    }
+    if (freeze) {
+      freeze(false);
+      continue;
+    }
+    if (job.waiters.empty()) {  // the sweep's time
+      Sweep();
+      next_sweep = std::chrono::steady_clock::now() + std::chrono::duration<double>(options_.retention_sweep_s);
+      continue;
     }
     CorrectionOutcome outcome;
     const auto started = std::chrono::steady_clock::now();
     try {
+      ThrowIfFrozen(map_id, job.poses);
       outcome = Apply(map_id, job.poses);
     } catch (const core::Error& e) {
       outcome.error = e;
@@ -127,6 +152,63 @@ void Refusion::Run() {
       done(mine);
     }
   }
+}
+
+void Refusion::ThrowIfFrozen(int64_t map_id, const std::map<NodeKey, core::Pose3>& poses) {
+  std::set<std::string> sessions;
+  for (const auto& [key, pose] : poses) sessions.insert(key.first);
+  for (const std::string& session : sessions) {
+    if (service_.store().GetSession(map_id, session).frozen_ms) {
+      throw core::Error(core::ErrorCode::kConflict, "session_frozen",
+                        "session " + session + " is frozen (its records were compacted by the map's retention "
+                                               "policy or a freeze): its poses can no longer change");
+    }
+  }
+}
+
+void Refusion::Sweep() {
+  const int64_t now = std::chrono::duration_cast<std::chrono::milliseconds>(
+                          std::chrono::system_clock::now().time_since_epoch())
+                          .count();
+  try {
+    for (const auto& [map_id, session] : service_.store().SessionsToFreeze(now)) {
+      {
+        std::lock_guard lock(mutex_);
+        if (stopping_) return;
+      }
+      if (is_live_ && is_live_(session)) continue;
+      try {
+        (void)service_.store().FreezeSession(map_id, session);
+      } catch (const core::Error&) {
+        // the map went away meanwhile, or the store failed: the next sweep tries again
+      }
+    }
+  } catch (const core::Error&) {
+  }
+}
+
+storage::FreezeResult Refusion::Freeze(int64_t map_id, const std::string& session) {
+  (void)service_.store().GetSession(map_id, session);  // 404 first
+  if (is_live_ && is_live_(session)) {
+    throw core::Error(core::ErrorCode::kConflict, "session_live",
+                      "session " + session + " is still streaming; it can be frozen once it ended");
+  }
+  auto promise = std::make_shared<std::promise<storage::FreezeResult>>();
+  auto future = promise->get_future();
+  {
+    std::lock_guard lock(mutex_);
+    if (stopping_) ThrowShuttingDown();
+    freezes_.push_back([this, map_id, session, promise](bool cancelled) {
+      try {
+        if (cancelled) ThrowShuttingDown();
+        promise->set_value(service_.store().FreezeSession(map_id, session));
+      } catch (...) {
+        promise->set_exception(std::current_exception());
+      }
+    });
+  }
+  wake_.notify_one();
+  return future.get();
 }
 
 CorrectionOutcome Refusion::Apply(int64_t map_id, const std::map<NodeKey, core::Pose3>& poses) {

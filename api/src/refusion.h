@@ -26,6 +26,7 @@ namespace mapfuse::api {
 struct RefusionOptions {
   size_t max_nodes_per_correction = 200'000;  ///< over it: 413 "too_many_nodes"
   size_t max_pending_nodes = 1'000'000;       ///< per map, queued: 503 "refusion_busy"
+  double retention_sweep_s = 30;              ///< how often maps' retention policies are applied
 };
 
 struct CorrectionOutcome {
@@ -61,6 +62,13 @@ class Refusion {
   /// Submit and wait.
   CorrectionOutcome Correct(int64_t map_id, std::vector<storage::NodePose> poses);
 
+  /// Freezes an ended session (storage::Store::FreezeSession) on the worker, so that no re-fusion
+  /// runs meanwhile; waits for it. Throws 409 "session_live" for a session still streaming (per
+  /// `is_live`), kNotFound "session_not_found".
+  storage::FreezeResult Freeze(int64_t map_id, const std::string& session);
+  /// Tells whether a session is still streaming (StreamHub); sessions it calls live never freeze.
+  void SetLiveCheck(std::function<bool(const std::string&)> is_live) { is_live_ = std::move(is_live); }
+
   /// Stops taking corrections; queued ones fail with 503 "shutting_down"; the running one finishes.
   void BeginShutdown();
 
@@ -70,6 +78,8 @@ class Refusion {
     std::vector<std::pair<size_t, std::function<void(const CorrectionOutcome&)>>> waiters;  ///< (nodes given, done)
   };
   void Run();
+  void Sweep();  // the worker: freezes what the maps' retention policies say is due
+  void ThrowIfFrozen(int64_t map_id, const std::map<std::pair<std::string, uint64_t>, core::Pose3>& poses);
   CorrectionOutcome Apply(int64_t map_id, const std::map<std::pair<std::string, uint64_t>, core::Pose3>& poses);
 
   MapService& service_;
@@ -78,6 +88,8 @@ class Refusion {
   std::condition_variable wake_;
   std::map<int64_t, Pending> pending_;  ///< by map; guarded by mutex_
   std::deque<int64_t> order_;           ///< maps in the order their first correction came
+  std::deque<std::function<void(bool cancelled)>> freezes_;  ///< guarded by mutex_, run before corrections
+  std::function<bool(const std::string&)> is_live_;
   bool stopping_ = false;
   std::thread worker_;
 };

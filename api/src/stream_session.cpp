@@ -749,7 +749,7 @@ void Session::OnPoseCorrection(const json& message) {
     const json* nodes = Member(message, "nodes");
     if (nodes == nullptr) ThrowInvalid("invalid_correction", "pose_correction needs nodes");
     double tolerance_s = 0.001;
-    if (const json* t = Member(message, "stamp_tolerance_s")) tolerance_s = Number(message, "stamp_tolerance_s", 0.001, "pose_correction");
+    tolerance_s = Number(message, "stamp_tolerance_s", tolerance_s, "pose_correction");
     std::vector<storage::NodePose> by_node;
     std::vector<StampedPose> by_stamp;
     ParseCorrectionEntries(*nodes, session, by_node, by_stamp);

@@ -9,6 +9,14 @@
 namespace mapfuse::core {
 namespace {
 
+// The initial guess's surface as a record seen from `origin` (replayed like a scan).
+RecordedScan SurfaceRecord(const Eigen::Vector3f& origin, const std::vector<uint64_t>& surface) {
+  RecordedScan scan;
+  scan.origin_map = origin;
+  scan.endpoints = surface;
+  return scan;
+}
+
 [[noreturn]] void Bad(const std::string& message) { ThrowInvalid("invalid_merge", message); }
 
 bool InOpen(double p, double lo, double hi) { return std::isfinite(p) && p > lo && p < hi; }
@@ -115,7 +123,7 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
     ThrowIfCancelled(cancelled);
     ++r.ig_insertions;
     if (options.ig_origin_map) {
-      map.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface}, ig_weights);
+      map.Replay(SurfaceRecord(*options.ig_origin_map, surface), ig_weights);
     } else {
       map.UpdateVoxels(ig.surface_map, ig_weights.hit, {}, 0.0f);
     }
@@ -151,7 +159,7 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
       // Surface voxels at the surface prior and, with an origin, the space the rays from it to the
       // surface cross at the free prior (occupied wins): one update of the empty map sets both.
       if (options.ig_origin_map) {
-        map.Replay(RecordedScan{*options.ig_origin_map, -1.0, surface},
+        map.Replay(SurfaceRecord(*options.ig_origin_map, surface),
                    UpdateWeights{surface_prior, free_prior});
       } else {
         map.UpdateVoxels(ig.surface_map, surface_prior, {}, 0.0f);

@@ -2146,6 +2146,69 @@ paths:
         "415": {$ref: "#/components/responses/RefusionError"}
         "422": {$ref: "#/components/responses/RefusionError"}
         "503": {$ref: "#/components/responses/RefusionError"}
+  /v1/maps/{id}/sessions/{sid}/freeze:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+      - name: sid
+        in: path
+        required: true
+        schema: {type: string, maxLength: 64}
+    post:
+      tags: [streaming]
+      operationId: freezeSession
+      summary: Freeze an ended session (compact its records; its poses can no longer change)
+      description: |
+        Rewrites the session's relative records as map-frame records at their current poses
+        (docs/refusion.md, *Retention*): the map is unchanged, the records take about a fifth of
+        the bytes, and corrections of the session get 409 `session_frozen`. 409 `session_live`
+        while the session streams. Scope `map:write`.
+      responses:
+        "200":
+          description: The session as stored now, with what was compacted.
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  id: {type: string}
+                  frozen_ms: {type: integer, format: int64}
+                  records_compacted: {type: integer}
+                  bytes_before: {type: integer}
+                  bytes_after: {type: integer}
+        "404": {$ref: "#/components/responses/RefusionError"}
+        "409": {$ref: "#/components/responses/RefusionError"}
+  /v1/maps/{id}/retention:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+    get:
+      tags: [streaming]
+      operationId: getRetention
+      summary: The map's retention policy
+      responses:
+        "200":
+          description: The policy.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Retention"}
+    put:
+      tags: [streaming]
+      operationId: setRetention
+      summary: Set the map's retention policy (when ended sessions freeze)
+      description: |
+        `freeze_ended_sessions_after_s`: ended sessions are frozen that long after they ended
+        (applied every `--retention-sweep-s`); null: never (the default). Scope `map:write`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/Retention"}
+      responses:
+        "200":
+          description: The policy as stored.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Retention"}
+        "400": {$ref: "#/components/responses/RefusionError"}
 components:
   parameters:
     MapId:
@@ -2203,7 +2266,7 @@ components:
 
   responses:
     RefusionError:
-      description: "A refused correction or trajectory read (docs/refusion.md): `session_not_found`, `node_not_found`, `invalid_pose`, `invalid_correction`, `ambiguous_stamp`, `stamp_not_matched`, `too_many_nodes`, `correction_out_of_bounds`, `refusion_conflict`, `refusion_busy`, `shutting_down`. Nothing changed."
+      description: "A refused correction or trajectory read (docs/refusion.md): `session_not_found`, `node_not_found`, `invalid_pose`, `invalid_correction`, `ambiguous_stamp`, `stamp_not_matched`, `too_many_nodes`, `correction_out_of_bounds`, `refusion_conflict`, `refusion_busy`, `session_frozen`, `session_live`, `shutting_down`. Nothing changed."
       content:
         application/json:
           schema:
@@ -2321,6 +2384,12 @@ components:
                   message: internal error
 
   schemas:
+    Retention:
+      type: object
+      additionalProperties: false
+      properties:
+        map_id: {type: integer, format: int64, readOnly: true}
+        freeze_ended_sessions_after_s: {type: integer, nullable: true, minimum: 0, maximum: 315360000}
     Error:
       type: object
       description: Body of every error response.

@@ -92,6 +92,8 @@ po::options_description SettingOptions() {
        "per grid?format=json: cells (width x height); above: 413 grid_too_large (PGM/PNG: 64 M)")
     ("snapshot-every-changed-leaves", text(std::to_string(api.snapshot_every_changed_leaves), "N"),
        "store a full snapshot of a map once this many leaves changed since the last one")
+    ("retention-sweep-s", text("30", "S"),
+       "how often the maps' retention policies freeze ended sessions (docs/refusion.md)")
     ("web-root", text(api.web_root, "DIR"), "directory of the static viewer served at /; empty: none")
     ("auth", text("auto", "auto|on|off"),
        "bearer tokens (`mapfused token create`) on every route but /healthz: auto = required when --host "
@@ -322,6 +324,8 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.snapshot_every_changed_leaves =
       ParseUnsigned("snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1,
                     std::numeric_limits<int64_t>::max());
+  o.api.retention_sweep_s =
+      static_cast<double>(ParseUnsigned("retention-sweep-s", get("retention-sweep-s"), 1, 86400));
   return o;
 }
 

@@ -101,6 +101,8 @@ CREATE TABLE tokens (
     //    each fused frame hangs from a node (its frame seq) whose T_map_base can be corrected. A
     //    streamed frame's measurement is stored relative to its node (core::RelativeScan, "MFR1")
     //    with the node named in session/node; REST scans keep map-frame records (session NULL).
+    //    A frozen session (frozen_ms set) had its records compacted to map-frame records at its
+    //    poses then: its poses no longer change. map_retention: when ended sessions freeze.
     //    A node's pose is stored exactly as fusion used it: T_map_base's rotation matrix (row-major)
     //    and translation, 12 float64 LE, so a replay at the stored pose is bit-identical.
     R"sql(
@@ -111,7 +113,12 @@ CREATE TABLE stream_sessions (
   pose_source TEXT    NOT NULL,
   started_ms  INTEGER NOT NULL,
   ended_ms    INTEGER,
+  frozen_ms   INTEGER,
   PRIMARY KEY (map_id, id)
+);
+CREATE TABLE map_retention (
+  map_id                INTEGER PRIMARY KEY REFERENCES maps (id) ON DELETE CASCADE,
+  freeze_ended_after_s  INTEGER CHECK (freeze_ended_after_s >= 0)
 );
 CREATE TABLE trajectory_nodes (
   map_id   INTEGER NOT NULL,

@@ -1,6 +1,8 @@
 // Sessions and trajectories (schema 4, docs/refusion.md): the stored rows of streaming sessions and
 // their nodes' poses. Measurements hang from nodes; store.cpp writes both with each version.
 #include <algorithm>
+#include <chrono>
+#include <memory>
 #include <array>
 #include <cstdint>
 #include <string>
@@ -23,7 +25,7 @@ int64_t ToSql(uint64_t value) {
 
 constexpr char kSessionColumns[] =
     "s.id, s.robot, s.pose_source, s.started_ms, s.ended_ms, "
-    "(SELECT COUNT(*) FROM trajectory_nodes n WHERE n.map_id = s.map_id AND n.session = s.id)";
+    "(SELECT COUNT(*) FROM trajectory_nodes n WHERE n.map_id = s.map_id AND n.session = s.id), s.frozen_ms";
 
 SessionRecord ReadSession(const sqlite::Statement& statement) {
   SessionRecord s;
@@ -33,6 +35,7 @@ SessionRecord ReadSession(const sqlite::Statement& statement) {
   s.started_ms = statement.ColumnInt64(3);
   if (!statement.ColumnIsNull(4)) s.ended_ms = statement.ColumnInt64(4);
   s.nodes = static_cast<uint64_t>(statement.ColumnInt64(5));
+  if (!statement.ColumnIsNull(6)) s.frozen_ms = statement.ColumnInt64(6);
   return s;
 }
 
@@ -162,6 +165,124 @@ std::optional<uint64_t> Store::EarliestVersionOfNodes(int64_t map_id, const std:
     }
   });
   return earliest;
+}
+
+FreezeResult Store::FreezeSession(int64_t map_id, const std::string& session) {
+  double resolution_m = 0;
+  RunLocked(true, [&](sqlite::Connection& db) {
+    auto map = db.Prepare("SELECT resolution_m FROM maps WHERE id = ?");
+    map.BindInt64(1, map_id);
+    if (!map.Step()) {
+      throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(map_id) + " not found");
+    }
+    resolution_m = map.ColumnDouble(0);
+    db.Prepare("UPDATE stream_sessions SET frozen_ms = COALESCE(frozen_ms, ?) WHERE map_id = ? AND id = ?")
+        .BindInt64(1, std::chrono::duration_cast<std::chrono::milliseconds>(
+                          std::chrono::system_clock::now().time_since_epoch())
+                          .count())
+        .BindInt64(2, map_id)
+        .BindText(3, session)
+        .Run();
+    if (db.Changes() == 0) {
+      throw core::Error(core::ErrorCode::kNotFound, "session_not_found",
+                        "map " + std::to_string(map_id) + " has no session " + session);
+    }
+  });
+  core::OccupancyMap::Options options;
+  options.resolution_m = resolution_m;
+  const core::OccupancyMap resolver(options);  // key arithmetic at the map's resolution only
+  FreezeResult result;
+  for (;;) {
+    struct Row {
+      int64_t seq;
+      std::string data;
+      NodePose node;
+    };
+    std::vector<Row> rows;
+    RunLocked(false, [&](sqlite::Connection& db) {
+      auto statement = db.Prepare(
+          "SELECT m.seq, m.data, m.node, n.stamp_ns, n.pose FROM measurements m JOIN trajectory_nodes n "
+          "  ON n.map_id = m.map_id AND n.session = m.session AND n.node = m.node "
+          "WHERE m.map_id = ? AND m.session = ? ORDER BY m.seq LIMIT 256");
+      statement.BindInt64(1, map_id).BindText(2, session);
+      while (statement.Step()) {
+        Row row{statement.ColumnInt64(0), statement.ColumnBlob(1), {}};
+        row.node.session = session;
+        row.node.node = static_cast<uint64_t>(statement.ColumnInt64(2));
+        row.node.stamp_ns = statement.ColumnInt64(3);
+        row.node.T_map_base = DecodeNodePose(statement.ColumnBlob(4));
+        rows.push_back(std::move(row));
+      }
+    });
+    if (rows.empty()) return result;
+    // Converted outside the lock; written back in one transaction per chunk.
+    std::vector<std::pair<int64_t, std::pair<std::string, uint64_t>>> converted;
+    for (const Row& row : rows) {
+      core::RecordedScan scan;
+      const std::string raw = Decompress(row.data);
+      if (core::IsRelativeScan(raw)) {
+        scan.relative = std::make_shared<const core::RelativeScan>(core::DecodeRelativeScan(raw));
+        scan.node = row.node;
+        scan = resolver.Resolve(scan);
+        scan.node.reset();
+      } else {
+        scan = core::DecodeRecordedScan(raw);
+      }
+      std::string data = Compress(core::EncodeRecordedScan(scan));
+      result.bytes_before += row.data.size();
+      result.bytes_after += data.size();
+      converted.push_back({row.seq, {std::move(data), scan.endpoints.size()}});
+    }
+    RunLocked(true, [&](sqlite::Connection& db) {
+      for (const auto& [seq, blob] : converted) {
+        db.Prepare(
+              "UPDATE measurements SET data = ?, endpoints = ?, session = NULL, node = NULL WHERE map_id = ? AND seq = ?")
+            .BindBlob(1, blob.first)
+            .BindInt64(2, ToSql(blob.second))
+            .BindInt64(3, map_id)
+            .BindInt64(4, seq)
+            .Run();
+      }
+    });
+    result.records += converted.size();
+  }
+}
+
+void Store::SetRetention(int64_t map_id, const RetentionPolicy& policy) {
+  RunLocked(true, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    auto statement = db.Prepare("INSERT OR REPLACE INTO map_retention (map_id, freeze_ended_after_s) VALUES (?, ?)");
+    statement.BindInt64(1, map_id);
+    if (policy.freeze_ended_after_s) statement.BindInt64(2, *policy.freeze_ended_after_s);
+    statement.Run();
+  });
+}
+
+RetentionPolicy Store::GetRetention(int64_t map_id) {
+  RetentionPolicy policy;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    auto statement = db.Prepare("SELECT freeze_ended_after_s FROM map_retention WHERE map_id = ?");
+    statement.BindInt64(1, map_id);
+    if (statement.Step() && !statement.ColumnIsNull(0)) policy.freeze_ended_after_s = statement.ColumnInt64(0);
+  });
+  return policy;
+}
+
+std::vector<std::pair<int64_t, std::string>> Store::SessionsToFreeze(int64_t now_ms) {
+  std::vector<std::pair<int64_t, std::string>> out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    auto statement = db.Prepare(
+        "SELECT s.map_id, s.id FROM stream_sessions s LEFT JOIN map_retention r ON r.map_id = s.map_id "
+        "WHERE (s.frozen_ms IS NULL AND s.ended_ms IS NOT NULL AND r.freeze_ended_after_s IS NOT NULL "
+        "       AND s.ended_ms + 1000 * r.freeze_ended_after_s <= ?) "
+        "   OR (s.frozen_ms IS NOT NULL AND EXISTS (SELECT 1 FROM measurements m "
+        "       WHERE m.map_id = s.map_id AND m.session = s.id)) "
+        "ORDER BY s.map_id, s.ended_ms LIMIT 64");
+    statement.BindInt64(1, now_ms);
+    while (statement.Step()) out.emplace_back(statement.ColumnInt64(0), statement.ColumnText(1));
+  });
+  return out;
 }
 
 uint64_t Store::MapBytes(int64_t map_id) {

@@ -422,6 +422,74 @@ TEST_F(RefusionTest, CorrectionsArrivingDuringARefusionCoalesce) {
   ExpectSameMap(map, truth);
 }
 
+TEST_F(RefusionTest, FrozenSessionsCompactTheirRecordsAndKeepTheMapExactly) {
+  const int64_t map = CreateMap("m", kRes);
+  const int64_t truth = CreateMap("truth", kRes);
+  // Robot a drifts and is frozen; robot b, later, drifts too and is corrected afterwards: the
+  // replay then runs over a's compacted records.
+  const std::string a = StreamDepth(map, 6, [](int i) { return CameraPose(i); }, "a");
+  const std::string b = StreamDepth(map, 6, [](int i) { return Drifted(CameraPose(i + 3), i); }, "b");
+  StreamDepth(truth, 6, CameraPose, "a");
+  StreamDepth(truth, 6, [](int i) { return CameraPose(i + 3); }, "b");
+  const std::string ot = Ot(map);
+  const uint64_t version = Version(map);
+  const uint64_t stored_before = Json(http().Get(MapPath(map)))["stats"].value("stored_bytes", uint64_t{0});
+
+  const auto frozen = http().Post(MapPath(map, "/sessions/" + a + "/freeze"), "", "application/json");
+  ASSERT_EQ(frozen.status, 200) << frozen.body;
+  const json f = Json(frozen);
+  EXPECT_EQ(f.value("records_compacted", 0), 6);
+  EXPECT_LT(f.value("bytes_after", uint64_t{0}), f.value("bytes_before", uint64_t{0}));
+  EXPECT_FALSE(f["frozen_ms"].is_null());
+  EXPECT_TRUE(Ot(map) == ot);  // nothing in the map moved
+  EXPECT_EQ(Version(map), version);
+  EXPECT_LT(Json(http().Get(MapPath(map)))["stats"].value("stored_bytes", uint64_t{0}), stored_before);
+  // Its poses can no longer change; its trajectory is still there.
+  ExpectError(PutTrajectory(map, a, json{{"nodes", NodesOf(1, CameraPose)}}.dump()), 409, "session_frozen");
+  EXPECT_EQ(Json(http().Get(MapPath(map, "/sessions/" + a + "/trajectory")))["trajectory"].size(), 6u);
+  // Correcting b replays over a's compacted records: still exact.
+  ASSERT_EQ(PutTrajectory(map, b, json{{"nodes", NodesOf(6, [](int i) { return CameraPose(i + 3); })}}.dump()).status,
+            200);
+  ExpectSameMap(map, truth);
+  // A live session cannot be frozen; an unknown one is 404.
+  testing::WsClient ws(server().port(), MapPath(map, "/stream"));
+  ws.SendText(R"({"op":"hello","protocol":1,"robot":"live","sensors":[{"id":0,"type":"cloud"}]})");
+  const std::string live = ReceiveOp(ws, "welcome").value("session", "");
+  ExpectError(http().Post(MapPath(map, "/sessions/" + live + "/freeze"), "", "application/json"), 409, "session_live");
+  ExpectError(http().Post(MapPath(map, "/sessions/s-000000000000/freeze"), "", "application/json"), 404,
+              "session_not_found");
+}
+
+TEST_F(RefusionTest, RetentionPolicyFreezesEndedSessions) {
+  server_.reset();
+  Start({"--retention-sweep-s", "1"});
+  const int64_t map = CreateMap("m", kRes);
+  EXPECT_TRUE(Json(http().Get(MapPath(map, "/retention")))["freeze_ended_sessions_after_s"].is_null());
+  ExpectError(http().Put(MapPath(map, "/retention"), R"({"freeze_ended_sessions_after_s":-1})", "application/json"),
+              400, "invalid_field");
+  ExpectError(http().Put(MapPath(map, "/retention"), R"({"keep":3})", "application/json"), 400, "unknown_field");
+  const std::string session = StreamDepth(map, 3, CameraPose);
+  const std::string ot = Ot(map);
+  auto r = http().Put(MapPath(map, "/retention"), R"({"freeze_ended_sessions_after_s":0})", "application/json");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(Json(r).value("freeze_ended_sessions_after_s", -1), 0);
+  // The session ends when it is reaped after its bye; the sweep (every second here) freezes it.
+  json s;
+  for (int i = 0; i < 100; ++i) {
+    s = Json(http().Get(MapPath(map, "/sessions")))["sessions"][0];
+    if (!s["frozen_ms"].is_null()) break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ASSERT_FALSE(s["frozen_ms"].is_null()) << s.dump();
+  EXPECT_TRUE(Ot(map) == ot);
+  ExpectError(PutTrajectory(map, session, json{{"nodes", NodesOf(1, CameraPose)}}.dump()), 409, "session_frozen");
+  // The policy survives a restart.
+  server().Restart();
+  Reconnect();
+  EXPECT_EQ(Json(http().Get(MapPath(map, "/retention"))).value("freeze_ended_sessions_after_s", -1), 0);
+  EXPECT_TRUE(Ot(map) == ot);
+}
+
 // Real data: the Intel lab CARMEN log (its FLASER poses are the corrected trajectory), streamed with
 // seeded noise on every pose (σ 5 cm, 1°), then corrected by stamp with the log's own poses (TUM
 // text): the map equals the replay at the log's poses, exactly.

@@ -701,7 +701,8 @@ TEST_F(StoreTest, SchemaOneDatabaseIsUpgradedKeepingItsMaps) {
     // What a schema-1 database is: the same without the tables migration 2 adds.
     RawDb raw(DbPath());
     raw.Exec(
-        "DROP TABLE trajectory_nodes; DROP TABLE stream_sessions; DROP TABLE measurements; DROP TABLE initial_guesses; "
+        "DROP TABLE map_retention; DROP TABLE trajectory_nodes; DROP TABLE stream_sessions; DROP TABLE measurements; "
+        "DROP TABLE initial_guesses; "
         "DROP TABLE tokens; PRAGMA user_version = 1;");
   }
   auto store = Open();

@@ -77,6 +77,8 @@ struct ApiOptions {
   SecurityOptions security;
   /// The SQLite file, for the database size metrics (file and WAL); empty: not reported.
   std::string database_path;
+  /// How often the maps' retention policies are applied (docs/refusion.md), seconds.
+  double retention_sweep_s = 30;
 };
 
 class Api {

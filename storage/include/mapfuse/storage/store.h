@@ -97,7 +97,21 @@ struct SessionRecord {
   std::string pose_source;  ///< "client", "odometry", ...
   int64_t started_ms = 0;
   std::optional<int64_t> ended_ms;
+  std::optional<int64_t> frozen_ms;  ///< set once its records were compacted (read only)
   uint64_t nodes = 0;  ///< trajectory nodes stored (read only)
+};
+
+/// A map's retention policy (docs/refusion.md). nullopt: ended sessions keep their relative
+/// records (and can be corrected) for as long as the map exists.
+struct RetentionPolicy {
+  std::optional<int64_t> freeze_ended_after_s;
+};
+
+/// What freezing a session did.
+struct FreezeResult {
+  uint64_t records = 0;       ///< records compacted to the map frame
+  uint64_t bytes_before = 0;  ///< of those records, stored
+  uint64_t bytes_after = 0;
 };
 
 /// A trajectory node's pose, as stored or as a correction sets it (stamp ignored by updates).
@@ -170,6 +184,18 @@ class Store {
   [[nodiscard]] std::vector<NodePose> FindNodes(int64_t map_id, const std::vector<NodePose>& nodes);
   /// The earliest version that holds a measurement of one of these nodes; nullopt if none does.
   [[nodiscard]] std::optional<uint64_t> EarliestVersionOfNodes(int64_t map_id, const std::vector<NodePose>& nodes);
+  /// Freezes a session: marks it frozen first (from then on its poses cannot change), then rewrites
+  /// its relative records as map-frame records at their stored poses ("MFS1"), in chunks, each in
+  /// its own transaction; replaying either form gives the same update, so the map and every merge
+  /// stay exactly as they were, at any point of a crash. Idempotent (a second call finishes a
+  /// freeze a crash cut short). kNotFound "session_not_found".
+  FreezeResult FreezeSession(int64_t map_id, const std::string& session);
+  void SetRetention(int64_t map_id, const RetentionPolicy& policy);
+  [[nodiscard]] RetentionPolicy GetRetention(int64_t map_id);
+  /// Sessions due to freeze under their maps' policies at `now_ms`, or frozen but with relative
+  /// records left (a freeze cut short): (map id, session id).
+  [[nodiscard]] std::vector<std::pair<int64_t, std::string>> SessionsToFreeze(int64_t now_ms);
+
   /// Stored bytes of a map: change sets, snapshots, measurements, initial guesses.
   [[nodiscard]] uint64_t MapBytes(int64_t map_id);
   /// Versions after the map's latest merge (kind "merge") that are neither a merge nor fused from

@@ -220,11 +220,12 @@ void PrintOutcome(const char* what, const Outcome& o, int frames, const char* un
   const json& a = o.answer;
   const int replayed = a.value("frames_replayed", 0);
   std::printf("  %s: %d %s re-fused (%d moved, %d nodes moved, max %.3f m / %.2f deg) in %.2f s = %.0f %s/s; "
-              "changed_leaves %llu, server seconds %.2f, from_version %llu, new version %llu\n",
+              "changed_leaves %llu, server seconds %.2f (rebuild %.2f, commit %.2f), from_version %llu, new version %llu\n",
               what, replayed, unit, a.value("frames_moved", 0), a.value("nodes_moved", 0),
               a.value("max_translation_m", 0.0), a.value("max_rotation_deg", 0.0), o.seconds,
               o.seconds > 0 ? replayed / o.seconds : 0.0, unit,
               static_cast<unsigned long long>(a.value("changed_leaves", uint64_t{0})), a.value("seconds", 0.0),
+              a.value("rebuild_seconds", 0.0), a.value("commit_seconds", 0.0),
               static_cast<unsigned long long>(a.value("from_version", uint64_t{0})),
               static_cast<unsigned long long>(a.value("version", uint64_t{0})));
   if (replayed < frames) {

@@ -1,11 +1,13 @@
 // The viewer in headless Chromium against a real mapfused: lists a map, draws it (checked in the
 // screenshot's pixels), counts what the API counts, follows a new version through the event stream
-// with only a diff fetched, steps back with the slider, and shows what the REST queries answer.
+// with only a diff fetched, steps back with the slider, shows what the REST queries answer, and
+// draws live and ended sessions' trajectories (an ended one moved by a pose correction).
 import { test, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { startServer, createMap, insertScan, api, floor, wall, voxels } from './server.mjs';
 import { launch } from './browser.mjs';
 import { decodePng } from './png.mjs';
+import { setTimeout as sleep } from 'node:timers/promises';
 
 let server;
 let browser;
@@ -197,9 +199,11 @@ test('large maps are drawn with the point/box shader, and clicks still pick voxe
 });
 
 // A robot streaming over the WebSocket protocol (docs/protocol.md), run in a second page: cloud
-// frames with client poses along a line, committed every two frames.
-async function streamRobot(robotPage, mapId, frames) {
-  return robotPage.evaluate(async ({ base, mapId, frames }) => {
+// frames with client poses along a line (x from -1 by 0.3 m, at `y`), committed every two frames
+// (an even number of them: a last odd frame would wait for its commit).
+// The connection stays open (window.__robot in that page) until the page closes or sayBye().
+async function streamRobot(robotPage, mapId, frames, { robot = 'browser-bot', y = 0.5 } = {}) {
+  return robotPage.evaluate(async ({ base, mapId, frames, robot, y }) => {
     const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
     ws.binaryType = 'arraybuffer';
     const messages = [];
@@ -217,12 +221,13 @@ async function streamRobot(robotPage, mapId, frames) {
         await new Promise((resolve) => { wake = resolve; });
       }
     };
-    ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot: 'browser-bot', pose_source: 'client',
+    window.__robot = { ws, next };
+    ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot, pose_source: 'client',
       sensors: [{ id: 0, type: 'cloud', T_base_sensor: [0, 0, 0, 0, 0, 0, 1] }], commit: { every_frames: 2, every_s: 3600 } }));
-    await next('welcome');
+    const { session } = await next('welcome');
     const poses = [];
     for (let i = 0; i < frames; ++i) {
-      const pose = [-1 + 0.3 * i, 0.5, 1, 0, 0, 0, 1];
+      const pose = [-1 + 0.3 * i, y, 1, 0, 0, 0, 1];
       poses.push(pose);
       const points = [];
       for (let z = 0.1; z < 1.5; z += 0.1) points.push([1.2, 0, z - 1]); // sensor frame: a post at x = 0.2 + 0.3 i
@@ -243,9 +248,15 @@ async function streamRobot(robotPage, mapId, frames) {
     }
     let version = 0;
     for (let i = 0; i < frames; ++i) version = Math.max(version, (await next('ack')).version);
-    return { poses, version, ws: true };
-  }, { base: server.base, mapId, frames });
+    return { poses, version, session, ws: true };
+  }, { base: server.base, mapId, frames, robot, y });
 }
+
+/** Ends the session streamRobot started in `robotPage` with bye; resolves to the bye's version. */
+const sayBye = (robotPage) => robotPage.evaluate(async () => {
+  window.__robot.ws.send(JSON.stringify({ op: 'bye' }));
+  return (await window.__robot.next('bye')).version;
+});
 
 test('a robot streaming in: versions appear live, its trajectory and pose are drawn', async () => {
   const before = requests.length;
@@ -406,4 +417,107 @@ test('the height cut hides the ceiling, shows the floor and clicks pick the floo
   await page.$eval('#cut-z', (el) => { el.value = el.max; el.dispatchEvent(new Event('input')); });
   await waitFor('s.cutZ === Infinity');
   assert.equal(await page.inputValue('#cut-z-value'), '');
+});
+
+/** The trajectory lines the page draws, read back from their buffers. */
+const drawnTrajectories = () => page.evaluate(() => window.mapfuseViewer.trajectories());
+
+/** Drawn points (float32) equal to the poses' translations. */
+function assertPoints(got, poses, what) {
+  assert.equal(got.length, poses.length, `${what}: points drawn`);
+  got.forEach((p, i) => p.forEach((v, k) => assert.ok(Math.abs(v - poses[i][k]) < 1e-5, `${what}: point ${i} is ${p}, want ${poses[i].slice(0, 3)}`)));
+}
+
+// Ended sessions (live false in GET .../sessions) are drawn too, dashed and dimmer, "(ended)" in the
+// legend, from their stored trajectory (GET .../sessions/{sid}/trajectory, fetched once); a
+// re-fusion (a version of kind refusion) makes the page fetch the moved sessions' trajectories again.
+test('ended sessions\' trajectories are drawn, and move when a correction re-fuses their poses', async () => {
+  const m = await createMap(server.base, 'ended sessions', 0.1);
+  const trajectoryUrl = (sid) => `/v1/maps/${m.id}/sessions/${sid}/trajectory`;
+  // One robot streams and says bye; the server reaps the session within a second: ended.
+  const robotA = await browser.context.newPage();
+  await robotA.goto(server.base + '/healthz');
+  const a = await streamRobot(robotA, m.id, 4, { robot: 'ended-bot', y: 0.5 });
+  await sayBye(robotA);
+  for (let i = 0; ; ++i) {
+    const { sessions } = (await api(server.base, 'GET', `/v1/maps/${m.id}/sessions`)).body;
+    if (sessions.some((x) => x.id === a.session && x.live === false && x.ended_ms !== null)) break;
+    assert.ok(i < 200, 'the session ends after its bye');
+    await sleep(50);
+  }
+  // A second robot streams and stays connected.
+  const robotB = await browser.context.newPage();
+  await robotB.goto(server.base + '/healthz');
+  const b = await streamRobot(robotB, m.id, 6, { robot: 'live-bot', y: -0.5 });
+
+  // One session per page of GET .../sessions: the page has to follow next_after to find the second.
+  const before = requests.length;
+  await page.goto(`${server.base}/?map=${m.id}&sessions_page=1`);
+  await waitFor(`s.held === ${b.version} && !s.busy`);
+  await waitFor(`window.mapfuseViewer.trajectories().length === 2 && window.mapfuseViewer.trajectories().some((t) => t.ended && t.points.length === 4)`);
+  let lines = await drawnTrajectories();
+  const ended = lines.find((l) => l.session === a.session);
+  assert.ok(ended.ended && ended.dashed && ended.opacity < 1 && ended.visible, JSON.stringify({ ...ended, points: undefined }));
+  assertPoints(ended.points, a.poses, 'ended session');
+  const live = lines.find((l) => l.session === b.session);
+  assert.ok(!live.ended && !live.dashed && live.opacity === 1, JSON.stringify({ ...live, points: undefined }));
+  assertPoints(live.points, b.poses, 'live session');
+  assert.deepEqual(await page.evaluate(() => { const d = window.mapfuseViewer.scene(); return [d.trajectoryLines, d.endedTrajectoryLines, d.poseMarkers]; }),
+    [2, 1, 1], 'two lines, one ended; a pose marker for the live session only');
+  const legend = (sid) => page.locator(`#sessions li[data-session="${sid}"]`);
+  assert.equal((await legend(a.session).textContent()).trim(), 'ended-bot (ended): 4 points');
+  assert.equal(await legend(a.session).evaluate((el) => el.classList.contains('ended')), true);
+  assert.match((await legend(b.session).textContent()).trim(), /^live-bot: 6 points at \(/);
+  assert.equal(await legend(b.session).evaluate((el) => el.classList.contains('ended')), false);
+  const urls = () => requests.slice(before).map((r) => r.url);
+  assert.ok(urls().includes(`/v1/maps/${m.id}/sessions?limit=1`), urls().join('\n'));
+  assert.ok(urls().includes(`/v1/maps/${m.id}/sessions?limit=1&after=${a.session}`), 'followed next_after');
+  const fetches = (sid) => urls().filter((u) => u === trajectoryUrl(sid)).length;
+  assert.equal(fetches(a.session), 1, 'the ended trajectory is fetched once');
+  assert.equal(fetches(b.session), 0, 'a live session\'s trail comes with the session list');
+
+  // The live robot says bye: the page draws its stored trajectory as ended.
+  await sayBye(robotB);
+  await waitFor(`window.mapfuseViewer.trajectories().filter((t) => t.ended).length === 2`);
+  for (let i = 0; fetches(b.session) === 0; ++i) {
+    assert.ok(i < 200, 'the stored trajectory of the session that ended is fetched');
+    await sleep(50);
+  }
+  lines = await drawnTrajectories();
+  assertPoints(lines.find((l) => l.session === b.session).points, b.poses, 'session ended while shown');
+  assert.equal((await legend(b.session).textContent()).trim(), 'live-bot (ended): 6 points');
+  assert.equal(await page.evaluate(() => window.mapfuseViewer.scene().poseMarkers), 0);
+  assert.equal(fetches(b.session), 1);
+
+  // A loop closure moves node 1 of the first session: the re-fused version arrives, and with it the
+  // page fetches that session's trajectory again (only that one: the version's source names it).
+  const corrected = [-1, 1.5, 1, 0, 0, 0, 1];
+  const put = await api(server.base, 'PUT', trajectoryUrl(a.session), { nodes: [{ node: 1, T_map_base: corrected }] });
+  assert.equal(put.status, 200, JSON.stringify(put.body));
+  assert.equal(put.body.nodes_moved, 1);
+  await waitFor(`s.held === ${put.body.version} && !s.busy`);
+  await waitFor(`window.mapfuseViewer.trajectories().some((t) => t.session === '${a.session}' && Math.abs(t.points[0][1] - 1.5) < 1e-5)`);
+  lines = await drawnTrajectories();
+  const moved = lines.find((l) => l.session === a.session);
+  assertPoints(moved.points, [corrected, ...a.poses.slice(1)], 'corrected ended session');
+  assert.ok(moved.dashed && moved.ended);
+  const stored = (await api(server.base, 'GET', trajectoryUrl(a.session))).body.trajectory.map((n) => n.T_map_base);
+  assertPoints(moved.points, stored, 'as the API stores it');
+  assertPoints(lines.find((l) => l.session === b.session).points, b.poses, 'the other session did not move');
+  assert.equal(fetches(a.session), 2, 'fetched again after the re-fusion');
+  assert.equal(fetches(b.session), 1, 'a session the re-fusion did not move is not fetched again');
+  assert.equal(Number(await text('stat-occupied')), (await voxels(server.base, m.id, 'occupied')).count);
+  await robotA.close();
+  await robotB.close();
+});
+
+test('a long stored trajectory is drawn as at most 2000 points, the first and last kept', async () => {
+  const thinned = await page.evaluate(() => {
+    const v = window.mapfuseViewer;
+    const points = Array.from({ length: 5001 }, (_, i) => [i, 0, 0]);
+    const t = v.thinTrajectory(points, v.state.maxTrajectoryPoints);
+    return { max: v.state.maxTrajectoryPoints, n: t.length, first: t[0][0], last: t.at(-1)[0],
+      increasing: t.every((p, i) => i === 0 || p[0] > t[i - 1][0]), short: v.thinTrajectory(points.slice(0, 10), 2000).length };
+  });
+  assert.deepEqual(thinned, { max: 2000, n: 2000, first: 0, last: 5000, increasing: true, short: 10 });
 });

@@ -48,7 +48,13 @@ const state = {
   segmentStart: null,
   lastQuery: null,
   lastSegment: null,
-  sessions: new Map(), // id -> {robot, pose, trajectory: [[x,y,z]...]}
+  // id -> {robot, live, finished, pose, trajectory: [[x,y,z]...], nodes}. Live sessions: the server's
+  // downsampled trail, extended by pose events. Ended ones (live false): their stored trajectory,
+  // fetched once (GET .../sessions/{sid}/trajectory), thinned to maxTrajectoryPoints; fetched again
+  // after a re-fusion moved its poses.
+  sessions: new Map(),
+  sessionPage: Math.min(1000, Math.max(1, Number(params.get('sessions_page')) || 100)), // ?limit= of GET .../sessions
+  maxTrajectoryPoints: 2000,
   events: null,
   deleted: false,
   renders: 0, // drawings made: rebuilds and in-place updates
@@ -59,7 +65,7 @@ const state = {
 /** How the drawing was last brought up to date: `lastRebuild` {kind: 'full' | 'partial', cells, boxes, drawn, ms}. */
 const stats = { full: 0, partial: 0, lastRebuild: null };
 window.mapfuseViewer = {
-  state, stats, openMap, goToVersion, queryPoint, querySegment, setCut,
+  state, stats, openMap, goToVersion, queryPoint, querySegment, setCut, thinTrajectory,
   rebuild: () => rebuildScene(),
   /** Puts the camera at `position` looking at `target` (tests). */
   look: (position, target) => {
@@ -88,7 +94,19 @@ window.mapfuseViewer = {
   scene: () => ({ mode: state.renderMode, occupied: layers.occupied.size, free: layers.free.size, frontier: layers.frontier.size,
     cut: Object.fromEntries(Object.entries(layers).filter(([, l]) => l.mesh).map(([k, l]) => [k, l.uniforms.cutZ.value])),
     trajectoryLines: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'Line').length : 0,
+    endedTrajectoryLines: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'Line' && c.userData.ended).length : 0,
     poseMarkers: trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'AxesHelper').length : 0 }),
+  /**
+   * The trajectory lines drawn, read back from their buffers: [{session, ended, dashed, opacity,
+   * points: [[x, y, z]...]}] in legend order (tests: what is drawn, not what is held).
+   */
+  trajectories: () => (trajectoryGroup ? trajectoryGroup.children.filter((c) => c.type === 'Line').map((line) => {
+    const a = line.geometry.attributes.position.array;
+    const points = [];
+    for (let i = 0; i < line.geometry.attributes.position.count; ++i) points.push([a[3 * i], a[3 * i + 1], a[3 * i + 2]]);
+    return { session: line.userData.session, ended: line.userData.ended, dashed: line.material.isLineDashedMaterial === true,
+      opacity: line.material.opacity, visible: trajectoryGroup.visible, points };
+  }) : []),
 };
 
 function setStatus(text, error = false) {
@@ -229,6 +247,7 @@ function closeMap() {
   state.map = null;
   state.store = null;
   state.sessions.clear();
+  trajectoryCache = new Map(); // fetches still under way for the old map find their entry gone
   state.diffRequests = [];
   state.bytesFetched = 0;
   state.lastQuery = state.lastSegment = state.segmentStart = null;
@@ -246,8 +265,17 @@ function connectEvents() {
     state.latest = Math.max(state.latest, data.version);
     updatePanel();
     sync();
+    // A re-fusion moved stored poses: fetch the moved ended sessions' trajectories again (all of
+    // them when the source was too large to come whole). A state event (a new watcher, or a
+    // reconnect whose replay was lost) may hide one: refetch what was fetched before its version.
+    if (data.source && data.source.kind === 'refusion') {
+      const moved = data.source.sessions && typeof data.source.sessions === 'object' ? Object.keys(data.source.sessions) : null;
+      refetchTrajectories((id) => moved === null || moved.includes(id));
+    } else if (data.current) {
+      refetchTrajectories((id, entry) => entry.asOf < data.version);
+    }
   });
-  es.addEventListener('sessions', () => loadSessions());
+  es.addEventListener('sessions', () => loadSessions().catch((err) => { if (!state.deleted && state.events === es) setStatus(String(err.message || err), true); }));
   es.addEventListener('pose', (e) => onPose(JSON.parse(e.data)));
   es.addEventListener('open', () => { if (state.map) setStatus(`version ${state.held}, live`); });
   // EventSource reconnects by itself (with Last-Event-ID); say so meanwhile.
@@ -259,24 +287,100 @@ function connectEvents() {
   });
 }
 
+let sessionLoads = 0; // the latest loadSessions wins: an older answer that arrives later is dropped
+
+/** Every stored session of the open map, live and ended, page by page (`next_after`). */
 async function loadSessions() {
   if (!state.map) return;
-  const { sessions } = await getJson(`/v1/maps/${state.map.id}/sessions`);
+  const mapId = state.map.id;
+  const load = ++sessionLoads;
+  const sessions = [];
+  let after = null;
+  for (;;) {
+    const page = await getJson(`/v1/maps/${mapId}/sessions?limit=${state.sessionPage}` +
+      (after === null ? '' : `&after=${encodeURIComponent(after)}`));
+    sessions.push(...page.sessions);
+    if (page.next_after === null || page.next_after === undefined || page.next_after === after || page.sessions.length === 0) break;
+    after = page.next_after;
+  }
+  if (load !== sessionLoads || !state.map || state.map.id !== mapId) return; // a newer load, or another map
   const held = state.sessions;
   state.sessions = new Map();
   for (const s of sessions) {
+    if (s.live === false) {
+      // Ended: its whole stored trajectory, fetched once. Until it arrives: the last one fetched,
+      // or the trail of a session that was live until now.
+      const cached = trajectoryCache.get(s.id);
+      const before = held.get(s.id);
+      const trajectory = cached && cached.points ? cached.points : before ? before.trajectory : [];
+      state.sessions.set(s.id, { robot: s.robot, live: false, finished: true, pose: null, trajectory,
+        nodes: cached && cached.points ? cached.nodes : s.nodes, endedMs: s.ended_ms });
+      if (s.nodes !== 0) fetchTrajectory(mapId, s.id);
+      continue;
+    }
     // Pose events that arrived while this was fetched may already have taken a session further.
     const newer = held.get(s.id);
     const trajectory = newer && newer.trajectory.length > (s.trajectory || []).length ? newer.trajectory : s.trajectory || [];
-    state.sessions.set(s.id, { robot: s.robot, finished: s.finished, pose: newer && newer.pose ? newer.pose : s.pose, trajectory });
+    state.sessions.set(s.id, { robot: s.robot, live: true, finished: s.finished, pose: newer && newer.pose ? newer.pose : s.pose, trajectory });
   }
   drawTrajectories();
 }
 
+/**
+ * Ended sessions' trajectories, by session id: {asOf (latest version known when fetched), points
+ * (null until it arrives), nodes}. An entry is fetched once; refetchTrajectories drops entries and
+ * fetches them again. A fetch whose entry was dropped meanwhile is ignored (a newer one follows).
+ */
+let trajectoryCache = new Map();
+
+function fetchTrajectory(mapId, id) {
+  if (trajectoryCache.has(id)) return;
+  const entry = { asOf: state.latest, points: null, nodes: 0 };
+  trajectoryCache.set(id, entry);
+  getJson(`/v1/maps/${mapId}/sessions/${encodeURIComponent(id)}/trajectory`).then((body) => {
+    if (trajectoryCache.get(id) !== entry) return;
+    entry.points = thinTrajectory(body.trajectory.map((n) => n.T_map_base.slice(0, 3)), state.maxTrajectoryPoints);
+    entry.nodes = body.trajectory.length;
+    const s = state.sessions.get(id);
+    if (s && !s.live) {
+      s.trajectory = entry.points;
+      s.nodes = entry.nodes;
+      drawTrajectories();
+    }
+  }, (err) => {
+    if (trajectoryCache.get(id) !== entry) return;
+    trajectoryCache.delete(id); // tried again on the next sessions event
+    if (!state.deleted) setStatus(String(err.message || err), true);
+  });
+}
+
+/** Fetches again the ended sessions' trajectories that `stale(id, entry)` picks (their poses moved). */
+function refetchTrajectories(stale) {
+  if (!state.map) return;
+  for (const [id, entry] of [...trajectoryCache]) {
+    if (!stale(id, entry)) continue;
+    trajectoryCache.delete(id); // the old points stay drawn until the new ones arrive
+    const s = state.sessions.get(id);
+    if (s && !s.live) fetchTrajectory(state.map.id, id);
+  }
+}
+
+/**
+ * At most `max` of `points` (≥ 2), evenly spaced by index, the first and the last kept: a long
+ * stored trajectory (a node per frame, thousands) is drawn as a line of at most `max` vertices.
+ */
+function thinTrajectory(points, max) {
+  if (points.length <= max) return points;
+  const out = new Array(max);
+  for (let i = 0; i < max; ++i) out[i] = points[Math.round((i * (points.length - 1)) / (max - 1))];
+  return out;
+}
+
 function onPose(event) {
   let s = state.sessions.get(event.session);
+  if (s && !s.live) return; // ended (a replayed event): its stored trajectory is drawn
   if (!s) {
-    s = { robot: event.robot, finished: false, pose: null, trajectory: [] };
+    s = { robot: event.robot, live: true, finished: false, pose: null, trajectory: [] };
     state.sessions.set(event.session, s);
   }
   s.pose = event.pose;
@@ -816,33 +920,54 @@ function frameCamera(box) {
   controls.update();
 }
 
+/**
+ * Every session's trajectory and the legend (#sessions). Live sessions: a solid line and their
+ * current pose (axes). Ended ones: a dimmer dashed line, "(ended)" in the legend.
+ */
 function drawTrajectories() {
   if (!trajectoryGroup) return;
   for (const child of [...trajectoryGroup.children]) {
     trajectoryGroup.remove(child);
     child.geometry?.dispose();
+    child.material?.dispose();
   }
   trajectoryGroup.visible = state.showTrajectories;
   const palette = [0xffffff, 0x00e5ff, 0xff4dd2, 0xc6ff00, 0xffab40];
+  const res = state.map ? state.map.resolution_m : 0.05;
   let i = 0;
   const list = $('sessions');
   list.replaceChildren();
   for (const [id, s] of state.sessions) {
     const color = palette[i++ % palette.length];
+    const ended = s.live === false;
     if (s.trajectory.length >= 2) {
       const g = new THREE.BufferGeometry().setFromPoints(s.trajectory.map((p) => new THREE.Vector3(p[0], p[1], p[2])));
-      trajectoryGroup.add(new THREE.Line(g, new THREE.LineBasicMaterial({ color })));
+      const material = ended
+        ? new THREE.LineDashedMaterial({ color, dashSize: 3 * res, gapSize: 2 * res, transparent: true, opacity: 0.5 })
+        : new THREE.LineBasicMaterial({ color });
+      const line = new THREE.Line(g, material);
+      if (ended) line.computeLineDistances();
+      line.userData = { session: id, ended };
+      trajectoryGroup.add(line);
     }
     if (s.pose) {
       const [x, y, z, qx, qy, qz, qw] = s.pose.T_map_base;
-      const axes = new THREE.AxesHelper(Math.max(0.3, 10 * (state.map ? state.map.resolution_m : 0.05)));
+      const axes = new THREE.AxesHelper(Math.max(0.3, 10 * res));
       axes.position.set(x, y, z);
       axes.quaternion.set(qx, qy, qz, qw);
       trajectoryGroup.add(axes);
     }
     const li = document.createElement('li');
-    li.textContent = `${s.robot || id}${s.finished ? ' (ended)' : ''}: ${s.trajectory.length} points` +
+    li.dataset.session = id;
+    li.classList.toggle('ended', ended);
+    const swatch = document.createElement('span');
+    swatch.className = 'swatch';
+    swatch.style.borderColor = `#${color.toString(16).padStart(6, '0')}`;
+    const label = document.createElement('span');
+    label.textContent = `${s.robot || id}${s.finished || ended ? ' (ended)' : ''}: ${s.trajectory.length} points` +
+      (ended && s.nodes > s.trajectory.length ? ` of ${s.nodes} nodes` : '') +
       (s.pose ? ` at (${s.pose.T_map_base.slice(0, 3).map((v) => v.toFixed(2)).join(', ')})` : '');
+    li.append(swatch, label);
     list.append(li);
   }
 }

@@ -527,13 +527,19 @@ struct Api::Impl {
         [this](const Request&, int64_t id) { return JsonResponse(200, RetentionJson(id)); });
     Add("PUT", "/v1/maps/{id}/retention", "map:write", [this](const Request& r, int64_t id) {
       const json body = ParseJsonObject(r);
-      RejectUnknownKeys(body, {"freeze_ended_sessions_after_s"}, "retention");
+      RejectUnknownKeys(body, {"freeze_ended_sessions_after_s", "keep_last_frames"}, "retention");
       storage::RetentionPolicy policy;
       if (const json* f = Member(body, "freeze_ended_sessions_after_s"); f != nullptr && !f->is_null()) {
         if (!f->is_number_unsigned() || f->get<uint64_t>() > 10ull * 365 * 86400) {
           ThrowInvalid("invalid_field", "freeze_ended_sessions_after_s must be null or 0..315360000 seconds");
         }
         policy.freeze_ended_after_s = f->get<int64_t>();
+      }
+      if (const json* k = Member(body, "keep_last_frames"); k != nullptr && !k->is_null()) {
+        if (!k->is_number_unsigned() || k->get<uint64_t>() > 1'000'000'000ull) {
+          ThrowInvalid("invalid_field", "keep_last_frames must be null or 0..1000000000");
+        }
+        policy.keep_last_frames = k->get<int64_t>();
       }
       service.store().SetRetention(id, policy);
       return JsonResponse(200, RetentionJson(id));
@@ -581,7 +587,8 @@ struct Api::Impl {
   json RetentionJson(int64_t id) {
     const storage::RetentionPolicy p = service.store().GetRetention(id);
     return {{"map_id", id},
-            {"freeze_ended_sessions_after_s", p.freeze_ended_after_s ? json(*p.freeze_ended_after_s) : json(nullptr)}};
+            {"freeze_ended_sessions_after_s", p.freeze_ended_after_s ? json(*p.freeze_ended_after_s) : json(nullptr)},
+            {"keep_last_frames", p.keep_last_frames ? json(*p.keep_last_frames) : json(nullptr)}};
   }
 
   // Stored sessions (live and ended) by start time, paged; live ones carry their live state.

@@ -183,6 +183,16 @@ void Refusion::Sweep() {
         // the map went away meanwhile, or the store failed: the next sweep tries again
       }
     }
+    for (const auto& [map_id, session, last_node] : service_.store().RecordsToCompact()) {
+      {
+        std::lock_guard lock(mutex_);
+        if (stopping_) return;
+      }
+      try {
+        (void)service_.store().CompactRecords(map_id, session, last_node);
+      } catch (const core::Error&) {
+      }
+    }
   } catch (const core::Error&) {
   }
 }
@@ -235,6 +245,13 @@ CorrectionOutcome Refusion::Apply(int64_t map_id, const std::map<NodeKey, core::
     moves.emplace(NodeKey{m.session, m.node}, m.T_map_base);
   }
   out.nodes_moved = moved.size();
+  // Nodes older than the map's keep_last_frames were compacted: they cannot move any more.
+  if (const auto compacted = store.NodesWithoutRecords(map_id, moved); !compacted.empty()) {
+    throw core::Error(core::ErrorCode::kConflict, "node_frozen",
+                      "node " + std::to_string(compacted.front().node) + " of session " + compacted.front().session +
+                          " (and " + std::to_string(compacted.size() - 1) +
+                          " more) is older than the map's retention keeps movable (keep_last_frames)");
+  }
   const uint64_t head = service_.LatestVersion(map_id);
   out.version = head;
   if (moved.empty()) return out;

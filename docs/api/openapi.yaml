@@ -2266,7 +2266,7 @@ components:
 
   responses:
     RefusionError:
-      description: "A refused correction or trajectory read (docs/refusion.md): `session_not_found`, `node_not_found`, `invalid_pose`, `invalid_correction`, `ambiguous_stamp`, `stamp_not_matched`, `too_many_nodes`, `correction_out_of_bounds`, `refusion_conflict`, `refusion_busy`, `session_frozen`, `session_live`, `shutting_down`. Nothing changed."
+      description: "A refused correction or trajectory read (docs/refusion.md): `session_not_found`, `node_not_found`, `invalid_pose`, `invalid_correction`, `ambiguous_stamp`, `stamp_not_matched`, `too_many_nodes`, `correction_out_of_bounds`, `refusion_conflict`, `refusion_busy`, `session_frozen`, `node_frozen`, `session_live`, `shutting_down`. Nothing changed."
       content:
         application/json:
           schema:
@@ -2390,6 +2390,7 @@ components:
       properties:
         map_id: {type: integer, format: int64, readOnly: true}
         freeze_ended_sessions_after_s: {type: integer, nullable: true, minimum: 0, maximum: 315360000}
+        keep_last_frames: {type: integer, nullable: true, minimum: 0, maximum: 1000000000, description: "Relative records kept per session; older nodes are compacted and can no longer move (409 node_frozen)."}
     Error:
       type: object
       description: Body of every error response.

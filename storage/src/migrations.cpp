@@ -118,7 +118,8 @@ CREATE TABLE stream_sessions (
 );
 CREATE TABLE map_retention (
   map_id                INTEGER PRIMARY KEY REFERENCES maps (id) ON DELETE CASCADE,
-  freeze_ended_after_s  INTEGER CHECK (freeze_ended_after_s >= 0)
+  freeze_ended_after_s  INTEGER CHECK (freeze_ended_after_s >= 0),
+  keep_last_frames      INTEGER CHECK (keep_last_frames >= 0)
 );
 CREATE TABLE trajectory_nodes (
   map_id   INTEGER NOT NULL,

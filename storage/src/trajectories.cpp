@@ -168,14 +168,8 @@ std::optional<uint64_t> Store::EarliestVersionOfNodes(int64_t map_id, const std:
 }
 
 FreezeResult Store::FreezeSession(int64_t map_id, const std::string& session) {
-  double resolution_m = 0;
   RunLocked(true, [&](sqlite::Connection& db) {
-    auto map = db.Prepare("SELECT resolution_m FROM maps WHERE id = ?");
-    map.BindInt64(1, map_id);
-    if (!map.Step()) {
-      throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(map_id) + " not found");
-    }
-    resolution_m = map.ColumnDouble(0);
+    CheckMap(db, map_id);
     db.Prepare("UPDATE stream_sessions SET frozen_ms = COALESCE(frozen_ms, ?) WHERE map_id = ? AND id = ?")
         .BindInt64(1, std::chrono::duration_cast<std::chrono::milliseconds>(
                           std::chrono::system_clock::now().time_since_epoch())
@@ -188,6 +182,20 @@ FreezeResult Store::FreezeSession(int64_t map_id, const std::string& session) {
                         "map " + std::to_string(map_id) + " has no session " + session);
     }
   });
+  return CompactRecords(map_id, session, UINT64_MAX);
+}
+
+FreezeResult Store::CompactRecords(int64_t map_id, const std::string& session, uint64_t last_node) {
+  double resolution_m = 0;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    auto map = db.Prepare("SELECT resolution_m FROM maps WHERE id = ?");
+    map.BindInt64(1, map_id);
+    if (!map.Step()) {
+      throw core::Error(core::ErrorCode::kNotFound, "map_not_found", "map " + std::to_string(map_id) + " not found");
+    }
+    resolution_m = map.ColumnDouble(0);
+  });
+  const int64_t up_to = static_cast<int64_t>(std::min<uint64_t>(last_node, INT64_MAX));
   core::OccupancyMap::Options options;
   options.resolution_m = resolution_m;
   const core::OccupancyMap resolver(options);  // key arithmetic at the map's resolution only
@@ -203,8 +211,8 @@ FreezeResult Store::FreezeSession(int64_t map_id, const std::string& session) {
       auto statement = db.Prepare(
           "SELECT m.seq, m.data, m.node, n.stamp_ns, n.pose FROM measurements m JOIN trajectory_nodes n "
           "  ON n.map_id = m.map_id AND n.session = m.session AND n.node = m.node "
-          "WHERE m.map_id = ? AND m.session = ? ORDER BY m.seq LIMIT 256");
-      statement.BindInt64(1, map_id).BindText(2, session);
+          "WHERE m.map_id = ? AND m.session = ? AND m.node <= ? ORDER BY m.seq LIMIT 256");
+      statement.BindInt64(1, map_id).BindText(2, session).BindInt64(3, up_to);
       while (statement.Step()) {
         Row row{statement.ColumnInt64(0), statement.ColumnBlob(1), {}};
         row.node.session = session;
@@ -248,12 +256,45 @@ FreezeResult Store::FreezeSession(int64_t map_id, const std::string& session) {
   }
 }
 
+std::vector<std::tuple<int64_t, std::string, uint64_t>> Store::RecordsToCompact() {
+  std::vector<std::tuple<int64_t, std::string, uint64_t>> out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    // Per session: its newest node minus keep_last_frames, if some record at or below it is still
+    // relative.
+    auto statement = db.Prepare(
+        "SELECT s.map_id, s.id, (SELECT MAX(node) FROM trajectory_nodes n WHERE n.map_id = s.map_id AND n.session = s.id) "
+        "  - r.keep_last_frames AS last "
+        "FROM stream_sessions s JOIN map_retention r ON r.map_id = s.map_id "
+        "WHERE r.keep_last_frames IS NOT NULL AND s.frozen_ms IS NULL AND last >= 0 AND EXISTS "
+        "  (SELECT 1 FROM measurements m WHERE m.map_id = s.map_id AND m.session = s.id AND m.node <= last) "
+        "LIMIT 64");
+    while (statement.Step()) {
+      out.emplace_back(statement.ColumnInt64(0), statement.ColumnText(1), static_cast<uint64_t>(statement.ColumnInt64(2)));
+    }
+  });
+  return out;
+}
+
+std::vector<NodePose> Store::NodesWithoutRecords(int64_t map_id, const std::vector<NodePose>& nodes) {
+  std::vector<NodePose> out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    for (const NodePose& n : nodes) {
+      auto statement = db.Prepare("SELECT 1 FROM measurements WHERE map_id = ? AND session = ? AND node = ? LIMIT 1");
+      statement.BindInt64(1, map_id).BindText(2, n.session).BindInt64(3, ToSql(n.node));
+      if (!statement.Step()) out.push_back(n);
+    }
+  });
+  return out;
+}
+
 void Store::SetRetention(int64_t map_id, const RetentionPolicy& policy) {
   RunLocked(true, [&](sqlite::Connection& db) {
     CheckMap(db, map_id);
-    auto statement = db.Prepare("INSERT OR REPLACE INTO map_retention (map_id, freeze_ended_after_s) VALUES (?, ?)");
+    auto statement = db.Prepare(
+        "INSERT OR REPLACE INTO map_retention (map_id, freeze_ended_after_s, keep_last_frames) VALUES (?, ?, ?)");
     statement.BindInt64(1, map_id);
     if (policy.freeze_ended_after_s) statement.BindInt64(2, *policy.freeze_ended_after_s);
+    if (policy.keep_last_frames) statement.BindInt64(3, *policy.keep_last_frames);
     statement.Run();
   });
 }
@@ -262,9 +303,12 @@ RetentionPolicy Store::GetRetention(int64_t map_id) {
   RetentionPolicy policy;
   RunLocked(false, [&](sqlite::Connection& db) {
     CheckMap(db, map_id);
-    auto statement = db.Prepare("SELECT freeze_ended_after_s FROM map_retention WHERE map_id = ?");
+    auto statement = db.Prepare("SELECT freeze_ended_after_s, keep_last_frames FROM map_retention WHERE map_id = ?");
     statement.BindInt64(1, map_id);
-    if (statement.Step() && !statement.ColumnIsNull(0)) policy.freeze_ended_after_s = statement.ColumnInt64(0);
+    if (statement.Step()) {
+      if (!statement.ColumnIsNull(0)) policy.freeze_ended_after_s = statement.ColumnInt64(0);
+      if (!statement.ColumnIsNull(1)) policy.keep_last_frames = statement.ColumnInt64(1);
+    }
   });
   return policy;
 }

@@ -490,6 +490,37 @@ TEST_F(RefusionTest, RetentionPolicyFreezesEndedSessions) {
   EXPECT_TRUE(Ot(map) == ot);
 }
 
+TEST_F(RefusionTest, RetentionKeepsOnlyTheLastFramesMovable) {
+  server_.reset();
+  Start({"--retention-sweep-s", "1"});
+  const int64_t map = CreateMap("m", kRes);
+  const int64_t truth = CreateMap("truth", kRes);
+  // Frames 5 and 6 drift; the policy keeps the last 2 frames of each session movable.
+  const std::string session = StreamDepth(map, 6, [](int i) { return i < 4 ? CameraPose(i) : Drifted(CameraPose(i), i); });
+  StreamDepth(truth, 6, CameraPose);
+  const std::string ot = Ot(map);
+  auto r = http().Put(MapPath(map, "/retention"), R"({"keep_last_frames":2})", "application/json");
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(Json(r).value("keep_last_frames", -1), 2);
+  // Wait for the sweep: node 1 no longer movable.
+  const json move_first = {{"nodes", {{{"node", 1}, {"T_map_base", PoseJson(Drifted(CameraPose(0), 3))}}}}};
+  testing::HttpResponse refused;
+  for (int i = 0; i < 100; ++i) {
+    refused = PutTrajectory(map, session, move_first.dump());
+    if (refused.status == 409) break;
+    ASSERT_EQ(refused.status, 200) << refused.body;  // moved before the sweep: move it back
+    ASSERT_EQ(PutTrajectory(map, session, json{{"nodes", NodesOf(1, CameraPose)}}.dump()).status, 200);
+    std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  }
+  ExpectError(refused, 409, "node_frozen");
+  EXPECT_TRUE(Ot(map) == ot) << "compaction changed the map";
+  // The whole trajectory may still be sent: unmoved old nodes are fine, the last two move.
+  r = PutTrajectory(map, session, json{{"nodes", NodesOf(6, CameraPose)}}.dump());
+  ASSERT_EQ(r.status, 200) << r.body;
+  EXPECT_EQ(Json(r).value("nodes_moved", 0), 2);
+  ExpectSameMap(map, truth);
+}
+
 // Real data: the Intel lab CARMEN log (its FLASER poses are the corrected trajectory), streamed with
 // seeded noise on every pose (σ 5 cm, 1°), then corrected by stamp with the log's own poses (TUM
 // text): the map equals the replay at the log's poses, exactly.

@@ -8,6 +8,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <tuple>
 #include <utility>
 #include <vector>
 
@@ -105,6 +106,9 @@ struct SessionRecord {
 /// records (and can be corrected) for as long as the map exists.
 struct RetentionPolicy {
   std::optional<int64_t> freeze_ended_after_s;
+  /// Relative records kept per session (its newest frames, live sessions too); older ones are
+  /// compacted to the map frame and their nodes can no longer move.
+  std::optional<int64_t> keep_last_frames;
 };
 
 /// What freezing a session did.
@@ -190,6 +194,14 @@ class Store {
   /// stay exactly as they were, at any point of a crash. Idempotent (a second call finishes a
   /// freeze a crash cut short). kNotFound "session_not_found".
   FreezeResult FreezeSession(int64_t map_id, const std::string& session);
+  /// Compacts the relative records of a session's nodes up to `last_node` (inclusive), as
+  /// FreezeSession does for all of them, without freezing the session.
+  FreezeResult CompactRecords(int64_t map_id, const std::string& session, uint64_t last_node);
+  /// Sessions (not frozen) of maps with keep_last_frames, and the last node to compact in each:
+  /// (map id, session id, last node).
+  [[nodiscard]] std::vector<std::tuple<int64_t, std::string, uint64_t>> RecordsToCompact();
+  /// The nodes among these that have no relative record (compacted): they cannot move.
+  [[nodiscard]] std::vector<NodePose> NodesWithoutRecords(int64_t map_id, const std::vector<NodePose>& nodes);
   void SetRetention(int64_t map_id, const RetentionPolicy& policy);
   [[nodiscard]] RetentionPolicy GetRetention(int64_t map_id);
   /// Sessions due to freeze under their maps' policies at `now_ms`, or frozen but with relative

@@ -5,6 +5,7 @@
 #include <cstring>
 #include <string>
 
+#include "codec_util.h"
 #include "mapfuse/core/error.h"
 #include "mapfuse/core/occupancy_map.h"
 
@@ -13,43 +14,16 @@ namespace {
 
 constexpr char kMagic[4] = {'M', 'F', 'S', '1'};
 
-void PutVarint(std::string& out, uint64_t v) {
-  while (v >= 0x80) {
-    out.push_back(static_cast<char>((v & 0x7F) | 0x80));
-    v >>= 7;
-  }
-  out.push_back(static_cast<char>(v));
-}
-
 [[noreturn]] void Corrupt(const char* what) {
   ThrowInvalid("invalid_measurement", std::string("corrupt recorded scan: ") + what);
 }
 
-uint64_t GetVarint(std::string_view in, size_t& pos) {
-  uint64_t v = 0;
-  for (int shift = 0; shift < 64; shift += 7) {
-    if (pos >= in.size()) Corrupt("truncated varint");
-    const auto byte = static_cast<uint8_t>(in[pos++]);
-    v |= uint64_t{byte & 0x7Fu} << shift;
-    if ((byte & 0x80) == 0) return v;
-  }
-  Corrupt("varint too long");
-}
-
-template <class T>
-void PutRaw(std::string& out, T v) {
-  char bytes[sizeof(T)];
-  std::memcpy(bytes, &v, sizeof(T));  // little-endian hosts only (x86-64, arm64), as the diff codec
-  out.append(bytes, sizeof(T));
-}
-
+uint64_t GetVarint(std::string_view in, size_t& pos) { return codec::GetVarint(in, pos, Corrupt); }
+using codec::PutRaw;
+using codec::PutVarint;
 template <class T>
 T GetRaw(std::string_view in, size_t& pos) {
-  if (in.size() - pos < sizeof(T)) Corrupt("truncated header");
-  T v;
-  std::memcpy(&v, in.data() + pos, sizeof(T));
-  pos += sizeof(T);
-  return v;
+  return codec::GetRaw<T>(in, pos, Corrupt);
 }
 
 }  // namespace

@@ -11,6 +11,7 @@
 #include <cstring>
 #include <numeric>
 
+#include "codec_util.h"
 #include "mapfuse/core/error.h"
 
 namespace mapfuse::core {
@@ -18,43 +19,16 @@ namespace {
 
 constexpr char kMagic[4] = {'M', 'F', 'R', '1'};
 
-void PutVarint(std::string& out, uint64_t v) {
-  while (v >= 0x80) {
-    out.push_back(static_cast<char>((v & 0x7F) | 0x80));
-    v >>= 7;
-  }
-  out.push_back(static_cast<char>(v));
-}
-
 [[noreturn]] void Corrupt(const char* what) {
   ThrowInvalid("invalid_measurement", std::string("corrupt relative record: ") + what);
 }
 
-uint64_t GetVarint(std::string_view in, size_t& pos) {
-  uint64_t v = 0;
-  for (int shift = 0; shift < 64; shift += 7) {
-    if (pos >= in.size()) Corrupt("truncated varint");
-    const auto byte = static_cast<uint8_t>(in[pos++]);
-    v |= uint64_t{byte & 0x7Fu} << shift;
-    if ((byte & 0x80) == 0) return v;
-  }
-  Corrupt("varint too long");
-}
-
-template <class T>
-void PutRaw(std::string& out, T v) {
-  char bytes[sizeof(T)];
-  std::memcpy(bytes, &v, sizeof(T));  // little-endian hosts only, as the other codecs
-  out.append(bytes, sizeof(T));
-}
-
+uint64_t GetVarint(std::string_view in, size_t& pos) { return codec::GetVarint(in, pos, Corrupt); }
+using codec::PutRaw;
+using codec::PutVarint;
 template <class T>
 T GetRaw(std::string_view in, size_t& pos) {
-  if (in.size() - pos < sizeof(T)) Corrupt("truncated header");
-  T v;
-  std::memcpy(&v, in.data() + pos, sizeof(T));
-  pos += sizeof(T);
-  return v;
+  return codec::GetRaw<T>(in, pos, Corrupt);
 }
 
 uint64_t ZigZag(int64_t v) { return (static_cast<uint64_t>(v) << 1) ^ static_cast<uint64_t>(v >> 63); }

@@ -467,6 +467,22 @@ ChangeSet OccupancyMap::Replay(const RecordedScan& scan, std::optional<UpdateWei
   return ApplyCodes(tree, ScanCodes(tree, origin, scan.endpoints, scan.max_range_m), w.hit, w.miss);
 }
 
+OccupancyMap::PreparedUpdate OccupancyMap::Prepare(const RecordedScan& scan,
+                                                   std::optional<UpdateWeights> weights) const {
+  if (scan.relative) return Prepare(Resolve(scan), weights);
+  const Tree& tree = *tree_;
+  const octomap::point3d origin = CheckedOrigin(tree, scan.origin_map);
+  PreparedUpdate update;
+  update.weights = weights.value_or(DefaultWeights(tree));
+  CheckWeights(update.weights);
+  update.codes = ScanCodes(tree, origin, scan.endpoints, scan.max_range_m);
+  return update;
+}
+
+ChangeSet OccupancyMap::ApplyPrepared(const PreparedUpdate& update) {
+  return ApplyCodes(*tree_, update.codes, update.weights.hit, update.weights.miss);
+}
+
 RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,
                                   double max_range_m) const {
   CheckedOrigin(*tree_, origin_map);

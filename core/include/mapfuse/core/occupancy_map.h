@@ -171,6 +171,16 @@ class OccupancyMap {
   /// sensor model or the given weights. A relative record is fused at its node's pose (Resolve).
   ChangeSet Replay(const RecordedScan& scan, std::optional<UpdateWeights> weights = std::nullopt);
 
+  /// Replay in two halves, so that the ray casting of the next record (const: it reads only the
+  /// map's resolution and sensor model, so it may run on another thread, or on another map of the
+  /// same options) overlaps the tree update of this one. ApplyPrepared(Prepare(s)) is Replay(s).
+  struct PreparedUpdate {
+    std::vector<uint64_t> codes;  ///< flagged voxel codes, sorted, one per voxel
+    UpdateWeights weights;
+  };
+  [[nodiscard]] PreparedUpdate Prepare(const RecordedScan& scan, std::optional<UpdateWeights> weights = std::nullopt) const;
+  ChangeSet ApplyPrepared(const PreparedUpdate& update);
+
   /// The map-frame form of a record: a relative one's end points at its node's pose, discretised as
   /// InsertPointCloud does; any other record as it is. Throws like Record (out_of_bounds).
   [[nodiscard]] RecordedScan Resolve(const RecordedScan& scan) const;

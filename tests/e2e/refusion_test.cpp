@@ -499,19 +499,18 @@ TEST_F(RefusionTest, RetentionKeepsOnlyTheLastFramesMovable) {
   const std::string session = StreamDepth(map, 6, [](int i) { return i < 4 ? CameraPose(i) : Drifted(CameraPose(i), i); });
   StreamDepth(truth, 6, CameraPose);
   const std::string ot = Ot(map);
+  auto stored = [&] { return Json(http().Get(MapPath(map)))["stats"].value("stored_bytes", uint64_t{0}); };
+  const uint64_t before = stored();
   auto r = http().Put(MapPath(map, "/retention"), R"({"keep_last_frames":2})", "application/json");
   ASSERT_EQ(r.status, 200) << r.body;
   EXPECT_EQ(Json(r).value("keep_last_frames", -1), 2);
-  // Wait for the sweep: node 1 no longer movable.
+  // Wait for the sweep (every second here): compacted records take fewer bytes. Nothing is moved
+  // meanwhile, so the sweep compacts the frames at the poses they were fused at.
+  for (int i = 0; i < 100 && stored() >= before; ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_LT(stored(), before) << "the sweep did not compact";
+  // Node 1 is no longer movable.
   const json move_first = {{"nodes", {{{"node", 1}, {"T_map_base", PoseJson(Drifted(CameraPose(0), 3))}}}}};
-  testing::HttpResponse refused;
-  for (int i = 0; i < 100; ++i) {
-    refused = PutTrajectory(map, session, move_first.dump());
-    if (refused.status == 409) break;
-    ASSERT_EQ(refused.status, 200) << refused.body;  // moved before the sweep: move it back
-    ASSERT_EQ(PutTrajectory(map, session, json{{"nodes", NodesOf(1, CameraPose)}}.dump()).status, 200);
-    std::this_thread::sleep_for(std::chrono::milliseconds(100));
-  }
+  const testing::HttpResponse refused = PutTrajectory(map, session, move_first.dump());
   ExpectError(refused, 409, "node_frozen");
   EXPECT_TRUE(Ot(map) == ot) << "compaction changed the map";
   // The whole trajectory may still be sent: unmoved old nodes are fine, the last two move.

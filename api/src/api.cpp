@@ -188,7 +188,11 @@ struct Api::Impl {
 
   ApiOptions options;
   MapService service;
-  Refusion refusion{service, RefusionOptions{200'000, 1'000'000, options.retention_sweep_s}};  // before streams
+  Refusion refusion{service, [this] {
+    RefusionOptions o;
+    o.retention_sweep_s = options.retention_sweep_s;
+    return o;
+  }()};  // after service, before streams: sessions submit corrections to it
   StreamHub streams;  // after service: sessions commit through it, so they end first
   InitialGuessRoutes guesses;
   Guard guard;  // tokens, scopes, Host/Origin/Content-Type/CORS, rates (auth.h)
@@ -411,7 +415,7 @@ struct Api::Impl {
     return r;
   }
 
-  json MapJson(const storage::MapRecord& record) {
+  json MapJson(const storage::MapRecord& record, bool with_stored_bytes = false) {
     json j = ToJson(record);
     if (auto failure = service.FailureOf(record.id)) {
       j["state"] = "unavailable";  // quarantined at load: listed with why, deletable, nothing else
@@ -423,8 +427,9 @@ struct Api::Impl {
       const auto stats = service.StatsOf(record.id);
       j["stats"] = {{"leaves", stats.leaves},
                     {"nodes", stats.nodes},
-                    {"memory_bytes", stats.memory_bytes},
-                    {"stored_bytes", service.store().MapBytes(record.id)}};
+                    {"memory_bytes", stats.memory_bytes}};
+      // One map's read only: the list would sum every table's blobs once per map.
+      if (with_stored_bytes) j["stats"]["stored_bytes"] = service.store().MapBytes(record.id);
       j["version"] = stats.version;  // the published version: what queries answer
       j["live_sessions"] = streams.LiveSessions(record.id);
     } catch (const Error&) {
@@ -453,7 +458,7 @@ struct Api::Impl {
     Add("DELETE", "/v1/tokens/{token}", "server:admin",
         [this](const Request& r, int64_t) { return guard.RevokeTokenRoute(r); });
     Add("GET", "/v1/maps/{id}", "map:read",
-        [this](const Request&, int64_t id) { return JsonResponse(200, MapJson(service.Get(id))); });
+        [this](const Request&, int64_t id) { return JsonResponse(200, MapJson(service.Get(id), true)); });
     Add("PATCH", "/v1/maps/{id}", "map:write", [this](const Request& r, int64_t id) {
       const json body = ParseJsonObject(r);
       RejectUnknownKeys(body, {"name"}, "map update");
@@ -674,8 +679,10 @@ struct Api::Impl {
                   "a trajectory is application/json or TUM text (text/plain)");
     }
     if (by_node.size() + by_stamp.size() == 0) ThrowInvalid("invalid_correction", "the correction has no poses");
-    if (by_node.size() + by_stamp.size() > 200'000) {
-      throw Error(ErrorCode::kPayloadTooLarge, "too_many_nodes", "a correction may set at most 200000 nodes (split it)");
+    // Before matching stamps (its cost); Refusion::Submit checks the same bound again.
+    if (const size_t most = RefusionOptions{}.max_nodes_per_correction; by_node.size() + by_stamp.size() > most) {
+      throw Error(ErrorCode::kPayloadTooLarge, "too_many_nodes",
+                  "a correction may set at most " + std::to_string(most) + " nodes (split it)");
     }
     MatchStamps(service.store(), id, sid, by_stamp, tolerance_s, by_node);
     const CorrectionOutcome outcome = refusion.Correct(id, std::move(by_node));

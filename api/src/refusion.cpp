@@ -504,7 +504,6 @@ void MatchStamps(storage::Store& store, int64_t map_id, const std::string& sessi
                             std::to_string(s.stamp_ns) + " ns");
     }
     // Several nodes may share a stamp (frames of several sensors): each gets the pose.
-    bool any = false;
     for (auto c = std::lower_bound(nodes.begin(), nodes.end(), best->stamp_ns,
                                    [](const storage::NodePose& n, int64_t stamp) { return n.stamp_ns < stamp; });
          c != nodes.end() && c->stamp_ns == best->stamp_ns; ++c) {
@@ -513,9 +512,7 @@ void MatchStamps(storage::Store& store, int64_t map_id, const std::string& sessi
                                                   " of session " + session);
       }
       out.push_back({session, c->node, c->stamp_ns, s.T_map_base});
-      any = true;
     }
-    (void)any;
   }
 }
 

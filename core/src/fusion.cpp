@@ -6,6 +6,7 @@
 // descent that visits every node once, instead of one root-to-leaf descent per key. The descent
 // also records the changed leaves (the version's change set) on the way.
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdlib>
 #include <exception>
@@ -17,6 +18,7 @@
 #include "mapfuse/core/occupancy_map.h"
 #include "ray_walk.h"
 #include "tree.h"
+#include "voxel_set.h"
 
 namespace mapfuse::core {
 
@@ -30,64 +32,8 @@ using detail::TraceRay;
 
 namespace {
 
-// Dense bitmap of keys in a box; keys outside go to an overflow list.
-class KeyBitmap {
- public:
-  static constexpr uint64_t kMaxBits = uint64_t{1} << 28;  // 32 MiB
-
-  bool Init(const uint16_t lo[3], const uint16_t hi[3]) {
-    uint64_t volume = 1;
-    for (int i = 0; i < 3; ++i) {
-      lo_[i] = lo[i];
-      dim_[i] = uint64_t{hi[i]} - lo[i] + 1;
-      volume *= dim_[i];
-      if (volume > kMaxBits) return false;
-    }
-    words_.assign((volume + 63) / 64, 0);
-    return true;
-  }
-  void Add(const octomap::OcTreeKey& k) {
-    const uint64_t x = k[0] - lo_[0], y = k[1] - lo_[1], z = k[2] - lo_[2];
-    // Unsigned wrap-around makes keys below lo huge: one comparison per axis.
-    if (x < dim_[0] && y < dim_[1] && z < dim_[2]) {
-      const uint64_t bit = x + dim_[0] * (y + dim_[1] * z);
-      words_[bit >> 6] |= uint64_t{1} << (bit & 63);
-    } else {
-      overflow_.push_back(MortonEncode(k[0], k[1], k[2]));
-    }
-  }
-  /// ORs `other` (same box) into this bitmap.
-  void Merge(const KeyBitmap& other) {
-    for (size_t w = 0; w < words_.size(); ++w) words_[w] |= other.words_[w];
-    overflow_.insert(overflow_.end(), other.overflow_.begin(), other.overflow_.end());
-  }
-  // Appends the Morton code of every key (unsorted, unique within the bitmap).
-  void Collect(std::vector<uint64_t>& out) const {
-    for (size_t w = 0; w < words_.size(); ++w) {
-      uint64_t word = words_[w];
-      while (word != 0) {
-        const int b = __builtin_ctzll(word);
-        word &= word - 1;
-        uint64_t bit = (uint64_t{w} << 6) | static_cast<uint64_t>(b);
-        const uint64_t x = bit % dim_[0];
-        bit /= dim_[0];
-        const uint64_t y = bit % dim_[1];
-        const uint64_t z = bit / dim_[1];
-        out.push_back(MortonEncode(static_cast<uint16_t>(x + lo_[0]), static_cast<uint16_t>(y + lo_[1]),
-                                   static_cast<uint16_t>(z + lo_[2])));
-      }
-    }
-    out.insert(out.end(), overflow_.begin(), overflow_.end());
-  }
-
- private:
-  uint16_t lo_[3] = {0, 0, 0};
-  uint64_t dim_[3] = {0, 0, 0};
-  std::vector<uint64_t> words_;
-  std::vector<uint64_t> overflow_;
-};
-
-// LSD radix sort of 49-bit codes (Morton << 1 | hit), 7 passes of 7 bits.
+// LSD radix sort of 49-bit codes (Morton << 1 | hit), 7 passes of 7 bits: the fallback for key sets
+// too spread out for a BrickSet.
 void RadixSort(std::vector<uint64_t>& v) {
   if (v.size() < 2) return;
   std::vector<uint64_t> tmp(v.size());
@@ -244,6 +190,20 @@ class BatchUpdater {
 constexpr uint64_t kMaxDenseRaySteps = 1'000'000'000;
 constexpr uint64_t kMaxSparseRaySteps = 64'000'000;
 
+// Threads that cast one scan's rays: the machine's cores, at most 8 (MAPFUSE_FUSION_THREADS overrides,
+// for benchmarks).
+size_t FusionThreads() {
+  static const size_t n = [] {
+    if (const char* env = std::getenv("MAPFUSE_FUSION_THREADS")) {
+      const long v = std::strtol(env, nullptr, 10);
+      if (v >= 1 && v <= 64) return static_cast<size_t>(v);
+    }
+    const unsigned hw = std::thread::hardware_concurrency();
+    return static_cast<size_t>(std::clamp(hw == 0 ? 1u : hw, 1u, 8u));
+  }();
+  return n;
+}
+
 // Sorts flagged codes (Morton << 1 | hit) and keeps one per voxel; occupied (flag 1) sorts after free
 // and wins ("prefer occupied cells", as computeUpdate removes end points from the free set).
 void SortUniqueOccupiedWins(std::vector<uint64_t>& codes) {
@@ -257,17 +217,35 @@ void SortUniqueOccupiedWins(std::vector<uint64_t>& codes) {
 }
 
 // Discretises end points to unique voxel keys (computeDiscreteUpdate): sorted unique Morton codes.
+// O(n): a BrickSet over the keys' box removes duplicates; only its non-empty bricks are sorted.
 std::vector<uint64_t> EndpointCodes(const octomap::OcTree& tree, const Points3f& points_map) {
-  std::vector<uint64_t> endpoints;
-  endpoints.reserve(points_map.size());
-  for (const auto& p : points_map) {
+  std::vector<std::array<uint16_t, 3>> keys(points_map.size());
+  uint16_t lo[3] = {0xFFFF, 0xFFFF, 0xFFFF};
+  uint16_t hi[3] = {0, 0, 0};
+  for (size_t i = 0; i < points_map.size(); ++i) {
+    const auto& p = points_map[i];
     if (!p.allFinite()) ThrowInvalid("invalid_points", "points must be finite");
     octomap::OcTreeKey k;
     if (!detail::KeyOf(tree, octomap::point3d(p.x(), p.y(), p.z()), k)) {
       ThrowInvalid("out_of_bounds", "a point is outside the map's representable volume");
     }
-    endpoints.push_back(MortonEncode(k[0], k[1], k[2]));
+    for (int a = 0; a < 3; ++a) {
+      keys[i][a] = k[a];
+      lo[a] = std::min(lo[a], k[a]);
+      hi[a] = std::max(hi[a], k[a]);
+    }
   }
+  std::vector<uint64_t> endpoints;
+  if (keys.empty()) return endpoints;
+  detail::BrickSet set;
+  if (set.Init(lo, hi)) {
+    for (const auto& k : keys) set.Add(k.data());
+    set.AppendSorted(endpoints);
+    return endpoints;
+  }
+  // Points too far apart for a brick set (kilometres at centimetres): sort them all.
+  endpoints.reserve(keys.size());
+  for (const auto& k : keys) endpoints.push_back(MortonEncode(k[0], k[1], k[2]));
   RadixSort(endpoints);
   endpoints.erase(std::unique(endpoints.begin(), endpoints.end()), endpoints.end());
   return endpoints;
@@ -333,16 +311,19 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
     if (hi[i] < 0xFFFF) ++hi[i];
   }
 
-  // Rays are independent: cast them on two threads into private bitmaps, then OR the bitmaps.
+  // Rays are independent: cast them on several threads into private brick sets (free space), then OR
+  // the sets. The end voxels of rays within range go to their own set: occupied wins.
   struct Part {
-    KeyBitmap bitmap;
-    std::vector<uint64_t> codes;     // sparse fallback when the box is too large for a bitmap
-    std::vector<uint64_t> occupied;  // (Morton << 1) | 1
+    detail::BrickSet free;
+    std::vector<uint64_t> codes;  // sparse fallback when the box is too large for a brick set
   };
-  const size_t threads = rays.size() >= 4096 ? 2 : 1;
+  const size_t threads = rays.size() >= 4096 ? FusionThreads() : 1;
   std::vector<Part> parts(threads);
-  bool dense = true;
-  for (Part& part : parts) dense = part.bitmap.Init(lo, hi) && dense;
+  detail::BrickSet occupied;
+  const bool dense = occupied.Init(lo, hi);
+  if (dense) {
+    for (Part& part : parts) part.free.InitLike(occupied);
+  }
   // The work is the rays' length in voxels; the sparse fallback also stores every step (8 bytes).
   if (steps > (dense ? kMaxDenseRaySteps : kMaxSparseRaySteps)) {
     throw Error(ErrorCode::kPayloadTooLarge, "too_large",
@@ -350,55 +331,71 @@ std::vector<uint64_t> ScanCodes(const octomap::OcTree& tree, const octomap::poin
                     std::to_string(dense ? kMaxDenseRaySteps : kMaxSparseRaySteps) +
                     "): sensor origin far from the points, or points far apart");
   }
+  std::vector<uint64_t> occupied_sparse;  // (Morton << 1) | 1, sparse fallback
+  for (const Ray& ray : rays) {
+    if (!ray.occupied) continue;
+    octomap::OcTreeKey k;
+    if (!detail::KeyOf(tree, ray.end, k)) continue;
+    if (dense) {
+      occupied.Add(k[0], k[1], k[2]);
+    } else {
+      occupied_sparse.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
+    }
+  }
   auto cast = [&](Part& part, size_t begin, size_t end) {
-    part.occupied.reserve(end - begin);
     for (size_t i = begin; i < end; ++i) {
-      const Ray& ray = rays[i];
       if (dense) {
-        TraceRay(tree, origin, ray.end, [&](const octomap::OcTreeKey& k) { part.bitmap.Add(k); });
+        TraceRay(tree, origin, rays[i].end, [&](const octomap::OcTreeKey& k) { part.free.Add(k[0], k[1], k[2]); });
       } else {
-        TraceRay(tree, origin, ray.end, [&](const octomap::OcTreeKey& k) {
+        TraceRay(tree, origin, rays[i].end, [&](const octomap::OcTreeKey& k) {
           part.codes.push_back(MortonEncode(k[0], k[1], k[2]) << 1);
         });
-      }
-      if (ray.occupied) {
-        octomap::OcTreeKey k;
-        if (detail::KeyOf(tree, ray.end, k))
-          part.occupied.push_back((MortonEncode(k[0], k[1], k[2]) << 1) | 1);
       }
     }
   };
   if (threads == 1) {
     cast(parts[0], 0, rays.size());
   } else {
-    const size_t half = rays.size() / 2;
-    std::exception_ptr failure;  // e.g. bad_alloc in the sparse fallback: rethrown after the join
-    std::thread helper([&] {
+    // Ray lengths vary along a frame (floor near, far wall far): interleaved chunks balance them.
+    std::vector<std::exception_ptr> failures(threads);  // e.g. bad_alloc: rethrown after the joins
+    std::vector<std::thread> helpers;
+    auto run = [&](size_t t) {
       try {
-        cast(parts[1], half, rays.size());
+        constexpr size_t kChunk = 256;
+        for (size_t b = t * kChunk; b < rays.size(); b += threads * kChunk) cast(parts[t], b, std::min(rays.size(), b + kChunk));
       } catch (...) {
-        failure = std::current_exception();
+        failures[t] = std::current_exception();
       }
-    });
-    try {
-      cast(parts[0], 0, half);
-    } catch (...) {
-      helper.join();
-      throw;
+    };
+    for (size_t t = 1; t < threads; ++t) helpers.emplace_back(run, t);
+    run(0);
+    for (auto& h : helpers) h.join();
+    for (const auto& f : failures)
+      if (f) std::rethrow_exception(f);
+    if (dense) {
+      for (size_t t = 1; t < threads; ++t) parts[0].free.Merge(parts[t].free);
     }
-    helper.join();
-    if (failure) std::rethrow_exception(failure);
-    if (dense) parts[0].bitmap.Merge(parts[1].bitmap);
   }
   std::vector<uint64_t> codes;
-  for (Part& part : parts) {
-    codes.insert(codes.end(), part.codes.begin(), part.codes.end());
-  }
   if (dense) {
-    parts[0].bitmap.Collect(codes);
-    for (auto& c : codes) c <<= 1;
+    // Morton order straight from the bricks: no sort of the voxels themselves.
+    const detail::BrickSet& free = parts[0].free;
+    for (uint64_t brick : free.SortedBricks(&occupied)) {
+      const uint64_t hit = occupied.Word(brick);
+      for (uint64_t word = free.Word(brick) | hit; word != 0; word &= word - 1) {
+        const unsigned b = static_cast<unsigned>(__builtin_ctzll(word));
+        codes.push_back(((brick | b) << 1) | ((hit >> b) & 1));
+      }
+    }
+    if (free.has_overflow() || occupied.has_overflow()) {  // a DDA step past the box's margin: rare
+      for (uint64_t c : free.overflow()) codes.push_back(c << 1);
+      for (uint64_t c : occupied.overflow()) codes.push_back((c << 1) | 1);
+      SortUniqueOccupiedWins(codes);
+    }
+    return codes;
   }
-  for (Part& part : parts) codes.insert(codes.end(), part.occupied.begin(), part.occupied.end());
+  for (Part& part : parts) codes.insert(codes.end(), part.codes.begin(), part.codes.end());
+  codes.insert(codes.end(), occupied_sparse.begin(), occupied_sparse.end());
   SortUniqueOccupiedWins(codes);
   return codes;
 }

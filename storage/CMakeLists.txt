@@ -2,6 +2,7 @@ add_library(mapfuse_storage
   src/sqlite.cpp
   src/migrations.cpp
   src/store.cpp
+  src/history.cpp
   src/db_lock.cpp
   src/backup.cpp
   src/tokens.cpp

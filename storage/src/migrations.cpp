@@ -134,6 +134,26 @@ ALTER TABLE measurements ADD COLUMN session TEXT;
 ALTER TABLE measurements ADD COLUMN node INTEGER;
 CREATE INDEX measurements_by_node ON measurements (map_id, session, node);
 )sql",
+    // 5: the history index (issue 11, docs/architecture.md "Versions, diffs and snapshots"). Per
+    //    version, running sums over the map's versions up to it: changed leaves and compressed change
+    //    set bytes. The work between any two versions, and since the last snapshot, is then two
+    //    lookups, which the snapshot policy and the diff planner need at every commit and request;
+    //    summing `versions` rows would read a page per row, their blobs sit beside the counts.
+    //    A table of its own, not columns of `versions`: columns added there would come after the
+    //    blob, in its overflow pages. Filled for existing maps here, in one pass.
+    R"sql(
+CREATE TABLE version_index (
+  map_id         INTEGER NOT NULL,
+  version        INTEGER NOT NULL,
+  leaves_through INTEGER NOT NULL CHECK (leaves_through >= 0),
+  bytes_through  INTEGER NOT NULL CHECK (bytes_through >= 0),
+  PRIMARY KEY (map_id, version),
+  FOREIGN KEY (map_id, version) REFERENCES versions (map_id, version) ON DELETE CASCADE
+) WITHOUT ROWID;
+INSERT INTO version_index (map_id, version, leaves_through, bytes_through)
+  SELECT map_id, version, SUM(changed_leaves) OVER w, SUM(length(diff)) OVER w FROM versions
+  WINDOW w AS (PARTITION BY map_id ORDER BY version ROWS UNBOUNDED PRECEDING);
+)sql",
 };
 
 }  // namespace

@@ -165,6 +165,133 @@ struct Store::Impl {
         .BindText(5, source)
         .BindBlob(6, diff)
         .Run();
+    // The history index: running sums, so the work between any two versions is two lookups. A
+    // version whose predecessor has no index row (a damaged database) gets none either; readers
+    // then fall back to the plain chain.
+    if (version == 0) {
+      db.Prepare("INSERT INTO version_index (map_id, version, leaves_through, bytes_through) VALUES (?, 0, ?, ?)")
+          .BindInt64(1, map_id)
+          .BindInt64(2, ToSql(changed_leaves))
+          .BindInt64(3, static_cast<int64_t>(diff.size()))
+          .Run();
+    } else {
+      db.Prepare(
+            "INSERT INTO version_index (map_id, version, leaves_through, bytes_through) "
+            "SELECT ?1, ?2, leaves_through + ?3, bytes_through + ?4 FROM version_index "
+            "WHERE map_id = ?1 AND version = ?2 - 1")
+          .BindInt64(1, map_id)
+          .BindInt64(2, ToSql(version))
+          .BindInt64(3, ToSql(changed_leaves))
+          .BindInt64(4, static_cast<int64_t>(diff.size()))
+          .Run();
+    }
+  }
+
+  /// Leaves changed in versions 1..version (the history index); nullopt if the row is missing.
+  std::optional<uint64_t> LeavesThroughLocked(int64_t map_id, uint64_t version) {
+    auto statement = db.Prepare("SELECT leaves_through FROM version_index WHERE map_id = ? AND version = ?");
+    statement.BindInt64(1, map_id).BindInt64(2, ToSql(version));
+    if (!statement.Step()) return std::nullopt;
+    return static_cast<uint64_t>(statement.ColumnInt64(0));
+  }
+
+  struct SnapshotRow {
+    uint64_t version = 0;
+    uint64_t leaves = 0;
+  };
+  /// The newest snapshot at or before `version` (`before`), or the oldest at or after it.
+  std::optional<SnapshotRow> SnapshotNearLocked(int64_t map_id, uint64_t version, bool before) {
+    auto statement = db.Prepare(before ? "SELECT version, leaf_count FROM snapshots WHERE map_id = ? AND version <= ? "
+                                         "ORDER BY version DESC LIMIT 1"
+                                       : "SELECT version, leaf_count FROM snapshots WHERE map_id = ? AND version >= ? "
+                                         "ORDER BY version ASC LIMIT 1");
+    statement.BindInt64(1, map_id).BindInt64(2, ToSql(version));
+    if (!statement.Step()) return std::nullopt;
+    return SnapshotRow{static_cast<uint64_t>(statement.ColumnInt64(0)), static_cast<uint64_t>(statement.ColumnInt64(1))};
+  }
+
+  HistorySinceSnapshot HistorySinceLocked(int64_t map_id) {
+    const uint64_t head = HeadLocked(map_id);
+    HistorySinceSnapshot since;
+    if (auto snapshot = SnapshotNearLocked(map_id, head, true)) since.snapshot_version = snapshot->version;
+    since.versions = head - since.snapshot_version;
+    const auto at_head = LeavesThroughLocked(map_id, head);
+    const auto at_snapshot = LeavesThroughLocked(map_id, since.snapshot_version);
+    if (at_head && at_snapshot && *at_head >= *at_snapshot) {
+      since.changed_leaves = *at_head - *at_snapshot;
+      return since;
+    }
+    // An incomplete index (a damaged database): sum the rows themselves.
+    auto statement = db.Prepare("SELECT COALESCE(SUM(changed_leaves), 0) FROM versions WHERE map_id = ? AND version > ?");
+    statement.BindInt64(1, map_id).BindInt64(2, ToSql(since.snapshot_version));
+    since.changed_leaves = statement.Step() ? static_cast<uint64_t>(statement.ColumnInt64(0)) : 0;
+    return since;
+  }
+
+  [[noreturn]] void ThrowVersionNotFound(int64_t map_id, uint64_t version, uint64_t head) {
+    throw core::Error(core::ErrorCode::kNotFound, "version_not_found",
+                      "version " + std::to_string(version) + " of map " + std::to_string(map_id) +
+                          " not found (latest is " + std::to_string(head) + ")");
+  }
+
+  /// The cheapest way from `from` to `to` by the history index (history.h). A path may go along
+  /// change sets to a snapshot next to `from` (the one before or after it, or version 0), jump to
+  /// a snapshot next to `to` by comparing the two, and go along change sets from there to `to`.
+  /// Every leg is bounded by the snapshot policy, so the whole is too, however far apart the two are.
+  HistoryPlan PlanLocked(int64_t map_id, uint64_t from, uint64_t to) {
+    const uint64_t head = HeadLocked(map_id);
+    for (uint64_t v : {from, to}) {
+      if (v > head) ThrowVersionNotFound(map_id, v, head);
+    }
+    const uint64_t k = options.snapshots.version_cost_leaves;
+    HistoryPlan plan;
+    plan.from = plan.via_from = plan.via_to = from;
+    plan.to = to;
+    plan.change_sets = from > to ? from - to : to - from;
+    const auto at_from = LeavesThroughLocked(map_id, from);
+    const auto at_to = LeavesThroughLocked(map_id, to);
+    if (!at_from || !at_to) {
+      plan.fallback = true;
+      return plan;
+    }
+    struct Point {
+      uint64_t version, snapshot_leaves, leaves_through;
+    };
+    auto Chain = [&](const Point& a, const Point& b) {
+      const uint64_t versions = a.version > b.version ? a.version - b.version : b.version - a.version;
+      const uint64_t leaves = a.leaves_through > b.leaves_through ? a.leaves_through - b.leaves_through
+                                                                  : b.leaves_through - a.leaves_through;
+      return leaves + k * versions;
+    };
+    auto Read = [&](const Point& s) { return s.version == 0 ? uint64_t{0} : s.snapshot_leaves + k; };
+    const Point f{from, 0, *at_from}, t{to, 0, *at_to};
+    plan.cost_leaves = Chain(f, t);
+    // Candidate snapshots: the empty map, and those on either side of each end.
+    std::vector<Point> snapshots = {{0, 0, 0}};
+    for (const uint64_t v : {from, to}) {
+      for (const bool before : {true, false}) {
+        const auto row = SnapshotNearLocked(map_id, v, before);
+        if (!row) continue;
+        const auto through = LeavesThroughLocked(map_id, row->version);
+        if (!through) continue;
+        if (std::none_of(snapshots.begin(), snapshots.end(), [&](const Point& p) { return p.version == row->version; }))
+          snapshots.push_back({row->version, row->leaves, *through});
+      }
+    }
+    for (const Point& x : snapshots) {
+      for (const Point& y : snapshots) {
+        const bool jump = x.version != y.version;
+        const uint64_t cost = Chain(f, x) + (jump ? Read(x) + Read(y) : 0) + Chain(y, t);
+        if (cost >= plan.cost_leaves) continue;  // ties keep the plain chain
+        plan.via_from = x.version;
+        plan.via_to = y.version;
+        plan.cost_leaves = cost;
+        plan.change_sets = (from > x.version ? from - x.version : x.version - from) +
+                           (to > y.version ? to - y.version : y.version - to);
+        plan.snapshot_leaves = jump ? (x.version ? x.snapshot_leaves : 0) + (y.version ? y.snapshot_leaves : 0) : 0;
+      }
+    }
+    return plan;
   }
 
   void InsertMeasurements(int64_t map_id, uint64_t version, const std::vector<core::RecordedScan>& scans,
@@ -444,6 +571,61 @@ uint64_t Store::ChangedLeavesSinceSnapshot(int64_t map_id) {
   (void)row;
   return static_cast<uint64_t>(statement.ColumnInt64(0));
 }
+
+HistorySinceSnapshot Store::HistorySinceLastSnapshot(int64_t map_id) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  return impl_->HistorySinceLocked(map_id);
+}
+
+bool Store::SnapshotDue(int64_t map_id, uint64_t changed_leaves, uint64_t map_leaves) {
+  return storage::SnapshotDue(impl_->options.snapshots, HistorySinceLastSnapshot(map_id), changed_leaves, map_leaves);
+}
+
+HistoryPlan Store::PlanDiff(int64_t map_id, uint64_t from, uint64_t to) {
+  std::lock_guard lock(impl_->mutex);
+  Transaction transaction(impl_->db, TransactionMode::kDeferred);
+  return impl_->PlanLocked(map_id, from, to);
+}
+
+namespace {
+
+/// `first` then `second`, without a merge pass when either is empty.
+core::ChangeSet Then(core::ChangeSet first, core::ChangeSet second) {
+  if (first.empty()) return second;
+  if (second.empty()) return first;
+  return core::Compose(first, second);
+}
+
+}  // namespace
+
+core::ChangeSet Store::LoadDiff(int64_t map_id, uint64_t from, uint64_t to) {
+  const HistoryPlan plan = PlanDiff(map_id, from, to);
+  // Along the stored change sets, backwards by their inverses.
+  auto chain = [&](uint64_t a, uint64_t b) -> core::ChangeSet {
+    if (a == b) return {};
+    if (a < b) return core::ComposeAll(LoadChanges(map_id, a, b));
+    return core::Inverse(core::ComposeAll(LoadChanges(map_id, b, a)));
+  };
+  // A snapshot is the state from the empty map; version 0 is the empty map.
+  auto state = [&](uint64_t version) -> core::ChangeSet {
+    if (version == 0) return {};
+    Snapshot snapshot = LoadSnapshotAtOrBefore(map_id, version);
+    if (snapshot.version != version) {
+      throw core::Error(core::ErrorCode::kStorage, "storage_error", "a stored snapshot disappeared",
+                        "map " + std::to_string(map_id) + " snapshot " + std::to_string(version));
+    }
+    return std::move(snapshot.leaves);
+  };
+  core::ChangeSet out = chain(plan.from, plan.via_from);
+  if (plan.via_from != plan.via_to) {
+    // State to state: back to the empty map from one snapshot, then up to the other.
+    out = Then(std::move(out), Then(core::Inverse(state(plan.via_from)), state(plan.via_to)));
+  }
+  return Then(std::move(out), chain(plan.via_to, plan.to));
+}
+
+core::ChangeSet Store::LoadState(int64_t map_id, uint64_t version) { return LoadDiff(map_id, 0, version); }
 
 std::string Store::Compress(const std::string& raw, int level) {
   std::unique_ptr<ZSTD_CCtx, decltype(&ZSTD_freeCCtx)> context(ZSTD_createCCtx(), &ZSTD_freeCCtx);

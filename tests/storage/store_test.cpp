@@ -703,10 +703,10 @@ TEST_F(StoreTest, SchemaOneDatabaseIsUpgradedKeepingItsMaps) {
     raw.Exec(
         "DROP TABLE map_retention; DROP TABLE trajectory_nodes; DROP TABLE stream_sessions; DROP TABLE measurements; "
         "DROP TABLE initial_guesses; "
-        "DROP TABLE tokens; PRAGMA user_version = 1;");
+        "DROP TABLE tokens; DROP TABLE version_index; PRAGMA user_version = 1;");
   }
   auto store = Open();
-  EXPECT_EQ(store->SchemaVersion(), 4);  // 1 -> 2 -> 3 (tokens) -> 4 (trajectories)
+  EXPECT_EQ(store->SchemaVersion(), 5);  // 1 -> 2 -> 3 (tokens) -> 4 (trajectories) -> 5 (history index)
   EXPECT_EQ(store->GetMap(id).version, 1u);
   EXPECT_EQ(store->LoadChanges(id, 0, 1).at(0), MakeChanges(1, 10));
   EXPECT_EQ(store->CountMeasurements(id).scans, 0u);  // scans fused before the upgrade were not recorded

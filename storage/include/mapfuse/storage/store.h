@@ -15,6 +15,7 @@
 #include "mapfuse/core/change_set.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/core/sensor_model.h"
+#include "mapfuse/storage/history.h"
 
 namespace mapfuse::storage {
 
@@ -37,6 +38,9 @@ struct StoreOptions {
   /// max_page_count; never below its size when opened): writes beyond get "insufficient_storage"
   /// as on a full disk. For tests and for capping a database on a shared disk.
   uint64_t max_db_bytes = 0;
+  /// When a version also stores a snapshot (Store::SnapshotDue), and the fixed cost of a change set
+  /// LoadDiff plans with.
+  SnapshotPolicy snapshots;
 };
 
 struct MapRecord {
@@ -242,6 +246,23 @@ class Store {
   [[nodiscard]] Snapshot LoadSnapshotAtOrBefore(int64_t map_id, uint64_t version);
   /// Number of leaves changed since the last snapshot (for the snapshot cadence).
   [[nodiscard]] uint64_t ChangedLeavesSinceSnapshot(int64_t map_id);
+  /// The history after the map's newest snapshot, read from the history index (a few index
+  /// lookups, whatever the history's length). kNotFound for an unknown map.
+  [[nodiscard]] HistorySinceSnapshot HistorySinceLastSnapshot(int64_t map_id);
+  /// Whether the map's next version, changing `changed_leaves` and leaving `map_leaves` leaves,
+  /// should carry a snapshot under StoreOptions::snapshots. Call it under the same writer
+  /// serialisation as the CommitVersion that follows (MapService's commit lock).
+  [[nodiscard]] bool SnapshotDue(int64_t map_id, uint64_t changed_leaves, uint64_t map_leaves);
+  /// How LoadDiff composes from -> to: the cheapest by the history index among the plain chain and
+  /// the paths through the snapshots next to `from` and to `to` (history.h). kNotFound as LoadDiff.
+  [[nodiscard]] HistoryPlan PlanDiff(int64_t map_id, uint64_t from, uint64_t to);
+  /// The exact change set from version `from` to version `to` (either order): the same as
+  /// composing every change set between them, at the cost of the plan PlanDiff gives (bounded by
+  /// the snapshot policy, not by the distance). kNotFound "version_not_found" past the head.
+  [[nodiscard]] core::ChangeSet LoadDiff(int64_t map_id, uint64_t from, uint64_t to);
+  /// The map at `version` as a change set from the empty map (what OccupancyMap::Snapshot of it
+  /// gives), from the nearest snapshot before or after it: LoadDiff(map_id, 0, version).
+  [[nodiscard]] core::ChangeSet LoadState(int64_t map_id, uint64_t version);
 
   /// zstd helpers shared with the API (the diff endpoint serves the same compressed form).
   [[nodiscard]] static std::string Compress(const std::string& raw, int level = 3);

@@ -37,3 +37,20 @@ if(TARGET mapfuse_testing)
   target_link_libraries(refusion_bench PRIVATE mapfuse_testing mapfuse_tools mapfuse_storage mapfuse_core
                         nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS})
 endif()
+
+# Fusion against the floor and the peers (issue 11): Bonxai is compiled in from ../shared/peers when
+# it is there (bench only, never linked into mapfused; MPL 2.0, see the peers' README).
+get_filename_component(MAPFUSE_PEERS_DIR "${CMAKE_SOURCE_DIR}/../shared/peers" ABSOLUTE)
+add_executable(fusion_peers_bench fusion_peers_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp)
+target_include_directories(fusion_peers_bench PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+target_include_directories(fusion_peers_bench SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+target_compile_definitions(fusion_peers_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
+target_link_libraries(fusion_peers_bench PRIVATE mapfuse_core mapfuse_octomap ${PCL_LIBRARIES})
+if(EXISTS "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/src/probabilistic_map.cpp")
+  set(bonxai_src "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/src/probabilistic_map.cpp")
+  target_sources(fusion_peers_bench PRIVATE ${bonxai_src})
+  set_source_files_properties(${bonxai_src} PROPERTIES COMPILE_OPTIONS "-w")
+  target_include_directories(fusion_peers_bench SYSTEM PRIVATE "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_core/include"
+                             "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/include")
+  target_compile_definitions(fusion_peers_bench PRIVATE MAPFUSE_HAVE_BONXAI)
+endif()

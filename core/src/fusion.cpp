@@ -7,6 +7,7 @@
 // also records the changed leaves (the version's change set) on the way.
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cmath>
 #include <cstdlib>
 #include <exception>
@@ -29,6 +30,18 @@ using detail::HasChildren;
 using detail::Node;
 using detail::StateOf;
 using detail::TraceRay;
+
+namespace {
+std::atomic<size_t> g_fusion_threads{0};
+}  // namespace
+
+void SetFusionThreads(size_t threads) { g_fusion_threads.store(std::min<size_t>(threads, 64)); }
+
+size_t FusionThreads() {
+  if (const size_t n = g_fusion_threads.load(); n > 0) return n;
+  const unsigned hw = std::thread::hardware_concurrency();
+  return static_cast<size_t>(std::clamp(hw == 0 ? 1u : hw, 1u, 8u));
+}
 
 namespace {
 
@@ -190,20 +203,6 @@ class BatchUpdater {
 constexpr uint64_t kMaxDenseRaySteps = 1'000'000'000;
 constexpr uint64_t kMaxSparseRaySteps = 64'000'000;
 
-// Threads that cast one scan's rays: the machine's cores, at most 8 (MAPFUSE_FUSION_THREADS overrides,
-// for benchmarks).
-size_t FusionThreads() {
-  static const size_t n = [] {
-    if (const char* env = std::getenv("MAPFUSE_FUSION_THREADS")) {
-      const long v = std::strtol(env, nullptr, 10);
-      if (v >= 1 && v <= 64) return static_cast<size_t>(v);
-    }
-    const unsigned hw = std::thread::hardware_concurrency();
-    return static_cast<size_t>(std::clamp(hw == 0 ? 1u : hw, 1u, 8u));
-  }();
-  return n;
-}
-
 // Sorts flagged codes (Morton << 1 | hit) and keeps one per voxel; occupied (flag 1) sorts after free
 // and wins ("prefer occupied cells", as computeUpdate removes end points from the free set).
 void SortUniqueOccupiedWins(std::vector<uint64_t>& codes) {
@@ -222,17 +221,17 @@ std::vector<uint64_t> EndpointCodes(const octomap::OcTree& tree, const Points3f&
   std::vector<std::array<uint16_t, 3>> keys(points_map.size());
   uint16_t lo[3] = {0xFFFF, 0xFFFF, 0xFFFF};
   uint16_t hi[3] = {0, 0, 0};
+  const double factor = 1.0 / tree.getResolution();  // as stock's coordToKey
   for (size_t i = 0; i < points_map.size(); ++i) {
     const auto& p = points_map[i];
-    if (!p.allFinite()) ThrowInvalid("invalid_points", "points must be finite");
-    octomap::OcTreeKey k;
-    if (!detail::KeyOf(tree, octomap::point3d(p.x(), p.y(), p.z()), k)) {
-      ThrowInvalid("out_of_bounds", "a point is outside the map's representable volume");
-    }
+    // A NaN or infinite coordinate fails the range check too; tell the two apart only then.
     for (int a = 0; a < 3; ++a) {
-      keys[i][a] = k[a];
-      lo[a] = std::min(lo[a], k[a]);
-      hi[a] = std::max(hi[a], k[a]);
+      if (!detail::KeyOfScaled(factor * static_cast<double>(p[a]), keys[i][a])) {
+        if (!p.allFinite()) ThrowInvalid("invalid_points", "points must be finite");
+        ThrowInvalid("out_of_bounds", "a point is outside the map's representable volume");
+      }
+      lo[a] = std::min(lo[a], keys[i][a]);
+      hi[a] = std::max(hi[a], keys[i][a]);
     }
   }
   std::vector<uint64_t> endpoints;

@@ -60,21 +60,39 @@ bool TraceRay(const octomap::OcTree& tree, const octomap::point3d& origin, const
       t_delta[i] = std::numeric_limits<double>::max();
     }
   }
+  // Stock's loop with its state in registers (an array indexed by the chosen axis kept it in memory:
+  // a store-to-load chain per step). Stock's axis choice; the minimum it compares with the length is
+  // the chosen axis' t_max, so one choice per step serves both: the same comparisons, the same keys.
+  double t0 = t_max[0], t1 = t_max[1], t2 = t_max[2];
+  const double d0 = t_delta[0], d1 = t_delta[1], d2 = t_delta[2];
+  const int s0 = step[0], s1 = step[1], s2 = step[2];
+  int x = current[0], y = current[1], z = current[2];
+  const int ex = key_end[0], ey = key_end[1], ez = key_end[2];
+  const double max_t = length;  // stock compares its double distance with the float length
+  auto argmin = [&] {
+    if (t0 < t1) return t0 < t2 ? 0u : 2u;
+    return t1 < t2 ? 1u : 2u;
+  };
+  unsigned dim = argmin();
   for (;;) {
-    unsigned dim;
-    if (t_max[0] < t_max[1]) {
-      dim = t_max[0] < t_max[2] ? 0 : 2;
+    if (dim == 0) {
+      x += s0;
+      if (static_cast<unsigned>(x) > 0xFFFFu) break;
+      t0 += d0;
+    } else if (dim == 1) {
+      y += s1;
+      if (static_cast<unsigned>(y) > 0xFFFFu) break;
+      t1 += d1;
     } else {
-      dim = t_max[1] < t_max[2] ? 1 : 2;
+      z += s2;
+      if (static_cast<unsigned>(z) > 0xFFFFu) break;
+      t2 += d2;
     }
-    const int next = int{current[dim]} + step[dim];
-    if (next < 0 || next > 0xFFFF) break;
-    current[dim] = static_cast<octomap::key_type>(next);
-    t_max[dim] += t_delta[dim];
-    if (current == key_end) break;
-    const double dist_from_origin = std::min(std::min(t_max[0], t_max[1]), t_max[2]);
-    if (dist_from_origin > length) break;
-    visit(current);
+    if (x == ex && y == ey && z == ez) break;
+    dim = argmin();
+    if ((dim == 0 ? t0 : (dim == 1 ? t1 : t2)) > max_t) break;  // the distance from the origin
+    visit(octomap::OcTreeKey(static_cast<octomap::key_type>(x), static_cast<octomap::key_type>(y),
+                             static_cast<octomap::key_type>(z)));
   }
   return true;
 }

@@ -149,12 +149,18 @@ class Tree : public octomap::OcTree {
 
 /// OcTree::coordToKeyChecked without its undefined behaviour: stock converts resolution_factor * x
 /// to int before it checks the range (UB for a coordinate beyond 2^31 voxels, or NaN: a scan origin of
-/// 1e12 m). The same key for every coordinate stock handles.
-inline bool KeyOf(const octomap::OcTree& tree, double coordinate, octomap::key_type& key) {
-  const double scaled = std::floor((1.0 / tree.getResolution()) * coordinate);
+/// 1e12 m). The same key for every coordinate stock handles: floor(factor * x) with factor =
+/// 1 / resolution in double, as stock; the floor by truncation and a correction (no libm call:
+/// fusion computes a key per raw point).
+inline bool KeyOfScaled(double scaled, octomap::key_type& key) {
   if (!(scaled >= -32768.0 && scaled < 32768.0)) return false;
-  key = static_cast<octomap::key_type>(static_cast<int>(scaled) + 32768);
+  int i = static_cast<int>(scaled);  // towards zero; in range, so defined
+  if (static_cast<double>(i) > scaled) --i;
+  key = static_cast<octomap::key_type>(i + 32768);
   return true;
+}
+inline bool KeyOf(const octomap::OcTree& tree, double coordinate, octomap::key_type& key) {
+  return KeyOfScaled((1.0 / tree.getResolution()) * coordinate, key);
 }
 inline bool KeyOf(const octomap::OcTree& tree, double x, double y, double z, octomap::OcTreeKey& key) {
   return KeyOf(tree, x, key[0]) && KeyOf(tree, y, key[1]) && KeyOf(tree, z, key[2]);

@@ -79,7 +79,7 @@ class BrickSet {
   }
 
   /// Adds a key; keys outside the box go to an overflow list (Morton codes, maybe repeated).
-  void Add(uint16_t x, uint16_t y, uint16_t z) {
+  __attribute__((always_inline)) void Add(uint16_t x, uint16_t y, uint16_t z) {
     // Unsigned wrap-around makes keys below lo huge: one comparison per axis.
     const uint64_t bx = (uint64_t{x} - lo_[0]) >> 2, by = (uint64_t{y} - lo_[1]) >> 2, bz = (uint64_t{z} - lo_[2]) >> 2;
     if (bx < dim_[0] && by < dim_[1] && bz < dim_[2]) {

@@ -146,17 +146,39 @@ core::TriangleMesh RoomMesh(const RoomSpec& room, double offset_error_m) {
   return mesh;
 }
 
+RoomSpec LargeFurnishedRoom() {
+  RoomSpec room;
+  room.size_m = {7.0, 7.0, 3.8};
+  room.door = {{1.0, -0.2, 0.0}, {2.0, 0.0, 2.1}};
+  room.window = {{7.0, 2.0, 1.0}, {7.2, 4.5, 2.4}};
+  room.furniture = {
+      {{0.0, 0.8, 0.0}, {0.4, 3.2, 2.2}},   // shelves along the x = 0 wall
+      {{0.0, 4.2, 0.0}, {0.6, 6.0, 0.9}},   // a sideboard
+      {{2.5, 6.2, 0.0}, {5.5, 7.0, 0.75}},  // a desk row against the y = 7 wall
+      {{3.0, 5.4, 0.0}, {3.5, 5.9, 0.9}},   // chairs at the desks
+      {{4.5, 5.4, 0.0}, {5.0, 5.9, 0.9}},
+      {{4.2, 2.6, 0.0}, {5.6, 3.6, 0.75}},  // a table
+      {{4.0, 1.8, 0.0}, {4.5, 2.3, 0.9}},   // and its chairs
+      {{5.3, 1.8, 0.0}, {5.8, 2.3, 0.9}},
+      {{1.2, 5.0, 0.0}, {2.4, 5.8, 0.8}},   // a sofa
+      {{3.3, 3.3, 0.0}, {3.7, 3.7, 3.8}},   // a pillar
+      {{6.4, 0.2, 0.0}, {7.0, 1.4, 1.8}},   // a cabinet in the corner
+  };
+  return room;
+}
+
 std::vector<Eigen::Isometry3d> RoomTrajectory(const RoomSpec& room, int loop_poses, int turn_poses,
-                                              double height_m) {
+                                              double height_m, double pitch_rad) {
   constexpr double kTwoPi = 2.0 * 3.14159265358979323846;
   const Eigen::Vector2d centre = room.origin_m.head<2>() + room.size_m.head<2>() / 2;
   const Eigen::Vector2d radii = (centre.array() - 1.0).max(0.1).matrix();
   auto pose = [&](const Eigen::Vector2d& xy, double yaw) {
-    // Optical frame: z forward = (cos yaw, sin yaw, 0), x right, y down.
+    // Optical frame: z forward = (cos yaw, sin yaw, 0) tilted down by the pitch, x right, y down.
+    const double cp = std::cos(pitch_rad), sp = std::sin(pitch_rad);
     Eigen::Matrix3d R;
-    R.col(2) = Eigen::Vector3d(std::cos(yaw), std::sin(yaw), 0.0);
+    R.col(2) = Eigen::Vector3d(std::cos(yaw) * cp, std::sin(yaw) * cp, -sp);
     R.col(0) = Eigen::Vector3d(std::sin(yaw), -std::cos(yaw), 0.0);
-    R.col(1) = Eigen::Vector3d(0.0, 0.0, -1.0);
+    R.col(1) = Eigen::Vector3d(-sp * std::cos(yaw), -sp * std::sin(yaw), -cp);
     Eigen::Isometry3d T_map_camera = Eigen::Isometry3d::Identity();
     T_map_camera.linear() = R;
     T_map_camera.translation() = Eigen::Vector3d(xy.x(), xy.y(), room.origin_m.z() + height_m);

@@ -34,6 +34,10 @@ struct RoomSpec {
   };
 };
 
+/// A furnished room of about 7 x 7 x 3.8 m (issue 11's room-scale sequence): a door, two windows,
+/// shelves, a desk row, a table with chairs, a sofa, a pillar; ranges up to ~7 m from its middle.
+[[nodiscard]] RoomSpec LargeFurnishedRoom();
+
 /// All boxes below are in the map frame.
 
 /// The interior box (for the unknown-share metric).
@@ -74,9 +78,11 @@ struct SimulatedFrame {
 };
 
 /// The trajectory: `loop_poses` on an ellipse 1 m inside the walls at height_m looking outwards,
-/// then `turn_poses` at the room's centre turning through 360 degrees.
+/// then `turn_poses` at the room's centre turning through 360 degrees. `pitch_rad` > 0 tilts the
+/// camera down (a robot's camera looking at the floor ahead).
 [[nodiscard]] std::vector<Eigen::Isometry3d> RoomTrajectory(const RoomSpec& room, int loop_poses,
-                                                            int turn_poses, double height_m = 1.2);
+                                                            int turn_poses, double height_m = 1.2,
+                                                            double pitch_rad = 0.0);
 
 /// Ray casts every pixel of every pose against SolidBoxes and SurroundingBoxes. Depth noise is drawn
 /// per pixel from one seeded generator: deterministic for a given seed.

@@ -133,6 +133,11 @@ struct OctomapImportOptions {
 /// Default bound of ProjectToGrid's cells (width x height).
 inline constexpr uint64_t kDefaultMaxGridCells = 64'000'000;
 
+/// Threads that cast one scan's rays (InsertPointCloud, Replay, Prepare), process-wide; 0 = the
+/// machine's cores, at most 8 (the default). Scans of fewer than 4 096 end-point voxels use one.
+void SetFusionThreads(size_t threads);
+[[nodiscard]] size_t FusionThreads();
+
 /// Not thread safe: one writer or any number of concurrent const readers, synchronised by the owner
 /// (SharedMap). Copy is explicit (Clone) because a map can hold millions of nodes.
 class OccupancyMap {

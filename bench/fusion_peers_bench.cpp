@@ -1,0 +1,300 @@
+// Fusion at the physical limit (issue 11, docs/performance.md "Fusion against the floor and the
+// peers"): one depth frame inserted into an empty map, and into a warm one (holding the same frame
+// seen from 10 cm aside), by
+//   floor      the same DDA steps as the exact insertion (one ray from the sensor to the centre of
+//              every unique end-point voxel) walked by a plain float DDA marking a dense bitmap, one
+//              thread, no map: what ray casting a frame costs at least on one core;
+//   stock      OctoMap insertPointCloud(discretize=true), the result mapfuse must equal leaf for leaf;
+//   mapfuse/1  OccupancyMap::InsertPointCloud on one thread, and mapfuse/N on all cores;
+//   bonxai     Bonxai's ProbabilisticMap::insertPointCloud (../shared/peers/bonxai, one thread), with
+//              its agreement with stock on occupied and free full-depth voxels.
+// Inputs: pcl-office/office1.pcd; the furnished 7 x 7 x 3.8 m room of tests/testing/room_sim
+// rendered at 640 x 480 (ranges to 7 m, Kinect noise, camera pitched down 20 degrees) and at
+// 1280 x 800 (1 M points).
+//   build/bench/fusion_peers_bench [repeats=5] [resolution_m ...]   (default 0.05 0.02)
+#include <octomap/OcTree.h>
+#include <pcl/io/pcd_io.h>
+#include <pcl/point_types.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <functional>
+#include <memory>
+#include <string>
+#include <thread>
+#include <unordered_map>
+#include <vector>
+
+#include "mapfuse/core/occupancy_map.h"
+#include "testing/room_sim.h"
+#ifdef MAPFUSE_HAVE_BONXAI
+#include "bonxai_map/probabilistic_map.hpp"
+#endif
+
+using mapfuse::core::OccupancyMap;
+using mapfuse::core::Points3f;
+
+namespace {
+
+double MedianMs(int repeats, const std::function<void()>& setup, const std::function<void()>& run) {
+  std::vector<double> ms;
+  for (int i = 0; i < repeats; ++i) {
+    setup();
+    const auto t0 = std::chrono::steady_clock::now();
+    run();
+    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+  }
+  std::sort(ms.begin(), ms.end());
+  return ms[ms.size() / 2];
+}
+
+bool SameTree(const octomap::OcTree& a, const octomap::OcTree& b) {
+  if (a.size() != b.size() || a.getNumLeafNodes() != b.getNumLeafNodes()) return false;
+  auto ia = a.begin_tree(), ea = a.end_tree();
+  auto ib = b.begin_tree(), eb = b.end_tree();
+  for (; ia != ea && ib != eb; ++ia, ++ib) {
+    if (ia.getKey() != ib.getKey() || ia.getDepth() != ib.getDepth() || ia->getLogOdds() != ib->getLogOdds())
+      return false;
+  }
+  return ia == ea && ib == eb;
+}
+
+uint64_t Pack(int x, int y, int z) {
+  return (uint64_t(uint16_t(x)) << 32) | (uint64_t(uint16_t(y)) << 16) | uint64_t(uint16_t(z));
+}
+
+// Full-depth voxels of a stock tree: true = occupied. Pruned leaves are expanded.
+std::unordered_map<uint64_t, bool> StockVoxels(const octomap::OcTree& tree) {
+  std::unordered_map<uint64_t, bool> out;
+  for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
+    const int side = 1 << (16 - it.getDepth());
+    const octomap::OcTreeKey k = it.getIndexKey();
+    const bool occupied = tree.isNodeOccupied(*it);
+    for (int x = 0; x < side; ++x)
+      for (int y = 0; y < side; ++y)
+        for (int z = 0; z < side; ++z) out[Pack(k[0] + x, k[1] + y, k[2] + z)] = occupied;
+  }
+  return out;
+}
+
+// The floor: the exact insertion's rays (sensor to the centre of each unique end-point voxel),
+// walked by a plain float DDA marking a dense bitmap of the rays' box. Returns the DDA steps.
+struct Floor {
+  std::vector<float> ends;  // xyz per ray, in voxel units relative to the box
+  float origin[3];
+  int dim[3];
+  uint64_t steps = 0;
+};
+
+Floor MakeFloor(const Points3f& points, const Eigen::Vector3f& origin, double resolution) {
+  OccupancyMap::Options options;
+  options.resolution_m = resolution;
+  const OccupancyMap map(options);
+  const std::vector<uint64_t> codes = map.VoxelCodes(points);
+  Floor f;
+  const auto key = [&](float v) { return static_cast<int>(std::floor(v / resolution)); };
+  int lo[3] = {key(origin.x()), key(origin.y()), key(origin.z())}, hi[3] = {lo[0], lo[1], lo[2]};
+  std::vector<Eigen::Vector3f> centres;
+  for (uint64_t c : codes) {
+    const Eigen::Vector3f p = map.VoxelCentre(c);
+    centres.push_back(p);
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::min(lo[a], key(p[a]));
+      hi[a] = std::max(hi[a], key(p[a]));
+    }
+  }
+  for (int a = 0; a < 3; ++a) {  // 2 voxels of margin: float rounding may stray by one
+    lo[a] -= 2;
+    hi[a] += 2;
+    f.dim[a] = hi[a] - lo[a] + 1;
+    f.origin[a] = static_cast<float>(origin[a] / resolution - lo[a]);
+  }
+  for (const auto& p : centres) {
+    for (int a = 0; a < 3; ++a) {
+      const float v = static_cast<float>(p[a] / resolution - lo[a]);
+      f.ends.push_back(v);
+      f.steps += static_cast<uint64_t>(std::abs(static_cast<int>(std::floor(v)) - static_cast<int>(std::floor(f.origin[a]))));
+    }
+  }
+  return f;
+}
+
+uint64_t RunFloor(const Floor& f, std::vector<uint64_t>& bits) {
+  std::fill(bits.begin(), bits.end(), 0);
+  const uint64_t sx = 1, sy = static_cast<uint64_t>(f.dim[0]), sz = sy * static_cast<uint64_t>(f.dim[1]);
+  const uint64_t stride[3] = {sx, sy, sz};
+  uint64_t visited = 0;
+  for (size_t r = 0; r < f.ends.size(); r += 3) {
+    int cell[3], end[3], step[3];
+    float t_max[3], t_delta[3];
+    float d[3];
+    for (int a = 0; a < 3; ++a) d[a] = f.ends[r + a] - f.origin[a];
+    const float len = std::sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+    uint64_t index = 0;
+    int n = 0;
+    for (int a = 0; a < 3; ++a) {
+      cell[a] = static_cast<int>(std::floor(f.origin[a]));
+      end[a] = static_cast<int>(std::floor(f.ends[r + a]));
+      const float dir = d[a] / len;
+      step[a] = dir > 0 ? 1 : (dir < 0 ? -1 : 0);
+      t_delta[a] = step[a] != 0 ? 1.0f / std::fabs(dir) : 1e30f;
+      t_max[a] = step[a] > 0 ? (cell[a] + 1 - f.origin[a]) / dir : (step[a] < 0 ? (cell[a] - f.origin[a]) / dir : 1e30f);
+      n += std::abs(end[a] - cell[a]);
+      index += static_cast<uint64_t>(cell[a]) * stride[a];
+    }
+    for (int i = 0; i < n; ++i) {  // the origin's voxel and every one crossed before the end's
+      bits[index >> 6] |= uint64_t{1} << (index & 63);
+      const int a = t_max[0] < t_max[1] ? (t_max[0] < t_max[2] ? 0 : 2) : (t_max[1] < t_max[2] ? 1 : 2);
+      t_max[a] += t_delta[a];
+      index += step[a] > 0 ? stride[a] : -stride[a];
+      ++visited;
+    }
+  }
+  return visited;
+}
+
+void Run(const char* name, const Points3f& points, const Eigen::Vector3f& origin, double resolution, int repeats) {
+  const Eigen::Vector3f aside = origin + Eigen::Vector3f(0.1f, 0, 0);
+  octomap::Pointcloud cloud;
+  for (const auto& p : points) cloud.push_back(p.x(), p.y(), p.z());
+  const octomap::point3d o(origin.x(), origin.y(), origin.z()), a(aside.x(), aside.y(), aside.z());
+
+  const Floor floor = MakeFloor(points, origin, resolution);
+  std::vector<uint64_t> bits((uint64_t(floor.dim[0]) * floor.dim[1] * floor.dim[2] + 63) / 64);
+  uint64_t visited = 0;
+  const double t_floor = MedianMs(repeats, [] {}, [&] { visited = RunFloor(floor, bits); });
+
+  std::printf("%s at %.0f cm: %zu points, %zu end-point voxels, %llu DDA steps\n", name, resolution * 100,
+              points.size(), floor.ends.size() / 3, static_cast<unsigned long long>(visited));
+  std::printf("  %-10s %8.1f ms  (%.2f ns/step)\n", "floor", t_floor, t_floor * 1e6 / double(visited));
+
+  for (const bool warm : {false, true}) {
+    std::unique_ptr<octomap::OcTree> stock;
+    const double t_stock = MedianMs(
+        repeats,
+        [&] {
+          stock = std::make_unique<octomap::OcTree>(resolution);
+          if (warm) stock->insertPointCloud(cloud, a, -1, false, true);
+        },
+        [&] { stock->insertPointCloud(cloud, o, -1, false, true); });
+    OccupancyMap::Options options;
+    options.resolution_m = resolution;
+    std::unique_ptr<OccupancyMap> ours;
+    double t_ours[2] = {0, 0};
+    bool same[2] = {false, false};
+    const size_t threads[2] = {1, 0};
+    for (int t = 0; t < 2; ++t) {
+      mapfuse::core::SetFusionThreads(threads[t]);
+      t_ours[t] = MedianMs(
+          repeats,
+          [&] {
+            ours = std::make_unique<OccupancyMap>(options);
+            if (warm) ours->InsertPointCloud(points, aside);
+          },
+          [&] { ours->InsertPointCloud(points, origin); });
+      same[t] = SameTree(ours->tree(), *stock);
+    }
+    mapfuse::core::SetFusionThreads(0);
+    const char* mode = warm ? "warm" : "empty";
+    std::printf("  %-5s stock %8.1f ms   mapfuse/1 %7.1f ms (%.2fx floor, identical %s)   mapfuse/%zu %7.1f ms "
+                "(%.2fx floor, identical %s)   %.1f ns/point\n",
+                mode, t_stock, t_ours[0], t_ours[0] / t_floor, same[0] ? "yes" : "NO", mapfuse::core::FusionThreads(),
+                t_ours[1], t_ours[1] / t_floor, same[1] ? "yes" : "NO", t_ours[1] * 1e6 / double(points.size()));
+#ifdef MAPFUSE_HAVE_BONXAI
+    using Bonxai::ProbabilisticMap;
+    std::vector<Eigen::Vector3d> pts;
+    for (const auto& p : points) pts.emplace_back(p.x(), p.y(), p.z());
+    std::unique_ptr<ProbabilisticMap> bonxai;
+    const Eigen::Vector3d bo = origin.cast<double>(), ba = aside.cast<double>();
+    const double t_bonxai = MedianMs(
+        repeats,
+        [&] {
+          bonxai = std::make_unique<ProbabilisticMap>(resolution);
+          if (warm) bonxai->insertPointCloud(pts, ba, 1e9);
+        },
+        [&] { bonxai->insertPointCloud(pts, bo, 1e9); });
+    // Agreement with stock on full-depth voxels (Bonxai coordinate = OctoMap key - 32768).
+    const auto truth = StockVoxels(*stock);
+    std::vector<Bonxai::CoordT> occ, fre;
+    bonxai->getOccupiedVoxels(occ);
+    bonxai->getFreeVoxels(fre);
+    size_t stock_occ = 0, stock_free = 0;
+    for (const auto& [k, o] : truth) (o ? stock_occ : stock_free)++;
+    auto agree = [&](const std::vector<Bonxai::CoordT>& v, bool occupied) {
+      size_t n = 0;
+      for (const auto& c : v) {
+        const auto it = truth.find(Pack(c.x + 32768, c.y + 32768, c.z + 32768));
+        n += it != truth.end() && it->second == occupied;
+      }
+      return n;
+    };
+    const size_t occ_agree = agree(occ, true), free_agree = agree(fre, false);
+    std::printf("  %-5s bonxai %7.1f ms (%.2fx floor, %.2fx mapfuse/%zu)   occupied %zu (%.1f %% of stock's %zu "
+                "agree)   free %zu (%.1f %% of stock's %zu agree)\n",
+                mode, t_bonxai, t_bonxai / t_floor, t_bonxai / t_ours[1], mapfuse::core::FusionThreads(), occ.size(),
+                100.0 * double(occ_agree) / double(stock_occ), stock_occ, fre.size(),
+                100.0 * double(free_agree) / double(stock_free), stock_free);
+#endif
+  }
+}
+
+Points3f RoomFrame(int width, int height) {
+  const auto room = mapfuse::testing::LargeFurnishedRoom();
+  mapfuse::testing::DepthCameraSpec camera;
+  camera.width_px = width;
+  camera.height_px = height;
+  // A pose of the 360-degree turn in the middle, looking at the far corner: rays to ~7 m.
+  const auto poses = mapfuse::testing::RoomTrajectory(room, 0, 8, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  return mapfuse::testing::RenderDepth(room, {poses[1]}, camera).front().points_map;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc > 1 && std::string(argv[1]) == "profile") {  // for perf: mapfuse alone, room frame, one thread
+    const auto room = mapfuse::testing::LargeFurnishedRoom();
+    const auto poses = mapfuse::testing::RoomTrajectory(room, 0, 8, 1.2, 20.0 * 3.14159265358979 / 180.0);
+    const Points3f points = RoomFrame(640, 480);
+    mapfuse::core::SetFusionThreads(1);
+    OccupancyMap::Options options;
+    options.resolution_m = argc > 2 ? std::atof(argv[2]) : 0.05;
+    for (int i = 0; i < 100; ++i) {
+      OccupancyMap map(options);
+      map.InsertPointCloud(points, poses[1].translation().cast<float>());
+    }
+    return 0;
+  }
+  const int repeats = argc > 1 ? std::atoi(argv[1]) : 5;
+  std::vector<double> resolutions;
+  for (int i = 2; i < argc; ++i) resolutions.push_back(std::atof(argv[i]));
+  if (resolutions.empty()) resolutions = {0.05, 0.02};
+  const char* env = std::getenv("MAPFUSE_DATA_DIR");
+  const std::filesystem::path data = env ? env : MAPFUSE_DEFAULT_DATA_DIR;
+  std::printf("median of %d runs; %u hardware threads; empty: into an empty map, warm: into a map holding the "
+              "same frame from 10 cm aside\n",
+              repeats, std::thread::hardware_concurrency());
+  Points3f office;
+  const auto office_path = data / "pcl-office" / "office1.pcd";
+  if (std::filesystem::exists(office_path)) {
+    pcl::PointCloud<pcl::PointXYZ> cloud;
+    pcl::io::loadPCDFile(office_path.string(), cloud);
+    for (const auto& p : cloud.points)
+      if (std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.z)) office.emplace_back(p.x, p.y, p.z);
+  } else {
+    std::printf("pcl-office/office1.pcd not found under %s (set MAPFUSE_DATA_DIR): skipped\n", data.c_str());
+  }
+  const auto room = mapfuse::testing::LargeFurnishedRoom();
+  const auto poses = mapfuse::testing::RoomTrajectory(room, 0, 8, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  const Eigen::Vector3f room_origin = poses[1].translation().cast<float>();
+  const Points3f room_vga = RoomFrame(640, 480), room_1m = RoomFrame(1280, 800);
+  for (const double r : resolutions) {
+    if (!office.empty()) Run("pcl-office/office1", office, Eigen::Vector3f::Zero(), r, repeats);
+    Run("room 640x480 (7 m)", room_vga, room_origin, r, repeats);
+    Run("room 1280x800 (7 m)", room_1m, room_origin, r, repeats);
+  }
+  return 0;
+}

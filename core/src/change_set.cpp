@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <functional>
 
 #include "mapfuse/core/error.h"
 
@@ -156,16 +157,52 @@ ChangeSet Compose(const ChangeSet& first, const ChangeSet& second) {
 
 ChangeSet ComposeAll(const std::vector<ChangeSet>& sequence) {
   if (sequence.empty()) return {};
-  // Pairwise tree reduction keeps the cost at O(n log k) instead of O(n k).
-  std::vector<ChangeSet> level = sequence;
-  while (level.size() > 1) {
-    std::vector<ChangeSet> next;
-    next.reserve((level.size() + 1) / 2);
-    for (size_t i = 0; i + 1 < level.size(); i += 2) next.push_back(Compose(level[i], level[i + 1]));
-    if (level.size() % 2) next.push_back(std::move(level.back()));
-    level = std::move(next);
+  if (sequence.size() == 1) return sequence.front();
+  // Composition is associative, so any bracketing gives the same set. Each Compose copies both
+  // operands, so compose the adjacent pair that is smallest together first (a Huffman-like order
+  // restricted to neighbours): many small sets cost O(n log k) as a balanced tree would, and a
+  // large set among small ones (a snapshot-sized import, then scans) is copied once, not log k times.
+  const size_t k = sequence.size();
+  std::vector<ChangeSet> sets(k);
+  std::vector<bool> owned(k, false);  // sets[i] holds a composed result (else read sequence[i])
+  std::vector<size_t> prev(k), next(k), stamp(k, 0);
+  for (size_t i = 0; i < k; ++i) {
+    prev[i] = i - 1;  // wraps for i == 0: never read
+    next[i] = i + 1;
   }
-  return std::move(level.front());
+  auto at = [&](size_t i) -> const ChangeSet& { return owned[i] ? sets[i] : sequence[i]; };
+  struct Pair {
+    size_t size, left, left_stamp, right_stamp;
+    bool operator>(const Pair& o) const { return size != o.size ? size > o.size : left > o.left; }
+  };
+  std::vector<Pair> heap;
+  auto push = [&](size_t left) {
+    const size_t right = next[left];
+    heap.push_back({at(left).size() + at(right).size(), left, stamp[left], stamp[right]});
+    std::push_heap(heap.begin(), heap.end(), std::greater<>());
+  };
+  for (size_t i = 0; i + 1 < k; ++i) push(i);
+  size_t first = 0, remaining = k;
+  while (remaining > 1) {
+    std::pop_heap(heap.begin(), heap.end(), std::greater<>());
+    const Pair pair = heap.back();
+    heap.pop_back();
+    const size_t left = pair.left;
+    if (next[left] >= k || pair.left_stamp != stamp[left] || pair.right_stamp != stamp[next[left]]) continue;  // stale
+    if (left != first && prev[left] < k && next[prev[left]] != left) continue;  // left was merged away
+    const size_t right = next[left];
+    sets[left] = Compose(at(left), at(right));
+    owned[left] = true;
+    if (owned[right]) ChangeSet().changes.swap(sets[right].changes);  // free it now
+    ++stamp[left];
+    ++stamp[right];  // right is gone: pairs naming it are stale
+    next[left] = next[right];
+    if (next[left] < k) prev[next[left]] = left;
+    --remaining;
+    if (left != first) push(prev[left]);
+    if (next[left] < k) push(left);
+  }
+  return owned[first] ? std::move(sets[first]) : sequence[first];
 }
 
 void Normalize(ChangeSet& changes) {

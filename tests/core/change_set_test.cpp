@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <limits>
+#include <map>
 #include <random>
 
 #include "mapfuse/core/error.h"
@@ -62,6 +63,45 @@ TEST(ChangeSetTest, ComposeChainsAndDropsNoOps) {
   EXPECT_EQ(ab.changes[1], Leaf(24, 16, std::nullopt, -1.0f));
   EXPECT_EQ(ComposeAll({a, b}), ab);
   EXPECT_TRUE(Compose(ab, Inverse(ab)).empty());
+}
+
+/// A history over a small pool of addresses: each set's `before` is the state the previous left.
+std::vector<ChangeSet> ChainedHistory(std::mt19937_64& rng, const std::vector<size_t>& sizes) {
+  std::map<uint64_t, float> state;
+  std::vector<ChangeSet> out;
+  std::uniform_real_distribution<float> value(-2.0f, 3.5f);
+  for (const size_t n : sizes) {
+    std::map<uint64_t, LeafChange> changes;
+    while (changes.size() < n) {
+      const uint64_t morton = (rng() % 6000) * 8;
+      if (changes.count(morton)) continue;
+      const auto it = state.find(morton);
+      const bool remove = it != state.end() && rng() % 4 == 0;
+      changes[morton] = Leaf(morton, 16, it != state.end() ? std::optional<float>(it->second) : std::nullopt,
+                             remove ? std::nullopt : std::optional<float>(value(rng)));
+    }
+    ChangeSet set;
+    for (auto& [morton, c] : changes) {
+      if (c.after.is_leaf) state[morton] = c.after.log_odds;
+      else state.erase(morton);
+      set.changes.push_back(c);
+    }
+    out.push_back(std::move(set));
+  }
+  return out;
+}
+
+TEST(ChangeSetTest, ComposeAllEqualsComposingInOrderWhateverTheSizes) {
+  std::mt19937_64 rng(5);
+  // A large set among small ones (an import, then scans), and sets of every size in between.
+  for (const std::vector<size_t>& sizes : std::vector<std::vector<size_t>>{
+           {5000, 3, 7, 1, 40, 2, 9},  {2, 3, 4000, 5, 1, 6, 7, 8, 3000}, {1, 1, 1}, {10, 4000}, {4000, 10, 10},
+           {50, 50, 50, 50, 50, 50, 50, 50, 50, 50, 50, 50, 50}, {7}}) {
+    const std::vector<ChangeSet> history = ChainedHistory(rng, sizes);
+    ChangeSet folded = history.front();
+    for (size_t i = 1; i < history.size(); ++i) folded = Compose(folded, history[i]);
+    EXPECT_EQ(ComposeAll(history), folded) << sizes.size() << " sets";
+  }
 }
 
 TEST(ChangeSetTest, NormalizeSortsPreOrder) {

@@ -599,7 +599,7 @@ core::ChangeSet Then(core::ChangeSet first, core::ChangeSet second) {
 
 }  // namespace
 
-core::ChangeSet Store::LoadDiff(int64_t map_id, uint64_t from, uint64_t to) {
+std::vector<core::ChangeSet> Store::LoadDiffSteps(int64_t map_id, uint64_t from, uint64_t to) {
   const HistoryPlan plan = PlanDiff(map_id, from, to);
   // Along the stored change sets, backwards by their inverses.
   auto chain = [&](uint64_t a, uint64_t b) -> core::ChangeSet {
@@ -617,12 +617,22 @@ core::ChangeSet Store::LoadDiff(int64_t map_id, uint64_t from, uint64_t to) {
     }
     return std::move(snapshot.leaves);
   };
-  core::ChangeSet out = chain(plan.from, plan.via_from);
-  if (plan.via_from != plan.via_to) {
-    // State to state: back to the empty map from one snapshot, then up to the other.
-    out = Then(std::move(out), Then(core::Inverse(state(plan.via_from)), state(plan.via_to)));
-  }
-  return Then(std::move(out), chain(plan.via_to, plan.to));
+  std::vector<core::ChangeSet> steps;
+  auto add = [&](core::ChangeSet step) {
+    if (!step.empty()) steps.push_back(std::move(step));
+  };
+  add(chain(plan.from, plan.via_from));
+  // State to state: back to the empty map from one snapshot, then up to the other.
+  if (plan.via_from != plan.via_to) add(Then(core::Inverse(state(plan.via_from)), state(plan.via_to)));
+  add(chain(plan.via_to, plan.to));
+  return steps;
+}
+
+core::ChangeSet Store::LoadDiff(int64_t map_id, uint64_t from, uint64_t to) {
+  std::vector<core::ChangeSet> steps = LoadDiffSteps(map_id, from, to);
+  core::ChangeSet out;
+  for (core::ChangeSet& step : steps) out = Then(std::move(out), std::move(step));
+  return out;
 }
 
 core::ChangeSet Store::LoadState(int64_t map_id, uint64_t version) { return LoadDiff(map_id, 0, version); }

@@ -260,6 +260,10 @@ class Store {
   /// composing every change set between them, at the cost of the plan PlanDiff gives (bounded by
   /// the snapshot policy, not by the distance). kNotFound "version_not_found" past the head.
   [[nodiscard]] core::ChangeSet LoadDiff(int64_t map_id, uint64_t from, uint64_t to);
+  /// LoadDiff's legs, in order, not composed (empty ones left out): applying them one after the
+  /// other to the map at `from` gives the map at `to`. A past version is built this way from the
+  /// empty map, without composing a full-map change set with the legs after it.
+  [[nodiscard]] std::vector<core::ChangeSet> LoadDiffSteps(int64_t map_id, uint64_t from, uint64_t to);
   /// The map at `version` as a change set from the empty map (what OccupancyMap::Snapshot of it
   /// gives), from the nearest snapshot before or after it: LoadDiff(map_id, 0, version).
   [[nodiscard]] core::ChangeSet LoadState(int64_t map_id, uint64_t version);

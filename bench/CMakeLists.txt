@@ -54,3 +54,8 @@ if(EXISTS "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/src/probabilistic_map.cpp")
                              "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/include")
   target_compile_definitions(fusion_peers_bench PRIVATE MAPFUSE_HAVE_BONXAI)
 endif()
+
+# History cost (issue 11): diffs and past versions at 10, 500 and 50 000 versions, the snapshot rule
+# before schema 5 against the current one, in process on the storage API.
+add_executable(history_bench history_bench.cpp)
+target_link_libraries(history_bench PRIVATE mapfuse_storage mapfuse_core)

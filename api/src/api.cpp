@@ -172,7 +172,7 @@ const char* ContentTypeOfFile(const std::filesystem::path& p) {
 struct Api::Impl {
   Impl(storage::Store& store, ApiOptions opts)
       : options(std::move(opts)),
-        service(store, MapServiceOptions{options.snapshot_every_changed_leaves, 4, options.limits.max_map_leaves}),
+        service(store, MapServiceOptions{.materialized_cache_entries = 4, .max_map_leaves = options.limits.max_map_leaves}),
         streams(service),
         guesses(service, options.limits),
         guard(store, options.security) {

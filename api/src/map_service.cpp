@@ -43,7 +43,6 @@ MapService::MapService(storage::Store& store, MapServiceOptions options) : store
       core::OccupancyMap map = Build(record.id, record.resolution_m, record.sensor_model, record.version);
       live->leaves = map.NumLeaves();
       live->shared = std::make_unique<core::SharedMap>(std::move(map), record.version);
-      live->changed_since_snapshot = store_.ChangedLeavesSinceSnapshot(record.id);
       maps_.emplace(record.id, std::move(live));
       continue;
     } catch (const core::Error& e) {
@@ -190,8 +189,8 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   result.version += 1;
   result.changed_leaves = changes.size();
   result.created_version = true;
-  const bool snapshot_due =
-      live->changed_since_snapshot + changes.size() >= options_.snapshot_every_changed_leaves;
+  // Under the commit lock, so no other version of this map lands between the two calls.
+  const bool snapshot_due = store_.SnapshotDue(id, changes.size(), leaves_after);
   core::ChangeSet snapshot;
   if (snapshot_due) snapshot = write->map().Snapshot();
   // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
@@ -199,7 +198,6 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
                        measurements, pose_updates);
   write->Publish(result.version);
   feed_.PublishVersion(id, result.version, result.changed_leaves, source_json);  // watchers pull the diff
-  live->changed_since_snapshot = snapshot_due ? 0 : live->changed_since_snapshot + changes.size();
   live->leaves = leaves_after;
   return result;
 }
@@ -223,8 +221,11 @@ std::shared_ptr<const core::OccupancyMap> MapService::Materialize(LiveMap& live,
       }
     }
   }
-  auto map = std::make_shared<const core::OccupancyMap>(
-      Build(live.id, live.resolution_m, live.sensor_model, version));
+  // From the nearest snapshot before or after it, then the change sets to it composed into one
+  // (Store::LoadDiffSteps): bounded by the snapshot policy, not by the version's age.
+  auto built = std::make_shared<core::OccupancyMap>(OptionsOf(live.resolution_m, live.sensor_model));
+  for (const core::ChangeSet& step : store_.LoadDiffSteps(live.id, 0, version)) built->Apply(step);
+  std::shared_ptr<const core::OccupancyMap> map = std::move(built);
   std::lock_guard lock(cache_mutex_);
   cache_.emplace_front(key, map);
   while (cache_.size() > options_.materialized_cache_entries) cache_.pop_back();
@@ -248,11 +249,12 @@ core::ChangeSet MapService::Diff(int64_t id, uint64_t from, uint64_t to) {
   if (from == to) return {};
   const uint64_t lo = std::min(from, to), hi = std::max(from, to);
   core::ChangeSet forward;
-  if (lo == 0) {
-    // From the empty map: the snapshot of `hi` costs one materialisation, not the whole history.
+  if (lo == 0 && hi == latest) {
+    // The latest state is in memory: no store access. A write published meanwhile is served as
+    // the version asked for (Read materialises it).
     forward = Read(id, hi, [](const core::OccupancyMap& map, uint64_t) { return map.Snapshot(); });
   } else {
-    forward = core::ComposeAll(store_.LoadChanges(id, lo, hi));
+    forward = store_.LoadDiff(id, lo, hi);
   }
   return from < to ? forward : core::Inverse(forward);
 }

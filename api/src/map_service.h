@@ -23,8 +23,8 @@
 
 namespace mapfuse::api {
 
+/// When a version carries a snapshot is the store's policy (storage::StoreOptions::snapshots).
 struct MapServiceOptions {
-  uint64_t snapshot_every_changed_leaves = 2'000'000;
   size_t materialized_cache_entries = 4;  ///< past versions kept in memory
   /// A change that would leave a map with more leaves is refused (422 "map_too_large") and rolled
   /// back. 50 M leaves is about 2 x 2.4 GB of octree in memory (the two copies of SharedMap).
@@ -95,7 +95,9 @@ class MapService {
     return Materialized(*live, *version, f);
   }
 
-  /// The change set from version `from` to version `to` (either order).
+  /// The change set from version `from` to version `to` (either order): from the empty map to the
+  /// latest, the published copy's snapshot; otherwise the store's planned composition
+  /// (Store::LoadDiff), whose cost the snapshot policy bounds however far apart the two are.
   [[nodiscard]] core::ChangeSet Diff(int64_t id, uint64_t from, uint64_t to);
 
   /// The latest published version (no store access). Throws kNotFound.
@@ -120,9 +122,8 @@ class MapService {
     double resolution_m = 0;
     core::SensorModel sensor_model;
     std::unique_ptr<core::SharedMap> shared;
-    std::mutex commit_mutex;              ///< serialises Modify on this map
-    uint64_t changed_since_snapshot = 0;  ///< guarded by commit_mutex
-    uint64_t leaves = 0;                  ///< of the published version; guarded by commit_mutex
+    std::mutex commit_mutex;  ///< serialises Modify on this map
+    uint64_t leaves = 0;      ///< of the published version; guarded by commit_mutex
   };
 
   std::shared_ptr<LiveMap> Find(int64_t id);

@@ -90,8 +90,15 @@ po::options_description SettingOptions() {
        "largest application/json body (JSON parses to ~20x its size); larger gets 413 json_too_large")
     ("max-json-grid-cells", text(std::to_string(api.limits.max_json_grid_cells), "N"),
        "per grid?format=json: cells (width x height); above: 413 grid_too_large (PGM/PNG: 64 M)")
-    ("snapshot-every-changed-leaves", text(std::to_string(api.snapshot_every_changed_leaves), "N"),
-       "store a full snapshot of a map once this many leaves changed since the last one")
+    ("snapshot-history-ratio", text("0.5", "R"),
+       "store a full snapshot of a map once rebuilding from the last one would read R x its leaves of "
+       "change sets (each counting --snapshot-version-cost-leaves too); 0: off. Snapshots then hold at "
+       "most 1/R x the change sets (docs/architecture.md)")
+    ("snapshot-version-cost-leaves", text(std::to_string(store.snapshots.version_cost_leaves), "N"),
+       "what reading one stored change set costs beyond its leaves, in leaves (snapshot policy, diff plans)")
+    ("snapshot-every-changed-leaves", text("0", "N"),
+       "also store a snapshot once this many leaves changed since the last one, whatever the map's size "
+       "(the only rule before schema 5, at 2000000); 0: off")
     ("retention-sweep-s", text("30", "S"),
        "how often the maps' retention policies freeze ended sessions (docs/refusion.md)")
     ("web-root", text(api.web_root, "DIR"), "directory of the static viewer served at /; empty: none")
@@ -172,6 +179,17 @@ double ParseSeconds(const std::string& key, const std::string& value) {
   auto [ptr, ec] = std::from_chars(value.data(), end, out);
   if (value.empty() || ec != std::errc() || ptr != end || !std::isfinite(out) || out <= 0 || out > 1e6) {
     Fail(key, value, "a number of seconds in (0, 1000000]");
+  }
+  return out;
+}
+
+// A non-negative ratio, at most 1000.
+double ParseRatio(const std::string& key, const std::string& value) {
+  double out = 0;
+  const char* end = value.data() + value.size();
+  auto [ptr, ec] = std::from_chars(value.data(), end, out);
+  if (value.empty() || ec != std::errc() || ptr != end || !std::isfinite(out) || out < 0 || out > 1000) {
+    Fail(key, value, "a number in [0, 1000]");
   }
   return out;
 }
@@ -321,9 +339,17 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.web_root = get("web-root");
   BuildSecurity(vm, o);
   o.api.database_path = o.store.path;  // the database size metrics
-  o.api.snapshot_every_changed_leaves =
-      ParseUnsigned("snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 1,
+  o.store.snapshots.history_ratio = ParseRatio("snapshot-history-ratio", get("snapshot-history-ratio"));
+  o.store.snapshots.version_cost_leaves =
+      ParseUnsigned("snapshot-version-cost-leaves", get("snapshot-version-cost-leaves"), 0, 1ull << 32);
+  o.store.snapshots.every_changed_leaves =
+      ParseUnsigned("snapshot-every-changed-leaves", get("snapshot-every-changed-leaves"), 0,
                     std::numeric_limits<int64_t>::max());
+  if (o.store.snapshots.history_ratio == 0 && o.store.snapshots.every_changed_leaves == 0) {
+    throw ConfigError("snapshot-history-ratio",
+                      "--snapshot-history-ratio 0 needs --snapshot-every-changed-leaves: without snapshots every "
+                      "past version and diff would compose the whole history");
+  }
   o.api.retention_sweep_s =
       static_cast<double>(ParseUnsigned("retention-sweep-s", get("retention-sweep-s"), 1, 86400));
   return o;

@@ -3,7 +3,9 @@
 #include <octomap/OcTree.h>
 #include <signal.h>
 
+#include <algorithm>
 #include <atomic>
+#include <map>
 #include <random>
 #include <thread>
 
@@ -120,6 +122,110 @@ TEST_F(VersionsTest, SnapshotsKeepRestoreExact) {
   for (uint64_t version = 0; version <= 6; ++version) {
     EXPECT_TRUE(Fetch(id_, kResolution, version).DiffTo(locals_[version]).empty()) << version;
   }
+}
+
+// ---- long histories (issue 11): snapshots by rebuild work, diffs through them -------------------
+
+constexpr int kLongHistory = 640;  ///< versions after the first large scan
+constexpr int kSmallScanPoints = 24;
+
+/// A long history of small scans over one large one: versions 1 (3000 points) .. kLongHistory + 1.
+class LongHistoryTest : public MapfusedTest {
+ protected:
+  void SetUp() override { Start({"--sync", "normal"}); }
+
+  /// Inserts the history; keeps the map built in this process at the versions in `keep`.
+  void Build(const std::vector<uint64_t>& keep) {
+    id_ = CreateMap("long", kResolution);
+    core::OccupancyMap local(Options());
+    auto insert = [&](const core::Points3f& scan, const Eigen::Vector3f& origin) {
+      const uint64_t v = InsertBinary(id_, scan, origin);
+      local.InsertPointCloud(scan, origin);
+      if (std::find(keep.begin(), keep.end(), v) != keep.end()) kept_.emplace(v, local.Clone());
+      return v;
+    };
+    ASSERT_EQ(insert(RoomScan(1, OriginOf(0), 3000), OriginOf(0)), 1u);
+    for (int i = 1; i <= kLongHistory; ++i) {
+      ASSERT_EQ(insert(RoomScan(1000 + i, OriginOf(i), kSmallScanPoints), OriginOf(i)), static_cast<uint64_t>(i + 1));
+    }
+  }
+  uint64_t head() const { return kLongHistory + 1; }
+
+  std::string DiffBody(uint64_t from, uint64_t to) {
+    auto r = http().Get(MapPath(id_, "/diff?from=" + std::to_string(from) + "&to=" + std::to_string(to)));
+    EXPECT_EQ(r.status, 200) << r.body.substr(0, 200);
+    return r.body;
+  }
+
+  int64_t id_ = 0;
+  std::map<uint64_t, core::OccupancyMap> kept_;
+};
+
+TEST_F(LongHistoryTest, SnapshotsFollowTheRebuildWorkNotEveryVersion) {
+  Build({});
+  json v = Json(http().Get(MapPath(id_, "/versions")));
+  ASSERT_EQ(v["versions"].size(), head() + 1);
+  std::vector<uint64_t> snapshots;
+  for (const auto& version : v["versions"]) {
+    if (version["snapshot"].get<bool>()) snapshots.push_back(version["version"].get<uint64_t>());
+  }
+  // The first scan makes the map: its change set is all of it, a snapshot is due at once. Then
+  // small scans: one every few dozen versions, never far apart, never at every version.
+  ASSERT_FALSE(snapshots.empty());
+  EXPECT_EQ(snapshots.front(), 1u);
+  EXPECT_GE(snapshots.size(), 4u);
+  EXPECT_LE(snapshots.size(), head() / 8);
+  // Under the rule before schema 5 (2 M changed leaves), this history had none but version 0's.
+}
+
+TEST_F(LongHistoryTest, DiffsBetweenArbitraryPairsEqualTheExportsDifference) {
+  const std::vector<uint64_t> versions = {0, 1, 2, 3, 97, 320, 321, 555, 600, kLongHistory, kLongHistory + 1};
+  Build(versions);
+  std::map<uint64_t, core::OccupancyMap> exported;
+  for (const uint64_t v : versions) {
+    exported.emplace(v, Fetch(id_, kResolution, v));
+    if (v > 0) {
+      EXPECT_EQ(Bt(exported.at(v)), Bt(kept_.at(v))) << "version " << v;  // the past version, byte for byte
+    }
+  }
+  const std::vector<std::pair<uint64_t, uint64_t>> pairs = {
+      {1, kLongHistory + 1}, {kLongHistory + 1, 1}, {2, 600},   {600, 2},   {3, 555}, {0, 555},
+      {555, 0},              {320, 321},            {321, 320}, {97, 600},  {600, 97}, {1, 2},
+      {0, kLongHistory},     {kLongHistory, 3},     {320, 320}, {2, kLongHistory + 1}};
+  for (const auto& [from, to] : pairs) {
+    const core::ChangeSet served = FetchDiff(id_, from, to);
+    ASSERT_EQ(served, exported.at(from).DiffTo(exported.at(to))) << from << " -> " << to;
+    core::OccupancyMap map = exported.at(from).Clone();
+    map.Apply(served);
+    ASSERT_EQ(Bt(map), Bt(exported.at(to))) << from << " -> " << to;
+  }
+}
+
+TEST_F(LongHistoryTest, RestartAndSigkillServeTheSameBytes) {
+  Build({});
+  const std::vector<std::pair<uint64_t, uint64_t>> pairs = {{1, head()}, {head(), 2}, {5, 400}, {0, 333}, {300, 301}};
+  std::vector<std::string> before;
+  for (const auto& [from, to] : pairs) before.push_back(DiffBody(from, to));
+  const std::string past_before = http().Get(MapPath(id_, "/octomap.bt?version=250")).body;
+  const std::string latest_before = http().Get(MapPath(id_, "/octomap.bt")).body;
+  for (const bool kill : {false, true}) {
+    if (kill) {
+      server().Kill();
+    } else {
+      EXPECT_EQ(server().Terminate(), 0);
+    }
+    server().Restart();
+    Reconnect();
+    for (size_t i = 0; i < pairs.size(); ++i) {
+      EXPECT_EQ(DiffBody(pairs[i].first, pairs[i].second), before[i]) << pairs[i].first << " -> " << pairs[i].second;
+    }
+    EXPECT_EQ(http().Get(MapPath(id_, "/octomap.bt?version=250")).body, past_before);
+    EXPECT_EQ(http().Get(MapPath(id_, "/octomap.bt")).body, latest_before);
+  }
+  // The history goes on after the restarts: new versions land on the same index.
+  EXPECT_EQ(InsertBinary(id_, RoomScan(77, OriginOf(3), kSmallScanPoints), OriginOf(3)), head() + 1);
+  const core::OccupancyMap a = Fetch(id_, kResolution, 4), b = Fetch(id_, kResolution, head() + 1);
+  EXPECT_EQ(FetchDiff(id_, 4, head() + 1), a.DiffTo(b));
 }
 
 TEST_F(MapfusedTest, SigkillWhileInsertingLosesNoAcknowledgedVersion) {

@@ -70,12 +70,12 @@ class Fixture {
     storage::StoreOptions options;
     options.path = ":memory:";
     options.sync = storage::SyncMode::kNormal;
+    options.snapshots.every_changed_leaves = 1000;  // snapshots happen too
     return options;
   }
   static api::ApiOptions ApiOptions() {
     api::ApiOptions options;
     options.limits = FuzzLimits();
-    options.snapshot_every_changed_leaves = 1000;  // snapshots happen too
     return options;
   }
   void Expect(int status, const api::Request& r) {

@@ -70,8 +70,6 @@ struct ApiOptions {
   std::string server_version = "0.1.0";
   /// Directory of the static viewer served at "/", empty to disable.
   std::string web_root;
-  /// Octree snapshot cadence: a full snapshot once this many leaves changed since the last one.
-  uint64_t snapshot_every_changed_leaves = 2'000'000;
   AuthHook auth;  ///< empty: allow all; runs after the token checks of `security`
   /// Tokens, browser checks and per-client limits (issue 9).
   SecurityOptions security;

@@ -14,8 +14,8 @@ namespace mapfuse::server {
 /// Everything mapfused is configured with: one options struct per component it builds.
 struct DaemonOptions {
   ServerOptions server;
-  storage::StoreOptions store;  ///< path ("db"), sync
-  /// web_root, snapshot_every_changed_leaves, server_version; limits.max_body_bytes equals
+  storage::StoreOptions store;  ///< path ("db"), sync, snapshot policy
+  /// web_root, server_version; limits.max_body_bytes equals
   /// server.max_body_bytes.
   api::ApiOptions api;
   /// Printed at start when auth is off on a non-loopback address (--auth off): empty otherwise.

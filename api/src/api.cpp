@@ -68,6 +68,17 @@ Response ErrorResponse(int status, const std::string& code, const std::string& m
   return JsonResponse(status, {{"error", {{"code", code}, {"message", message}}}});
 }
 
+// A map being restored after a start is served within seconds (the biggest maps' restore time):
+// clients should come back after this long.
+constexpr int kLoadingRetryAfterS = 1;
+
+// The answer to a client error (not kStorage/kInternal, which hide their message).
+Response ErrorResponseOf(const Error& e) {
+  Response r = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+  if (e.reason() == "map_loading") r.headers.emplace_back("Retry-After", std::to_string(kLoadingRetryAfterS));
+  return r;
+}
+
 [[noreturn]] void TooLarge(const std::string& reason, const std::string& message) {
   throw Error(ErrorCode::kPayloadTooLarge, reason, message);
 }
@@ -172,7 +183,10 @@ const char* ContentTypeOfFile(const std::filesystem::path& p) {
 struct Api::Impl {
   Impl(storage::Store& store, ApiOptions opts)
       : options(std::move(opts)),
-        service(store, MapServiceOptions{.materialized_cache_entries = 4, .max_map_leaves = options.limits.max_map_leaves}),
+        service(store, MapServiceOptions{.materialized_cache_entries = 4,
+                                         .max_map_leaves = options.limits.max_map_leaves,
+                                         .loading = options.map_loading,
+                                         .load_gate_file = options.load_gate_file}),
         streams(service),
         guesses(service, options.limits),
         guard(store, options.security) {
@@ -224,7 +238,7 @@ struct Api::Impl {
         r.log_detail = std::string(e.what()) + " (" + e.detail() + ")";  // logged by the server with the request id
         return r;
       }
-      return ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+      return ErrorResponseOf(e);
     } catch (const std::bad_alloc&) {
       return ErrorResponse(413, "too_large", "the request needs more memory than the server can give it");
     } catch (const std::exception& e) {
@@ -264,6 +278,8 @@ struct Api::Impl {
     ScrapeSample sample;
     sample.database_path = options.database_path == ":memory:" ? std::string() : options.database_path;
     for (const auto& record : service.List()) {
+      // Only maps served; asking for one still loading would move it to the front of the restore.
+      if (service.StateOf(record.id) != MapState::kReady) continue;
       try {
         const auto stats = service.StatsOf(record.id);
         sample.maps.push_back({record.id, stats.version, stats.leaves, stats.memory_bytes});
@@ -272,10 +288,37 @@ struct Api::Impl {
       }
     }
     sample.sessions = streams.Samples();
+    const LoadProgress progress = service.Progress();
+    sample.map_states = {progress.ready, progress.loading, progress.unavailable};
     Response r;
     r.content_type = Metrics::kContentType;
     r.body = metrics.Expose(sample);
     r.headers.emplace_back("Cache-Control", "no-store");
+    return r;
+  }
+
+  // GET /readyz: public like /healthz, for orchestrators' probes, so it tells only counts and the
+  // id of the map being restored (no names, sizes or versions; docs/security.md).
+  Response Readiness() {
+    const LoadProgress p = service.Progress();
+    json body = {
+        {"ready", p.done()},
+        {"maps",
+         {{"total", p.total()}, {"ready", p.ready}, {"loading", p.loading}, {"unavailable", p.unavailable}}},
+        {"load_s", std::round(p.elapsed_s * 1000) / 1000}};
+    if (p.done()) {
+      Response r = JsonResponse(200, body);
+      r.headers.emplace_back("Cache-Control", "no-store");
+      return r;
+    }
+    body["loading_map"] = p.current;
+    body["error"] = {
+        {"code", "not_ready"},
+        {"message", "restoring the stored maps: " + std::to_string(p.ready + p.unavailable) + " of " +
+                        std::to_string(p.total()) + " done, map " + std::to_string(p.current) + " loading"}};
+    Response r = JsonResponse(503, body);
+    r.headers.emplace_back("Cache-Control", "no-store");
+    r.headers.emplace_back("Retry-After", std::to_string(kLoadingRetryAfterS));
     return r;
   }
 
@@ -422,6 +465,10 @@ struct Api::Impl {
       j["error"] = {{"code", failure->code}, {"message", failure->message}};
       return j;
     }
+    if (service.StateOf(record.id) == MapState::kLoading) {
+      j["state"] = "loading";  // not restored yet since the start: 503 map_loading but here
+      return j;
+    }
     j["state"] = "ready";
     try {
       const auto stats = service.StatsOf(record.id);
@@ -440,6 +487,7 @@ struct Api::Impl {
 
   void AddRoutes() {
     Add("GET", "/healthz", "public", [](const Request&, int64_t) { return JsonResponse(200, {{"status", "ok"}}); });
+    Add("GET", "/readyz", "public", [this](const Request&, int64_t) { return Readiness(); });
     Add("GET", "/metrics", "server:admin", [this](const Request&, int64_t) { return MetricsText(); });
     // Scopes (docs/security.md): map:read < map:write < map:admin, each on every map or on
     // listed ones; server:admin includes them all. Routes without a map need an all-maps scope.
@@ -1199,7 +1247,10 @@ Response Api::Handle(const Request& request) { return impl_->Handle(request); }
 
 void Api::DetachStreams() { impl_->streams.DetachAll(); }
 
+void Api::StartLoading() { impl_->service.StartLoading(); }
+
 void Api::BeginShutdown() {
+  impl_->service.StopLoading();
   impl_->guesses.CancelAll();
   impl_->refusion.BeginShutdown();
 }
@@ -1255,7 +1306,7 @@ Api::StreamOpen Api::OpenStream(const Request& upgrade, std::shared_ptr<StreamSi
     }
     result.connection = impl_->streams.Connect(id, std::move(sink), verdict.principal.key);
   } catch (const Error& e) {
-    result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+    result.rejection = ErrorResponseOf(e);
   }
   return result;
 }
@@ -1293,7 +1344,7 @@ Api::EventsOpen Api::OpenEvents(const Request& request, std::shared_ptr<EventSin
     }
     result.subscription = impl_->SubscribeEvents(request, id, std::move(sink));
   } catch (const Error& e) {
-    result.rejection = ErrorResponse(StatusOf(e.code()), e.reason(), e.what());
+    result.rejection = ErrorResponseOf(e);
   } catch (const std::exception& e) {
     result.rejection = ErrorResponse(500, "internal", "internal error");
     result.rejection->log_detail = e.what();

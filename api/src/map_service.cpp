@@ -1,7 +1,9 @@
 #include "map_service.h"
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <fstream>
 #include <new>
 
 namespace mapfuse::api {
@@ -33,33 +35,185 @@ core::OccupancyMap::Options OptionsOf(double resolution_m, const core::SensorMod
 }  // namespace
 
 MapService::MapService(storage::Store& store, MapServiceOptions options) : store_(store), options_(options) {
-  for (const auto& record : store_.ListMaps()) {
-    // One map at a time, each on its own: whatever one map's stored history holds, the others load.
+  const std::vector<storage::MapRecord> records = store_.ListMaps();  // by id
+  queue_.assign(records.begin(), records.end());
+  if (options_.loading == MapLoading::kBeforeServing) LoadQueued(/*use_gate=*/false);
+}
+
+MapService::~MapService() {
+  StopLoading();
+  if (loader_.joinable()) loader_.join();
+}
+
+void MapService::StartLoading() {
+  std::unique_lock lock(maps_mutex_);
+  if (load_began_) return;  // started already, or restored in the constructor
+  load_began_ = std::chrono::steady_clock::now();
+  if (queue_.empty()) {
+    load_ended_ = load_began_;
+    return;
+  }
+  std::fprintf(stderr,
+               "mapfused: restoring %zu maps in the background, by id; until restored a map answers 503 "
+               "map_loading\n",
+               queue_.size());
+  loader_ = std::thread([this] {
     try {
-      auto live = std::make_shared<LiveMap>();
-      live->id = record.id;
-      live->resolution_m = record.resolution_m;
-      live->sensor_model = record.sensor_model;
-      core::OccupancyMap map = Build(record.id, record.resolution_m, record.sensor_model, record.version);
-      live->leaves = map.NumLeaves();
-      live->shared = std::make_unique<core::SharedMap>(std::move(map), record.version);
-      maps_.emplace(record.id, std::move(live));
-      continue;
-    } catch (const core::Error& e) {
-      std::fprintf(stderr, "mapfused: map %lld ('%s') cannot be loaded and is unavailable: %s (%s; %s)\n",
-                   static_cast<long long>(record.id), record.name.c_str(), e.what(), e.reason().c_str(),
-                   e.detail().c_str());
-      quarantined_[record.id] = LoadFailure{e.reason(), e.what()};
-    } catch (const std::bad_alloc&) {
-      std::fprintf(stderr, "mapfused: map %lld ('%s') does not fit in memory and is unavailable\n",
-                   static_cast<long long>(record.id), record.name.c_str());
-      quarantined_[record.id] = LoadFailure{"out_of_memory", "the map does not fit in the server's memory"};
-    } catch (const std::exception& e) {
-      std::fprintf(stderr, "mapfused: map %lld ('%s') cannot be loaded and is unavailable: %s\n",
-                   static_cast<long long>(record.id), record.name.c_str(), e.what());
-      quarantined_[record.id] = LoadFailure{"load_failed", "the map could not be loaded"};
+      LoadQueued(/*use_gate=*/!options_.load_gate_file.empty());
+    } catch (const std::exception& e) {  // a bug: the maps left stay loading, the others serve
+      std::fprintf(stderr, "mapfused: the map loader stopped: %s\n", e.what());
+    }
+  });
+}
+
+void MapService::StopLoading() {
+  {
+    std::lock_guard lock(stop_mutex_);
+    stop_loading_ = true;
+  }
+  stop_cv_.notify_all();
+}
+
+namespace {
+// Thrown by Build when the loader is told to stop half-way through a map.
+struct LoadCancelled {};
+}  // namespace
+
+void MapService::LoadQueued(bool use_gate) {
+  std::chrono::steady_clock::time_point began;
+  {
+    std::unique_lock lock(maps_mutex_);
+    if (!load_began_) load_began_ = std::chrono::steady_clock::now();
+    began = *load_began_;
+  }
+  size_t restored = 0;
+  for (uint64_t k = 0;; ++k) {
+    if (use_gate && !WaitAtGate(k)) break;
+    std::lock_guard load(load_mutex_);  // Delete waits here for a map half-way restored
+    storage::MapRecord queued;
+    {
+      std::unique_lock lock(maps_mutex_);
+      if (stop_loading_ || queue_.empty()) break;
+      queued = std::move(queue_.front());
+      queue_.pop_front();
+      loading_id_ = queued.id;
+    }
+    try {
+      Restore(queued, &stop_loading_);  // installs it and clears loading_id_
+    } catch (const LoadCancelled&) {
+      std::unique_lock lock(maps_mutex_);
+      queue_.push_front(std::move(queued));  // still loading: it was not restored
+      loading_id_ = 0;
+      break;
+    }
+    ++restored;
+  }
+  const auto ended = std::chrono::steady_clock::now();
+  std::unique_lock lock(maps_mutex_);
+  if (!queue_.empty()) return;  // stopped: the restore did not end
+  load_ended_ = ended;
+  if (restored > 0) {
+    std::fprintf(stderr, "mapfused: restore done: %zu maps in %.3f s (%zu unavailable)\n", restored,
+                 std::chrono::duration<double>(ended - began).count(), quarantined_.size());
+  }
+}
+
+bool MapService::WaitAtGate(uint64_t k) {
+  constexpr auto kPoll = std::chrono::milliseconds(10);
+  std::unique_lock lock(stop_mutex_);
+  for (;;) {
+    if (stop_loading_) return false;
+    std::ifstream in(options_.load_gate_file);
+    uint64_t open_to = 0;
+    if (in >> open_to && open_to > k) return true;
+    stop_cv_.wait_for(lock, kPoll);
+  }
+}
+
+void MapService::Restore(const storage::MapRecord& queued, const std::atomic<bool>* stop) {
+  // One map at a time, each on its own: whatever one map's stored history holds, the others load.
+  std::optional<LoadFailure> failure;
+  std::shared_ptr<LiveMap> live;
+  storage::MapRecord record = queued;
+  try {
+    // Read again: the name may have changed since the list was read (the version cannot: a map
+    // not restored takes no writes).
+    if (auto now = store_.FindMap(queued.id)) record = std::move(*now);
+    live = std::make_shared<LiveMap>();
+    live->id = record.id;
+    live->resolution_m = record.resolution_m;
+    live->sensor_model = record.sensor_model;
+    core::OccupancyMap map = Build(record.id, record.resolution_m, record.sensor_model, record.version, stop);
+    live->leaves = map.NumLeaves();
+    live->shared = std::make_unique<core::SharedMap>(std::move(map), record.version);
+  } catch (const core::Error& e) {
+    std::fprintf(stderr, "mapfused: map %lld ('%s') cannot be loaded and is unavailable: %s (%s; %s)\n",
+                 static_cast<long long>(record.id), record.name.c_str(), e.what(), e.reason().c_str(),
+                 e.detail().c_str());
+    failure = LoadFailure{e.reason(), e.what()};
+  } catch (const std::bad_alloc&) {
+    std::fprintf(stderr, "mapfused: map %lld ('%s') does not fit in memory and is unavailable\n",
+                 static_cast<long long>(record.id), record.name.c_str());
+    failure = LoadFailure{"out_of_memory", "the map does not fit in the server's memory"};
+  } catch (const LoadCancelled&) {
+    throw;
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "mapfused: map %lld ('%s') cannot be loaded and is unavailable: %s\n",
+                 static_cast<long long>(record.id), record.name.c_str(), e.what());
+    failure = LoadFailure{"load_failed", "the map could not be loaded"};
+  }
+  std::unique_lock lock(maps_mutex_);  // one step from loading to ready or unavailable
+  if (failure) {
+    quarantined_[record.id] = std::move(*failure);
+  } else {
+    maps_.emplace(record.id, std::move(live));
+  }
+  if (loading_id_ == record.id) loading_id_ = 0;
+}
+
+LoadProgress MapService::Progress() {
+  std::shared_lock lock(maps_mutex_);
+  LoadProgress p;
+  p.ready = maps_.size();
+  p.unavailable = quarantined_.size();
+  p.loading = queue_.size() + (loading_id_ != 0 ? 1 : 0);
+  p.current = loading_id_ != 0 ? loading_id_ : queue_.empty() ? 0 : queue_.front().id;
+  if (load_began_) {
+    const auto until = load_ended_ ? *load_ended_ : std::chrono::steady_clock::now();
+    p.elapsed_s = std::chrono::duration<double>(until - *load_began_).count();
+  }
+  return p;
+}
+
+bool MapService::IsLoadingLocked(int64_t id) const {
+  return id == loading_id_ ||
+         std::any_of(queue_.begin(), queue_.end(), [id](const storage::MapRecord& r) { return r.id == id; });
+}
+
+MapState MapService::StateOf(int64_t id) {
+  std::shared_lock lock(maps_mutex_);
+  if (maps_.count(id)) return MapState::kReady;
+  if (quarantined_.count(id)) return MapState::kUnavailable;
+  if (IsLoadingLocked(id)) return MapState::kLoading;
+  return MapState::kUnknown;
+}
+
+void MapService::ThrowLoading(int64_t id) {
+  {
+    // Asked for: restored next (after the map being restored now). Starves none: the queue only
+    // shrinks, so every map reaches the loader.
+    std::unique_lock lock(maps_mutex_);
+    auto it =
+        std::find_if(queue_.begin(), queue_.end(), [id](const storage::MapRecord& r) { return r.id == id; });
+    if (it != queue_.end() && it != queue_.begin()) {
+      storage::MapRecord record = std::move(*it);
+      queue_.erase(it);
+      queue_.push_front(std::move(record));
     }
   }
+  throw core::Error(
+      core::ErrorCode::kUnavailable, "map_loading",
+      "map " + std::to_string(id) + " is being restored after the server's start; retry shortly");
 }
 
 std::optional<LoadFailure> MapService::FailureOf(int64_t id) {
@@ -70,17 +224,35 @@ std::optional<LoadFailure> MapService::FailureOf(int64_t id) {
 }
 
 void MapService::ThrowIfUnavailable(int64_t id) {
-  if (auto failure = FailureOf(id)) MapUnavailable(id, *failure);
+  switch (StateOf(id)) {
+    case MapState::kUnavailable:
+      if (auto failure = FailureOf(id)) MapUnavailable(id, *failure);
+      return;
+    case MapState::kLoading:
+      ThrowLoading(id);
+    case MapState::kReady:
+    case MapState::kUnknown:
+      return;
+  }
 }
 
 core::OccupancyMap MapService::Build(int64_t id, double resolution_m, const core::SensorModel& model,
-                                     uint64_t version) {
+                                     uint64_t version, const std::atomic<bool>* stop) {
+  auto check = [stop] {
+    if (stop != nullptr && stop->load()) throw LoadCancelled{};
+  };
   core::OccupancyMap map(OptionsOf(resolution_m, model));
   const storage::Snapshot snapshot = store_.LoadSnapshotAtOrBefore(id, version);
+  check();
   map.Apply(snapshot.leaves);
   if (snapshot.version < version) {
-    for (const auto& changes : store_.LoadChanges(id, snapshot.version, version)) map.Apply(changes);
+    check();
+    for (const auto& changes : store_.LoadChanges(id, snapshot.version, version)) {
+      check();
+      map.Apply(changes);
+    }
   }
+  check();
   return map;
 }
 
@@ -112,6 +284,21 @@ storage::MapRecord MapService::Rename(int64_t id, const std::string& name) {
 }
 
 void MapService::Delete(int64_t id) {
+  if (StateOf(id) == MapState::kLoading) {
+    std::unique_lock load(load_mutex_);  // a map half-way restored is finished first
+    if (StateOf(id) == MapState::kLoading) {
+      // Still queued, nothing in memory; the loader cannot take it while we hold load_mutex_.
+      store_.DeleteMap(id);  // throws: nothing changed, still queued
+      {
+        std::unique_lock lock(maps_mutex_);
+        queue_.erase(std::remove_if(queue_.begin(), queue_.end(),
+                                    [id](const storage::MapRecord& r) { return r.id == id; }),
+                     queue_.end());
+      }
+      feed_.MapDeleted(id);
+      return;
+    }
+  }
   if (FailureOf(id)) {
     // Quarantined: nothing in memory, no writer; the store drops its rows.
     store_.DeleteMap(id);
@@ -135,13 +322,14 @@ void MapService::Delete(int64_t id) {
 }
 
 std::shared_ptr<MapService::LiveMap> MapService::Find(int64_t id) {
-  std::shared_lock lock(maps_mutex_);
-  auto it = maps_.find(id);
-  if (it == maps_.end()) {
+  {
+    std::shared_lock lock(maps_mutex_);
+    auto it = maps_.find(id);
+    if (it != maps_.end()) return it->second;
     if (auto q = quarantined_.find(id); q != quarantined_.end()) MapUnavailable(id, q->second);
-    MapNotFound(id);
+    if (!IsLoadingLocked(id)) MapNotFound(id);
   }
-  return it->second;
+  ThrowLoading(id);
 }
 
 MapService::CommitResult MapService::Modify(int64_t id, const std::string& source_json,

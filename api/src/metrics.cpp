@@ -168,6 +168,18 @@ std::string Metrics::Expose(const ScrapeSample& sample) const {
   }
 
   families.push_back(Single("mapfuse_maps", "Maps served.", static_cast<double>(sample.maps.size())));
+  auto states =
+      Family("mapfuse_maps_by_state",
+             "Maps by state: ready (served), loading (not restored yet since the start), unavailable "
+             "(failed to restore).",
+             MetricType::Gauge);
+  AddGauge(states, {{"state", "ready"}}, static_cast<double>(sample.map_states.ready));
+  AddGauge(states, {{"state", "loading"}}, static_cast<double>(sample.map_states.loading));
+  AddGauge(states, {{"state", "unavailable"}}, static_cast<double>(sample.map_states.unavailable));
+  families.push_back(std::move(states));
+  families.push_back(Single("mapfuse_ready",
+                            "1 once every stored map is restored (or quarantined): GET /readyz 200.",
+                            sample.map_states.loading == 0 ? 1.0 : 0.0));
   auto versions = Family("mapfuse_map_versions_total", "Versions committed to a map since it was created.",
                          MetricType::Counter);
   auto leaves = Family("mapfuse_map_leaves", "Leaves of a map's latest version.", MetricType::Gauge);

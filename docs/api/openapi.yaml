@@ -7,7 +7,7 @@ info:
     built from point-cloud scans, with point / ray / segment queries, 2D grid projections, OctoMap
     and PCD export, OctoMap import, a version history and binary diffs between versions.
 
-    All routes live under `/v1/` except `/healthz` and the optional static viewer at `/`. The
+    All routes live under `/v1/` except `/healthz`, `/readyz`, `/metrics` and the optional static viewer at `/`. The
     server reports its own version, the API version and the active limits at `GET /v1/info`.
 
     ## Conventions
@@ -107,6 +107,7 @@ info:
     | 422 | `map_too_large` | also: an imported `.bt`/`.ot` whose header declares more than `max_import_nodes` nodes (`--max-import-nodes`, 20000000); refused before any node is read |
     | 422 | `merge_too_expensive` | `PUT .../merge`: the merge's estimated cost (every step's points × their ray lengths in voxels) is over `--max-merge-voxel-visits` (500000000); refused before any work |
     | 503 | `map_unavailable` | the map failed to load at start (e.g. a corrupt stored change set) and is quarantined: only `GET /v1/maps/{id}` (with `"state":"unavailable"` and its `error`) and `DELETE` work on it; see docs/operations.md |
+    | 503 | `map_loading` | the server has just started and has not restored this map yet (maps are restored in the background, by id; docs/operations.md): every route on it (queries, scans, exports, versions, diffs, sessions, events, the stream upgrade, merges, corrections, rename, and routes of another map that read it, such as `compare?reference=`) but `GET` and `DELETE /v1/maps/{id}`; `Retry-After: 1`. Asking for a map moves it to the front of the restore. Never a 404 or an empty map: the map exists and will answer shortly |
     | 503 | `shutting_down` | also: a merge running when the server got SIGTERM was cancelled; nothing was changed |
     | 507 | `insufficient_storage` | the disk holding the database is full (or the database reached `--db-max-bytes`); nothing was changed, and writes succeed again once there is space |
     | 500 | `storage_error` | the store failed; nothing was changed (`"the store failed; nothing was changed"`) |
@@ -175,6 +176,46 @@ paths:
                 $ref: "#/components/schemas/Health"
               example:
                 status: ok
+
+  /readyz:
+    get:
+      tags: [meta]
+      operationId: readyz
+      summary: Readiness probe
+      description: |
+        `200` once every map stored at start is restored (or quarantined as `unavailable`, which
+        does not hold readiness back); `503` with `Retry-After: 1` while the server, already
+        listening, still restores them (docs/operations.md). Public like `/healthz` (no token, not
+        rate limited): it tells only counts and the id of the map being restored, never names,
+        versions or sizes (docs/security.md). Maps created since the start count as ready.
+      responses:
+        "200":
+          description: Every stored map is restored.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Readiness"
+              example:
+                ready: true
+                maps: {total: 3, ready: 2, loading: 0, unavailable: 1}
+                load_s: 1.931
+        "503":
+          description: Maps are still being restored; `Retry-After` (seconds).
+          headers:
+            Retry-After:
+              schema: {type: integer}
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Readiness"
+              example:
+                ready: false
+                maps: {total: 3, ready: 1, loading: 2, unavailable: 0}
+                loading_map: 2
+                load_s: 0.412
+                error:
+                  code: not_ready
+                  message: "restoring the stored maps: 1 of 3 done, map 2 loading"
 
   /metrics:
     get:
@@ -2441,6 +2482,32 @@ components:
           type: string
           enum: [ok]
 
+    Readiness:
+      type: object
+      required: [ready, maps, load_s]
+      properties:
+        ready:
+          type: boolean
+          description: No stored map is left to restore.
+        maps:
+          type: object
+          required: [total, ready, loading, unavailable]
+          description: Maps by state (as `state` in the map list); total = ready + loading + unavailable.
+          properties:
+            total: {type: integer, minimum: 0}
+            ready: {type: integer, minimum: 0}
+            loading: {type: integer, minimum: 0}
+            unavailable: {type: integer, minimum: 0}
+        loading_map:
+          type: integer
+          format: int64
+          description: Only while not ready; the map being restored now, or the next one.
+        load_s:
+          type: number
+          description: Seconds the restore has taken so far (until it ended).
+        error:
+          $ref: "#/components/schemas/Error/properties/error"
+
     Info:
       type: object
       required: [server, server_version, api_version, diff_format, limits, resolution_m]
@@ -2607,8 +2674,11 @@ components:
           $ref: "#/components/schemas/MapStats"
         state:
           type: string
-          enum: [ready, unavailable]
+          enum: [ready, loading, unavailable]
           description: |
+            `loading`: the server started moments ago and has not restored this map yet (`version`
+            is the stored one; `stats` and `live_sessions` are absent); every route on it but GET
+            and DELETE of the map answers `503 map_loading` with `Retry-After` until it is `ready`.
             `unavailable`: the map failed to load at start and is quarantined (`error` says why;
             `stats` and `live_sessions` are absent); every route on it but GET and DELETE of the map
             answers `503 map_unavailable`. Delete it, or restore the database from a backup.

@@ -99,11 +99,18 @@ po::options_description SettingOptions() {
     ("snapshot-every-changed-leaves", text("0", "N"),
        "also store a snapshot once this many leaves changed since the last one, whatever the map's size "
        "(the only rule before schema 5, at 2000000); 0: off")
+    ("map-loading", text("background", "background|before-listening"),
+       "background: listen at once and restore the stored maps one by one (by id) on a thread of their "
+       "own; until restored a map answers 503 map_loading, GET /readyz 503. before-listening: restore "
+       "them all first, then listen (the behaviour before issue 11)")
+    ("load-gate-file", text("", "FILE"),
+       "TEST HOOK, not for production: the background restore of the k-th map (k from 0) waits until "
+       "FILE holds a number greater than k (tests observe the restore window deterministically)")
     ("retention-sweep-s", text("30", "S"),
        "how often the maps' retention policies freeze ended sessions (docs/refusion.md)")
     ("web-root", text(api.web_root, "DIR"), "directory of the static viewer served at /; empty: none")
     ("auth", text("auto", "auto|on|off"),
-       "bearer tokens (`mapfused token create`) on every route but /healthz: auto = required when --host "
+       "bearer tokens (`mapfused token create`) on every route but /healthz and /readyz: auto = required when --host "
        "is not loopback, off on loopback; on = always; off = never (a loud warning beyond loopback)")
     ("allowed-host", text("", "NAME[,NAME...]"),
        "Host header names accepted besides localhost, 127.0.0.1, [::1], IP literals and names without a "
@@ -350,6 +357,15 @@ DaemonOptions Build(const po::variables_map& vm) {
                       "--snapshot-history-ratio 0 needs --snapshot-every-changed-leaves: without snapshots every "
                       "past version and diff would compose the whole history");
   }
+  const std::string loading = get("map-loading");
+  if (loading == "background") {
+    o.api.map_loading = api::MapLoading::kInBackground;
+  } else if (loading == "before-listening") {
+    o.api.map_loading = api::MapLoading::kBeforeServing;
+  } else {
+    Fail("map-loading", loading, "background or before-listening");
+  }
+  o.api.load_gate_file = get("load-gate-file");
   o.api.retention_sweep_s =
       static_cast<double>(ParseUnsigned("retention-sweep-s", get("retention-sweep-s"), 1, 86400));
   return o;

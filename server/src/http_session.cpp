@@ -492,10 +492,10 @@ class HttpSession final : public Connection, public std::enable_shared_from_this
                             std::move(open.subscription));
   }
 
-  // Requests that are cheap by construction and run on the io thread: health, and point, ray and
+  // Requests that are cheap by construction and run on the io thread: health, readiness, and point, ray and
   // segment queries with small bodies (their work is bounded by the body).
   static bool IsQuick(const api::Request& request) {
-    if (request.method == "GET" && request.path == "/healthz") return true;
+    if (request.method == "GET" && (request.path == "/healthz" || request.path == "/readyz")) return true;
     if (request.method != "POST" || request.body.size() > kQuickBodyBytes) return false;
     const std::string_view path = request.path;
     return path.rfind("/v1/maps/", 0) == 0 &&

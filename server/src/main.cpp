@@ -59,9 +59,11 @@ int main(int argc, char** argv) {
     storage::Store store(options.store);
     if (!options.auth_warning.empty()) std::fprintf(stderr, "%s", options.auth_warning.c_str());
     if (options.api.security.require_tokens && store.ListTokens().empty()) {
-      std::fprintf(stderr, "mapfused: auth is on and the database has no tokens: every request but /healthz gets "
-                           "401; create one with `mapfused token create --name NAME --scope server:admin --db %s`\n",
-                   options.store.path.c_str());
+      std::fprintf(
+          stderr,
+          "mapfused: auth is on and the database has no tokens: every request but /healthz and /readyz gets "
+          "401; create one with `mapfused token create --name NAME --scope server:admin --db %s`\n",
+          options.store.path.c_str());
     }
     stage = "cannot load the maps";
     api::Api api(store, options.api);

@@ -176,6 +176,9 @@ void Server::Impl::Serve() {
                                   std::to_string(options.max_body_bytes) + " B, max connections " +
                                   std::to_string(connection_slots.max_total()) + " total / " +
                                   std::to_string(connection_slots.max_per_client()) + " per address)");
+  // Listening first, then the maps (MapLoading::kInBackground): /healthz answers at once, /readyz
+  // once every map is restored, and each map's routes as soon as it is.
+  state.api.StartLoading();
 
   // Keeps the io threads running while handlers finish during shutdown, when no socket op is pending.
   auto work = asio::make_work_guard(ioc);

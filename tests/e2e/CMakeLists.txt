@@ -18,6 +18,7 @@ mapfuse_test(e2e_test
   hardening_test.cpp
   transport_test.cpp
   refusion_test.cpp
+  startup_test.cpp
   ../testing/tls_client.cpp
 )
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})

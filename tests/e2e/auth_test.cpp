@@ -171,7 +171,8 @@ struct RouteCase {
   enum Need { kAnyToken, kRead, kWrite, kAdmin, kServerAdmin } need;
 };
 
-// Every route of api/src/api.cpp (AddRoutes, AddViewerRoutes) but /healthz, which is public.
+// Every route of api/src/api.cpp (AddRoutes, AddViewerRoutes) but /healthz and /readyz, which are
+// public.
 const std::vector<RouteCase> kRoutes = {
     {"GET", "/metrics", RouteCase::kServerAdmin},
     {"GET", "/v1/info", RouteCase::kAnyToken},
@@ -241,7 +242,8 @@ TEST_F(AuthTest, EveryRouteWithoutTokenIsUnauthorized) {
     EXPECT_EQ(basic.status, 401) << route.target;
   }
   EXPECT_EQ(accepted, 0);
-  EXPECT_EQ(http().Get("/healthz").status, 200);  // the one public route
+  EXPECT_EQ(http().Get("/healthz").status, 200);  // the two public routes
+  EXPECT_EQ(http().Get("/readyz").status, 200);
 }
 
 TEST_F(AuthTest, EveryRouteWithTooSmallScopeIsForbidden) {

@@ -45,10 +45,10 @@ int DecodeStatus(int status) {
 
 }  // namespace
 
-ServerProcess::ServerProcess(std::vector<std::string> extra_args)
+ServerProcess::ServerProcess(std::vector<std::string> extra_args, StartWait wait)
     : dir_(MakeTempDir()), extra_args_(std::move(extra_args)) {
   try {
-    Start();
+    Start(wait);
   } catch (...) {
     std::error_code ec;
     std::filesystem::remove_all(dir_, ec);
@@ -65,7 +65,7 @@ ServerProcess::~ServerProcess() {
   std::filesystem::remove_all(dir_, ec);
 }
 
-void ServerProcess::Start() {
+void ServerProcess::Start(StartWait wait) {
   const std::filesystem::path port_file = dir_ / "port";
   std::error_code ec;
   std::filesystem::remove(port_file, ec);
@@ -126,7 +126,8 @@ void ServerProcess::Start() {
     if (port_ != 0) {
       try {
         HttpClient client(port_, 2);
-        const HttpResponse health = client.Get("/healthz");
+        // /readyz: since issue 11 the server listens before the stored maps are restored.
+        const HttpResponse health = client.Get(wait == StartWait::kReady ? "/readyz" : "/healthz");
         if (health.status == 200) return;
         // A TLS-only server (--tls-cert) answers plain HTTP with this: it is up.
         if (health.status == 400 && health.body.find("\"tls_required\"") != std::string::npos) return;
@@ -138,7 +139,8 @@ void ServerProcess::Start() {
   }
   ::kill(pid_, SIGKILL);
   Wait();
-  throw std::runtime_error("mapfused did not answer /healthz within 20 s (port file " +
+  throw std::runtime_error(std::string("mapfused did not answer ") +
+                           (wait == StartWait::kReady ? "/readyz" : "/healthz") + " within 20 s (port file " +
                            std::string(port_ == 0 ? "absent" : "read") + "); its stderr ends with:\n" +
                            StderrTail());
 }
@@ -182,14 +184,14 @@ int ServerProcess::Terminate() { return Signal(SIGTERM); }
 
 int ServerProcess::Kill() { return Signal(SIGKILL); }
 
-void ServerProcess::Restart() {
+void ServerProcess::Restart(StartWait wait) {
   if (running()) Kill();
-  Start();
+  Start(wait);
 }
 
-void ServerProcess::Restart(std::vector<std::string> extra_args) {
+void ServerProcess::Restart(std::vector<std::string> extra_args, StartWait wait) {
   extra_args_ = std::move(extra_args);
-  Restart();
+  Restart(wait);
 }
 
 std::string ServerProcess::stderr_text() const {

@@ -1,5 +1,5 @@
 // Runs the real mapfused binary for end-to-end tests: its own temporary directory (database, port
-// file, captured stderr), started on a free port, ready when /healthz answers.
+// file, captured stderr), started on a free port, ready when /readyz (or /healthz) answers.
 #pragma once
 
 #include <sys/types.h>
@@ -13,14 +13,20 @@
 
 namespace mapfuse::testing {
 
+/// What a start waits for before it returns.
+enum class StartWait {
+  kReady,      ///< GET /readyz answers 200: every stored map is restored (or quarantined)
+  kListening,  ///< GET /healthz answers 200: the server listens; maps may still be loading
+};
+
 /// Not thread safe: one owner. Throws std::runtime_error (with the tail of the server's stderr) if
 /// the server does not come up.
 class ServerProcess {
  public:
   /// Starts `mapfused --port-file <dir>/port --port 0 --db <dir>/mapfuse.db <extra_args...>` and
-  /// waits (up to 20 s) until /healthz answers 200. A "--port" or "--db" in `extra_args` replaces
+  /// waits (up to 20 s) until it is ready (`wait`). A "--port" or "--db" in `extra_args` replaces
   /// the default one.
-  explicit ServerProcess(std::vector<std::string> extra_args = {});
+  explicit ServerProcess(std::vector<std::string> extra_args = {}, StartWait wait = StartWait::kReady);
   /// Kills the server if it still runs, removes the temporary directory.
   ~ServerProcess();
   ServerProcess(const ServerProcess&) = delete;
@@ -38,9 +44,10 @@ class ServerProcess {
   /// SIGKILL, then waits. Returns 128 + 9 (or the exit code if it had already exited).
   int Kill();
   /// Starts the server again on the same database (after Terminate() or Kill(); kills it first if
-  /// it still runs). `extra_args` replaces the original extra arguments when given.
-  void Restart();
-  void Restart(std::vector<std::string> extra_args);
+  /// it still runs) and waits for it as `wait` says. `extra_args` replaces the original extra
+  /// arguments when given.
+  void Restart(StartWait wait = StartWait::kReady);
+  void Restart(std::vector<std::string> extra_args, StartWait wait = StartWait::kReady);
 
   /// Whether the process is still running (reaps it if it has exited).
   [[nodiscard]] bool running();
@@ -51,7 +58,7 @@ class ServerProcess {
   [[nodiscard]] std::filesystem::path db_path() const { return dir_ / "mapfuse.db"; }
 
  private:
-  void Start();
+  void Start(StartWait wait);
   int Signal(int signal);
   int Wait();
   [[nodiscard]] std::string StderrTail(size_t max_bytes = 4000) const;

@@ -65,6 +65,15 @@ struct RouteInfo {
 /// nullopt to let it through. Must be thread safe.
 using AuthHook = std::function<std::optional<Response>(const Request&, const RouteInfo&)>;
 
+/// When the stored maps are restored at start (docs/operations.md, "Start").
+enum class MapLoading {
+  /// The server listens at once; a thread restores the maps one by one (Api::StartLoading), and
+  /// until a map is restored its routes answer 503 map_loading with Retry-After.
+  kInBackground,
+  /// The Api constructor restores every map before it returns (the server listens after).
+  kBeforeServing,
+};
+
 struct ApiOptions {
   Limits limits;
   std::string server_version = "0.1.0";
@@ -77,11 +86,16 @@ struct ApiOptions {
   std::string database_path;
   /// How often the maps' retention policies are applied (docs/refusion.md), seconds.
   double retention_sweep_s = 30;
+  MapLoading map_loading = MapLoading::kInBackground;
+  /// Test hook only (mapfused --load-gate-file): the background restore of the k-th map (k from 0)
+  /// waits until this file holds a number greater than k. Empty: no gate.
+  std::string load_gate_file;
 };
 
 class Api {
  public:
-  /// Loads every stored map into memory (restores the latest versions).
+  /// Lists the stored maps; with MapLoading::kBeforeServing also restores them all (the latest
+  /// versions) before it returns.
   Api(storage::Store& store, ApiOptions options);
   ~Api();
   Api(const Api&) = delete;
@@ -130,9 +144,14 @@ class Api {
   /// sessions keep running and commit what they hold when the Api is destroyed.
   void DetachStreams();
 
+  /// Thread safe; the server calls it once it listens. Starts restoring the stored maps in the
+  /// background (MapLoading::kInBackground), in id order; a no-op otherwise or when called again.
+  void StartLoading();
+
   /// Thread safe; the server calls it first thing on SIGTERM. Cancels running merges (they answer
   /// 503 "shutting_down" with nothing changed, long before the shutdown timeout) and refuses new
-  /// ones the same way.
+  /// ones the same way; stops the background restore (maps not restored by then stay 503
+  /// map_loading until the process exits).
   void BeginShutdown();
 
  private:

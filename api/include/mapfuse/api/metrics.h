@@ -47,9 +47,17 @@ struct SessionSample {
   bool connected = false;
 };
 
+/// The maps by state at a scrape (the restore after a start, docs/operations.md).
+struct MapStatesSample {
+  uint64_t ready = 0;        ///< served
+  uint64_t loading = 0;      ///< not restored yet since the start
+  uint64_t unavailable = 0;  ///< failed to restore (quarantined)
+};
+
 /// What the API reads when it is scraped.
 struct ScrapeSample {
-  std::vector<MapSample> maps;
+  std::vector<MapSample> maps;  ///< the maps served (ready) only
+  MapStatesSample map_states;
   std::vector<SessionSample> sessions;
   std::string database_path;  ///< its size and its "-wal" file's are read; empty: not reported
 };

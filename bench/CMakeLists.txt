@@ -13,7 +13,7 @@ if(TARGET mapfuse_testing)  # reuses the tests' server launcher and HTTP client
 endif()
 
 if(TARGET mapfuse_testing)
-  add_executable(stream_bench stream_bench.cpp)
+  add_executable(stream_bench stream_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp)
   target_link_libraries(stream_bench PRIVATE mapfuse_testing mapfuse_core nlohmann_json::nlohmann_json)
 endif()
 
@@ -53,6 +53,12 @@ if(EXISTS "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/src/probabilistic_map.cpp")
   target_include_directories(fusion_peers_bench SYSTEM PRIVATE "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_core/include"
                              "${MAPFUSE_PEERS_DIR}/bonxai/bonxai_map/include")
   target_compile_definitions(fusion_peers_bench PRIVATE MAPFUSE_HAVE_BONXAI)
+endif()
+
+# Start-up: time to listening and to ready on a database with one big map (issue 11, docs/performance.md).
+if(TARGET mapfuse_testing)
+  add_executable(startup_bench startup_bench.cpp)
+  target_link_libraries(startup_bench PRIVATE mapfuse_testing mapfuse_core)
 endif()
 
 # History cost (issue 11): diffs and past versions at 10, 500 and 50 000 versions, the snapshot rule

@@ -1,9 +1,12 @@
 // Streaming throughput and latency: synthetic 640x480 depth frames (a room seen along a
 // trajectory) over the WebSocket protocol into a real mapfused, at 5 cm.
 //   build/bench/stream_bench [frames=60]
+//   build/bench/stream_bench room [frames=216] [resolution_m ...]   (issue 11's room-scale sequence)
 // Prints, per configuration: frames/s sustained by one session (as fast as acks allow, window of
 // 8 frames in flight), and the send-to-ack latency p50/p99; then 4 sessions at 10 frames/s each.
 #include <algorithm>
+#include <cmath>
+#include <string>
 #include <atomic>
 #include <chrono>
 #include <cstdio>
@@ -16,6 +19,7 @@
 #include "mapfuse/core/pose.h"
 #include "mapfuse/core/sensor.h"
 #include "testing/http_client.h"
+#include "testing/room_sim.h"
 #include "testing/server_process.h"
 #include "testing/ws_client.h"
 
@@ -83,8 +87,16 @@ struct Result {
   int frames = 0;
 };
 
-Result RunSession(uint16_t port, int64_t map, const json& filters, int frames, double rate_hz,
-                  const std::vector<std::vector<uint16_t>>& depths, const std::string& robot) {
+struct Sequence {
+  std::vector<std::vector<uint16_t>> depths;  // 640 x 480, 1/5000 m
+  std::vector<core::Pose3> poses;             // T_map_camera (optical frame)
+  json intrinsics;
+  double max_range_m = 6.0;
+};
+
+Result RunSession(uint16_t port, int64_t map, const json& filters, int frames, double rate_hz, const Sequence& seq,
+                  const std::string& robot) {
+  const auto& depths = seq.depths;
   mapfuse::testing::WsClient ws(port, "/v1/maps/" + std::to_string(map) + "/stream", "mapfuse.v1", 120);
   json hello = {{"op", "hello"},
                 {"robot", robot},
@@ -92,8 +104,8 @@ Result RunSession(uint16_t port, int64_t map, const json& filters, int frames, d
                 {"sensors",
                  {{{"id", 0},
                    {"type", "depth"},
-                   {"intrinsics", {{"fx", 525}, {"fy", 525}, {"cx", 319.5}, {"cy", 239.5}, {"width", 640}, {"height", 480}}},
-                   {"max_range_m", 6.0}}}},
+                   {"intrinsics", seq.intrinsics},
+                   {"max_range_m", seq.max_range_m}}}},
                 {"commit", {{"every_frames", 10}, {"every_s", 0.5}}},
                 {"queue", {{"max_frames", 64}}}};
   if (!filters.is_null()) hello["filters"] = filters;
@@ -115,7 +127,7 @@ Result RunSession(uint16_t port, int64_t map, const json& filters, int frames, d
             start + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>((next - 1) / rate_hz)));
       }
       while (next - acked.load() > window) std::this_thread::sleep_for(std::chrono::microseconds(200));
-      const std::string frame = DepthFrame(next, depths[(next - 1) % depths.size()], Pose((next - 1) % depths.size()));
+      const std::string frame = DepthFrame(next, depths[(next - 1) % depths.size()], seq.poses[(next - 1) % depths.size()]);
       {
         std::lock_guard lock(sent_mutex);
         sent[next] = Clock::now();
@@ -152,10 +164,63 @@ Result RunSession(uint16_t port, int64_t map, const json& filters, int frames, d
 
 }  // namespace
 
+// Issue 11's room-scale sequence: the furnished 7 x 7 x 3.8 m room of tests/testing/room_sim, camera
+// pitched down 20 degrees, a loop of 144 poses 1 m inside the walls and a 360-degree turn of 72 in
+// the middle (216 frames), 640 x 480, ranges to 7 m, Kinect noise; as fast as acks allow and at 30 Hz.
+int RoomMain(int frames, std::vector<double> resolutions) {
+  namespace sim = mapfuse::testing;
+  const sim::RoomSpec room = sim::LargeFurnishedRoom();
+  sim::DepthCameraSpec camera;
+  camera.width_px = 640;
+  camera.height_px = 480;
+  const auto poses = sim::RoomTrajectory(room, 144, 72, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  Sequence seq;
+  const double fx = 320.0 / std::tan(camera.horizontal_fov_rad / 2), fy = 240.0 / std::tan(camera.vertical_fov_rad / 2);
+  seq.intrinsics = {{"fx", fx}, {"fy", fy}, {"cx", 319.5}, {"cy", 239.5}, {"width", 640}, {"height", 480}};
+  seq.max_range_m = 8.0;
+  size_t points = 0;
+  for (size_t i = 0; i < poses.size(); ++i) {
+    const std::vector<float> image = sim::RenderDepthImage(room, poses[i], camera, 1000 + i);
+    std::vector<uint16_t> depth(image.size());
+    for (size_t k = 0; k < image.size(); ++k) {
+      depth[k] = static_cast<uint16_t>(std::lround(image[k] * 5000.0));
+      points += depth[k] != 0;
+    }
+    seq.depths.push_back(std::move(depth));
+    seq.poses.push_back(poses[i]);
+  }
+  std::printf("room sequence: %zu frames 640x480, %.0f points per frame on average, %d frames per run, no filter\n",
+              poses.size(), double(points) / double(poses.size()), frames);
+  mapfuse::testing::ServerProcess server({"--log-level", "warn"});
+  mapfuse::testing::HttpClient http(server.port(), 120);
+  for (const double r : resolutions) {
+    for (const double rate : {0.0, 30.0}) {
+      json map = json::parse(
+          http.Post("/v1/maps", json{{"name", "room" + std::to_string(r) + std::to_string(rate)}, {"resolution_m", r}}.dump()).body);
+      const Result res = RunSession(server.port(), map["id"], json(), frames, rate, seq, "r");
+      const json info = json::parse(http.Get("/v1/maps/" + std::to_string(map["id"].get<int64_t>())).body);
+      std::printf("  %.0f cm, %-14s %6.1f frames/s   latency p50 %7.1f ms  p99 %7.1f ms  (%d acked, %lld leaves)\n",
+                  r * 100, rate > 0 ? "sent at 30 Hz" : "as fast as acks", res.fps, res.p50, res.p99, res.frames,
+                  static_cast<long long>(info["stats"]["leaves"].get<int64_t>()));
+    }
+  }
+  return 0;
+}
+
 int main(int argc, char** argv) {
+  if (argc > 1 && std::string(argv[1]) == "room") {
+    std::vector<double> resolutions;
+    for (int i = 3; i < argc; ++i) resolutions.push_back(std::atof(argv[i]));
+    if (resolutions.empty()) resolutions = {0.05, 0.02};
+    return RoomMain(argc > 2 ? std::atoi(argv[2]) : 216, resolutions);
+  }
   const int frames = argc > 1 ? std::atoi(argv[1]) : 60;
-  std::vector<std::vector<uint16_t>> depths;
-  for (int i = 0; i < 30; ++i) depths.push_back(Render(Pose(i)));
+  Sequence seq;
+  for (int i = 0; i < 30; ++i) {
+    seq.depths.push_back(Render(Pose(i)));
+    seq.poses.push_back(Pose(i));
+  }
+  seq.intrinsics = {{"fx", 525}, {"fy", 525}, {"cx", 319.5}, {"cy", 239.5}, {"width", 640}, {"height", 480}};
   mapfuse::testing::ServerProcess server({"--log-level", "warn"});
   mapfuse::testing::HttpClient http(server.port(), 120);
   struct Config {
@@ -173,7 +238,7 @@ int main(int argc, char** argv) {
   std::printf("one session, 640x480 depth frames, 5 cm map, %d frames each, 16 frames in flight\n", frames);
   for (size_t c = 0; c < configs.size(); ++c) {
     json map = json::parse(http.Post("/v1/maps", json{{"name", "bench" + std::to_string(c)}, {"resolution_m", 0.05}}.dump()).body);
-    const Result r = RunSession(server.port(), map["id"], configs[c].filters, frames, 0, depths, "r");
+    const Result r = RunSession(server.port(), map["id"], configs[c].filters, frames, 0, seq, "r");
     std::printf("  %-36s %6.1f frames/s   latency p50 %7.1f ms  p99 %7.1f ms  (%d acked)\n", configs[c].name, r.fps,
                 r.p50, r.p99, r.frames);
   }
@@ -182,7 +247,7 @@ int main(int argc, char** argv) {
   std::vector<std::thread> threads;
   const json voxel = {{"voxel_grid", {{"leaf_size_m", 0.05}}}};
   for (int r = 0; r < 4; ++r) {
-    threads.emplace_back([&, r] { results[r] = RunSession(server.port(), map["id"], voxel, frames, 10.0, depths, "robot-" + std::to_string(r)); });
+    threads.emplace_back([&, r] { results[r] = RunSession(server.port(), map["id"], voxel, frames, 10.0, seq, "robot-" + std::to_string(r)); });
   }
   for (auto& t : threads) t.join();
   std::printf("four sessions into one map at 10 frames/s each (voxel grid 5 cm):\n");

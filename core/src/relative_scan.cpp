@@ -7,6 +7,8 @@
 #include "mapfuse/core/relative_scan.h"
 
 #include <algorithm>
+#include <climits>
+#include <cstdint>
 #include <cmath>
 #include <cstring>
 #include <numeric>
@@ -38,6 +40,22 @@ constexpr double kMaxQuanta = 2147483647.0;
 
 }  // namespace
 
+namespace {
+// std::round and std::floor without the libm calls (a frame has 300 000 points): the same values
+// for every finite double of magnitude below 2^52 (callers check the range first).
+double RoundHalfAway(double x) {
+  const double t = static_cast<double>(static_cast<int64_t>(x));
+  const double f = x - t;  // exact
+  if (f >= 0.5) return t + 1.0;
+  if (f <= -0.5) return t - 1.0;
+  return t;
+}
+int64_t FloorToInt(double x) {
+  const int64_t i = static_cast<int64_t>(x);
+  return static_cast<double>(i) > x ? i - 1 : i;
+}
+}  // namespace
+
 RelativeScan MakeRelativeScan(const Points3f& points_sensor, const Pose3& T_base_sensor, double max_range_m,
                               const RelativeScanOptions& options) {
   if (!(options.quantum_m >= 1e-4 && options.quantum_m <= 0.01) || !(options.cell_m >= 0.0) ||
@@ -50,40 +68,108 @@ RelativeScan MakeRelativeScan(const Points3f& points_sensor, const Pose3& T_base
   scan.quantum_m = static_cast<float>(options.quantum_m);
   const double quantum = scan.quantum_m;
   const double cell = options.cell_m;
+  if (points_sensor.empty()) return scan;
+  // A point's cell is floor(v * (1 / cell)) per axis (a product: a division per coordinate had been
+  // a third of a frame's recording).
+  const double inv_cell = cell > 0 ? 1.0 / cell : 0.0;
+  // Pass 1: finite, and the bounds (division and floor are monotonic, so the bounds of the quanta
+  // and cells are those of the coordinates' bounds): no per-point memory.
+  float lo_v[3], hi_v[3];
+  for (int a = 0; a < 3; ++a) lo_v[a] = hi_v[a] = points_sensor.front()[a];
+  for (const Eigen::Vector3f& p : points_sensor) {
+    if (!p.allFinite()) ThrowInvalid("invalid_points", "a point is not finite");
+    for (int a = 0; a < 3; ++a) {
+      lo_v[a] = std::min(lo_v[a], p[a]);
+      hi_v[a] = std::max(hi_v[a], p[a]);
+    }
+  }
+  int64_t lo[3], hi[3];
+  for (int a = 0; a < 3; ++a) {
+    // Beyond 2^31 quanta (2 147 km at 1 mm) a point is far outside any map's volume.
+    for (const double v : {double{lo_v[a]}, double{hi_v[a]}}) {
+      if (!(std::abs(v / quantum) < kMaxQuanta + 0.5)) {
+        ThrowInvalid("out_of_bounds", "a point lies outside the map's representable volume");
+      }
+      if (cell > 0 && !(std::abs(v * inv_cell) < 4e18)) {
+        ThrowInvalid("out_of_bounds", "a point lies too far out for the record's cell size");
+      }
+    }
+    lo[a] = cell > 0 ? FloorToInt(lo_v[a] * inv_cell) : 0;
+    hi[a] = cell > 0 ? FloorToInt(hi_v[a] * inv_cell) : 0;
+  }
+  auto quantise = [&](const Eigen::Vector3f& p) {
+    return std::array<int32_t, 3>{static_cast<int32_t>(RoundHalfAway(p[0] / quantum)),
+                                  static_cast<int32_t>(RoundHalfAway(p[1] / quantum)),
+                                  static_cast<int32_t>(RoundHalfAway(p[2] / quantum))};
+  };
+  // One point per cell, the first in sensor order; out in z, y, x order of the cells (runs along x).
+  // Usually a dense bitmap over the cells' box does it in O(n): a bit per cell marks it taken, and a
+  // kept point's place is the number of taken cells before its own (popcounts). A box too large for
+  // it (cell 0, or points kilometres apart) is sorted instead.
+  constexpr uint64_t kMaxCells = uint64_t{1} << 28;  // 32 MiB of bits
+  uint64_t dim[3];
+  uint64_t volume = 1;
+  bool dense = cell > 0;
+  for (int a = 0; a < 3 && dense; ++a) {
+    const uint64_t extent = static_cast<uint64_t>(hi[a] - lo[a]);  // |keys| < 4e18: no overflow
+    dim[a] = extent + 1;
+    if (extent >= kMaxCells) dense = false;
+    volume *= dim[a];
+    if (volume > kMaxCells) dense = false;
+  }
+  if (dense) {
+    std::vector<uint64_t> taken((volume + 63) / 64, 0);
+    std::vector<std::pair<uint64_t, std::array<int32_t, 3>>> kept;  // cell index, quantised point
+    kept.reserve(points_sensor.size() / 4);
+    for (const Eigen::Vector3f& p : points_sensor) {
+      const uint64_t cell_index =
+          static_cast<uint64_t>(FloorToInt(p[0] * inv_cell) - lo[0]) +
+          dim[0] * (static_cast<uint64_t>(FloorToInt(p[1] * inv_cell) - lo[1]) +
+                    dim[1] * static_cast<uint64_t>(FloorToInt(p[2] * inv_cell) - lo[2]));
+      uint64_t& word = taken[cell_index >> 6];
+      const uint64_t bit = uint64_t{1} << (cell_index & 63);
+      if ((word & bit) != 0) continue;
+      word |= bit;
+      kept.emplace_back(cell_index, quantise(p));
+    }
+    std::vector<uint32_t> rank(taken.size());
+    uint32_t total = 0;
+    for (size_t w = 0; w < taken.size(); ++w) {
+      rank[w] = total;
+      total += static_cast<uint32_t>(__builtin_popcountll(taken[w]));
+    }
+    scan.points.resize(kept.size());
+    for (const auto& [cell_index, q] : kept) {
+      const uint64_t below = taken[cell_index >> 6] & ((uint64_t{1} << (cell_index & 63)) - 1);
+      scan.points[rank[cell_index >> 6] + static_cast<uint32_t>(__builtin_popcountll(below))] = q;
+    }
+    return scan;
+  }
   struct Entry {
     std::array<int64_t, 3> key;
     std::array<int32_t, 3> q;
-    uint32_t index;
   };
-  std::vector<Entry> entries;
-  entries.reserve(points_sensor.size());
+  std::vector<Entry> entries(points_sensor.size());
   for (size_t i = 0; i < points_sensor.size(); ++i) {
     const Eigen::Vector3f& p = points_sensor[i];
-    Entry e;
-    for (int a = 0; a < 3; ++a) {
-      const double v = p[a];
-      const double q = std::round(v / quantum);
-      if (!std::isfinite(v)) ThrowInvalid("invalid_points", "a point is not finite");
-      // Beyond 2^31 quanta (2 147 km at 1 mm) a point is far outside any map's volume.
-      if (!(std::abs(q) <= kMaxQuanta)) ThrowInvalid("out_of_bounds", "a point lies outside the map's representable volume");
-      e.q[a] = static_cast<int32_t>(q);
-      e.key[a] = cell > 0 ? static_cast<int64_t>(std::floor(v / cell)) : e.q[a];
-    }
-    e.index = static_cast<uint32_t>(i);
-    entries.push_back(e);
+    entries[i].q = quantise(p);
+    for (int a = 0; a < 3; ++a) entries[i].key[a] = cell > 0 ? FloorToInt(p[a] * inv_cell) : entries[i].q[a];
   }
-  // z, y, x order (runs along x); the first point in sensor order keeps its cell.
-  auto less = [](const Entry& a, const Entry& b) {
-    if (a.key[2] != b.key[2]) return a.key[2] < b.key[2];
-    if (a.key[1] != b.key[1]) return a.key[1] < b.key[1];
-    if (a.key[0] != b.key[0]) return a.key[0] < b.key[0];
-    return a.index < b.index;
+  std::vector<uint32_t> order(entries.size());
+  std::iota(order.begin(), order.end(), 0u);
+  auto less = [&](uint32_t ia, uint32_t ib) {
+    const auto& a = entries[ia].key;
+    const auto& b = entries[ib].key;
+    if (a[2] != b[2]) return a[2] < b[2];
+    if (a[1] != b[1]) return a[1] < b[1];
+    if (a[0] != b[0]) return a[0] < b[0];
+    return ia < ib;
   };
-  std::sort(entries.begin(), entries.end(), less);
+  std::sort(order.begin(), order.end(), less);
   scan.points.reserve(entries.size());
-  for (size_t i = 0; i < entries.size(); ++i) {
-    if (i > 0 && entries[i].key == entries[i - 1].key) continue;
-    scan.points.push_back(entries[i].q);
+  for (size_t i = 0; i < order.size(); ++i) {
+    if (i > 0 && entries[order[i]].key == entries[order[i - 1]].key) continue;
+    scan.points.push_back(entries[order[i]].q);
   }
   return scan;
 }

@@ -4,7 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <array>
 #include <cmath>
+#include <tuple>
 #include <cstring>
 #include <random>
 
@@ -34,6 +37,50 @@ TEST(RelativeScanTest, ThinsToOnePointPerCellKeepingTheFirstAndQuantises) {
   EXPECT_EQ(scan.points[1], (std::array<int32_t, 3>{1200, 0, 2000}));
   const RelativeScan all = MakeRelativeScan(points, Pose3::Identity(), 8.0, {0.0, 0.001});
   EXPECT_EQ(all.points.size(), 3u);  // only the exact duplicate (after quantisation) goes
+}
+
+// The O(n) thinning (a bitmap over the cells' box) keeps exactly what the definition says: the first
+// point in sensor order of each cell, cells in z, y, x order. Checked against the definition done
+// by sorting, on dense and sparse clouds and on the fallback path (a box too large for the bitmap).
+TEST(RelativeScanTest, ThinningEqualsTheSortedDefinition) {
+  auto reference = [](const Points3f& points, double cell, double quantum) {
+    struct E {
+      std::array<int64_t, 3> key;
+      std::array<int32_t, 3> q;
+      size_t i;
+    };
+    std::vector<E> es;
+    for (size_t i = 0; i < points.size(); ++i) {
+      E e{{}, {}, i};
+      for (int a = 0; a < 3; ++a) {
+        e.q[a] = static_cast<int32_t>(std::round(points[i][a] / static_cast<double>(static_cast<float>(quantum))));
+        e.key[a] = static_cast<int64_t>(std::floor(points[i][a] * (1.0 / cell)));
+      }
+      es.push_back(e);
+    }
+    std::sort(es.begin(), es.end(), [](const E& a, const E& b) {
+      return std::tie(a.key[2], a.key[1], a.key[0], a.i) < std::tie(b.key[2], b.key[1], b.key[0], b.i);
+    });
+    std::vector<std::array<int32_t, 3>> out;
+    for (size_t k = 0; k < es.size(); ++k)
+      if (k == 0 || es[k].key != es[k - 1].key) out.push_back(es[k].q);
+    return out;
+  };
+  for (const double cell : {0.025, 0.01, 0.1}) {
+    Points3f points = Cloud(20000, 7);
+    const Points3f again = Cloud(5000, 7);  // repeats: the first of each must win
+    points.insert(points.end(), again.begin(), again.end());
+    RelativeScanOptions options;
+    options.cell_m = cell;
+    EXPECT_EQ(MakeRelativeScan(points, KinectMount(), 8.0, options).points, reference(points, cell, 0.001)) << cell;
+  }
+  // Two points 4 km apart at 1 mm cells: the box has 4e6 cells along x, beyond the bitmap's bound.
+  Points3f far = Cloud(1000, 3);
+  far.emplace_back(4000.0f, 1.0f, 1.0f);
+  far.emplace_back(-1.0f, 2000.0f, 3.0f);
+  RelativeScanOptions fine;
+  fine.cell_m = 0.001;
+  EXPECT_EQ(MakeRelativeScan(far, KinectMount(), 8.0, fine).points, reference(far, 0.001, 0.001));
 }
 
 TEST(RelativeScanTest, CodecIsExactBitForBit) {

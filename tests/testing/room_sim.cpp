@@ -193,6 +193,37 @@ std::vector<Eigen::Isometry3d> RoomTrajectory(const RoomSpec& room, int loop_pos
   return poses;
 }
 
+std::vector<float> RenderDepthImage(const RoomSpec& room, const Eigen::Isometry3d& T_map_camera,
+                                    const DepthCameraSpec& camera, uint64_t rng_seed) {
+  std::vector<Box3d> solids = SolidBoxes(room);
+  for (const Box3d& b : SurroundingBoxes(room)) solids.push_back(b);
+  std::mt19937_64 rng(rng_seed);
+  std::normal_distribution<double> gauss(0.0, 1.0);
+  std::uniform_real_distribution<double> uniform(0.0, 1.0);
+  const double fx = (camera.width_px / 2.0) / std::tan(camera.horizontal_fov_rad / 2);
+  const double fy = (camera.height_px / 2.0) / std::tan(camera.vertical_fov_rad / 2);
+  std::vector<float> image(static_cast<size_t>(camera.width_px) * camera.height_px, 0.0f);
+  const Eigen::Vector3d origin = T_map_camera.translation();
+  for (int v = 0; v < camera.height_px; ++v) {
+    for (int u = 0; u < camera.width_px; ++u) {
+      const double drop = uniform(rng);
+      const double n = gauss(rng);
+      const Eigen::Vector3d ray_camera((u + 0.5 - camera.width_px / 2.0) / fx,
+                                       (v + 0.5 - camera.height_px / 2.0) / fy, 1.0);
+      const Eigen::Vector3d dir_map = T_map_camera.linear() * ray_camera;
+      double depth = std::numeric_limits<double>::infinity();
+      for (const Box3d& b : solids) {
+        if (const std::optional<double> t = Intersect(b, origin, dir_map)) depth = std::min(depth, *t);
+      }
+      if (!std::isfinite(depth) || drop < camera.missing_fraction) continue;
+      if (camera.noise) depth += n * (0.0012 + 0.0019 * (depth - 0.4) * (depth - 0.4));
+      if (depth < camera.min_depth_m || depth > camera.max_depth_m) continue;
+      image[static_cast<size_t>(v) * camera.width_px + u] = static_cast<float>(depth);
+    }
+  }
+  return image;
+}
+
 std::vector<SimulatedFrame> RenderDepth(const RoomSpec& room,
                                         const std::vector<Eigen::Isometry3d>& trajectory,
                                         const DepthCameraSpec& camera) {

@@ -84,6 +84,11 @@ struct SimulatedFrame {
                                                             int turn_poses, double height_m = 1.2,
                                                             double pitch_rad = 0.0);
 
+/// One depth image (metres along the optical axis, row-major, 0 = no return) of the camera at a pose,
+/// with the same noise and drop-outs RenderDepth draws from `rng_seed`.
+[[nodiscard]] std::vector<float> RenderDepthImage(const RoomSpec& room, const Eigen::Isometry3d& T_map_camera,
+                                                  const DepthCameraSpec& camera, uint64_t rng_seed);
+
 /// Ray casts every pixel of every pose against SolidBoxes and SurroundingBoxes. Depth noise is drawn
 /// per pixel from one seeded generator: deterministic for a given seed.
 [[nodiscard]] std::vector<SimulatedFrame> RenderDepth(const RoomSpec& room,

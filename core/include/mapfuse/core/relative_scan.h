@@ -21,8 +21,9 @@ struct RelativeScan {
   Pose3 T_base_sensor = Pose3::Identity();
   double max_range_m = -1.0;  ///< < 0: unlimited
   float quantum_m = 0.001f;   ///< end points are multiples of it, in the sensor frame
-  /// End points in the sensor frame, in units of quantum_m; sorted by their thinning cell (Morton
-  /// order), at most one per cell.
+  /// End points in the sensor frame, in units of quantum_m; at most one per thinning cell (the
+  /// cell of v is floor(v * (1 / cell_m)) per axis; the first point in sensor order stays), sorted
+  /// by cell in z, y, x order.
   std::vector<std::array<int32_t, 3>> points;
 };
 

@@ -170,11 +170,13 @@ int main(int argc, char** argv) {
   };
   Db old_db = open("before", true), new_db = open("after", false);
 
+  mapfuse::core::SetFusionThreads(1);  // the bench's own work is not what is measured
   OccupancyMap map(MapOptions());
   std::mt19937 rng(11);
   std::uniform_real_distribution<float> where(0.5f, kSideM - 0.5f), jitter(-0.5f, 0.5f);
   const std::vector<uint64_t> checkpoints = {10, 500, versions};
   double report_s = 0;
+  uint64_t leaves = 0;
   const auto t0 = std::chrono::steady_clock::now();
   for (uint64_t v = 1; v <= versions; ++v) {
     mapfuse::core::Points3f points;
@@ -194,7 +196,8 @@ int main(int argc, char** argv) {
       }
     }
     const ChangeSet changes = map.InsertPointCloud(points, origin);
-    const uint64_t leaves = map.NumLeaves();
+    // Counted as MapService does (NumLeaves walks the whole tree).
+    for (const auto& c : changes.changes) leaves = leaves + c.after.is_leaf - c.before.is_leaf;
     ChangeSet snapshot;
     bool have_snapshot = false;
     for (Db* db : {&old_db, &new_db}) {

@@ -82,7 +82,9 @@ class OperationsTest : public MapfusedTest {
 // ---- start whatever happens ------------------------------------------------------------------
 
 TEST_F(OperationsTest, MapWithACorruptChangeSetIsQuarantinedWhileOthersServe) {
-  Start({});
+  // Snapshots rare (a small map otherwise gets one at nearly every version, and the restore would
+  // read the newest snapshot instead of the corrupt change set): the restore replays the chain.
+  Start({"--snapshot-history-ratio", "1000"});
   const int64_t bad = CreateMap("bad", kResolutionM);
   const int64_t good = CreateMap("good", kResolutionM);
   for (int i = 0; i < 3; ++i) {
@@ -166,8 +168,10 @@ TEST_F(OperationsTest, SecondServerOnTheSameDatabaseRefusesToStart) {
 // ---- disk full -------------------------------------------------------------------------------
 
 TEST_F(OperationsTest, FullDiskAnswers507ChangesNothingAndRecoversWhenSpaceReturns) {
-  // --db-max-bytes caps the database as a full disk would (SQLITE_FULL from the same code path).
-  Start({"--db-max-bytes", "600KiB", "--sync", "normal"});
+  // --db-max-bytes caps the database as a full disk would (SQLITE_FULL from the same code path). The
+  // cap leaves the filler most of the room, so that dropping it frees enough for kept's next version
+  // with its snapshot (a small map gets one at nearly every version: docs/architecture.md).
+  Start({"--db-max-bytes", "2MiB", "--sync", "normal"});
   const int64_t kept = CreateMap("kept", kResolutionM);
   const int64_t filler = CreateMap("filler", kResolutionM);
   Scan(kept, 1);
@@ -195,7 +199,7 @@ TEST_F(OperationsTest, FullDiskAnswers507ChangesNothingAndRecoversWhenSpaceRetur
   EXPECT_EQ(http().Delete(MapPath(filler)).status, 204);
   EXPECT_EQ(Scan(kept, 2), 2u);
   EXPECT_EQ(VersionCount(kept), 3u);
-  server().Restart({"--db-max-bytes", "600KiB", "--sync", "normal"});
+  server().Restart({"--db-max-bytes", "2MiB", "--sync", "normal"});
   Reconnect();
   EXPECT_EQ(VersionOf(kept), 2u);
 }

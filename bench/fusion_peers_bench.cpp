@@ -12,6 +12,7 @@
 // rendered at 640 x 480 (ranges to 7 m, Kinect noise, camera pitched down 20 degrees) and at
 // 1280 x 800 (1 M points).
 //   build/bench/fusion_peers_bench [repeats=5] [resolution_m ...]   (default 0.05 0.02)
+//   build/bench/fusion_peers_bench export [leaves=10000000] [repeats=3]   (.bt export, no copy)
 #include <octomap/OcTree.h>
 #include <pcl/io/pcd_io.h>
 #include <pcl/point_types.h>
@@ -24,6 +25,8 @@
 #include <filesystem>
 #include <functional>
 #include <memory>
+#include <random>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <unordered_map>
@@ -254,7 +257,54 @@ Points3f RoomFrame(int width, int height) {
 
 }  // namespace
 
+// .bt export of a map of `leaves` leaves: OccupancyMap::WriteBinary (no copy since issue 11) against
+// stock writeBinaryConst on a tree already in max-likelihood pruned form (the floor: it only
+// writes) and stock writeBinary on a copy (what WriteBinary did before: copy, convert, prune, write).
+int ExportMain(size_t leaves, int repeats) {
+  OccupancyMap::Options options;
+  options.resolution_m = 0.05;
+  OccupancyMap map(options);
+  std::mt19937 random(11);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  const int side = static_cast<int>(std::cbrt(static_cast<double>(leaves)));
+  for (int z = 0; z < side; ++z) {  // a block of voxels, a slab at a time, half occupied at random
+    Points3f occupied, free;
+    for (int y = 0; y < side; ++y)
+      for (int x = 0; x < side; ++x)
+        (u(random) < 0.5f ? occupied : free).emplace_back(0.05f * x + 0.025f, 0.05f * y + 0.025f, 0.05f * z + 0.025f);
+    (void)map.UpdateVoxels(occupied, 1.0f, free, -0.5f);
+  }
+  octomap::OcTree ml(map.tree());
+  ml.toMaxLikelihood();
+  ml.prune();
+  std::string ours, floor, copy;
+  const double t_ours = MedianMs(repeats, [] {}, [&] {
+    std::ostringstream out;
+    map.WriteBinary(out);
+    ours = out.str();
+  });
+  const double t_floor = MedianMs(repeats, [] {}, [&] {
+    std::ostringstream out;
+    ml.writeBinaryConst(out);
+    floor = out.str();
+  });
+  const double t_copy = MedianMs(repeats, [] {}, [&] {
+    octomap::OcTree c(map.tree());
+    std::ostringstream out;
+    c.writeBinary(out);
+    copy = out.str();
+  });
+  std::printf(".bt export of %zu leaves (%zu nodes), median of %d: mapfuse WriteBinary %.0f ms (%.2fx stock "
+              "writeBinaryConst %.0f ms); copy + stock writeBinary (before) %.0f ms; %zu bytes, identical %s\n",
+              map.NumLeaves(), map.NumNodes(), repeats, t_ours, t_ours / t_floor, t_floor, t_copy, ours.size(),
+              ours == floor && ours == copy ? "yes" : "NO");
+  return 0;
+}
+
 int main(int argc, char** argv) {
+  if (argc > 1 && std::string(argv[1]) == "export") {
+    return ExportMain(argc > 2 ? std::strtoull(argv[2], nullptr, 10) : 10'000'000, argc > 3 ? std::atoi(argv[3]) : 3);
+  }
   if (argc > 1 && std::string(argv[1]) == "profile") {  // for perf: mapfuse alone, room frame, one thread
     const auto room = mapfuse::testing::LargeFurnishedRoom();
     const auto poses = mapfuse::testing::RoomTrajectory(room, 0, 8, 1.2, 20.0 * 3.14159265358979 / 180.0);

@@ -171,10 +171,86 @@ std::optional<Box3d> OccupancyMap::KnownBounds() const {
   return box;
 }
 
+namespace {
+
+// Stock writeBinary converts the tree to max likelihood and prunes it (changing it), then writes it.
+// This writes the same bytes from the tree as it is: a node becomes a leaf of the pruned tree when
+// its 8 children all exist and all end up leaves of one class (occupied or free), bottom up; each
+// written node is two bytes of 2-bit child codes (00 unknown, 01 occupied, 10 free, 11 inner), then
+// its inner children, in order. One walk; a node found collapsible takes back the bytes it wrote.
+struct BinaryWriter {
+  const octomap::OcTree& tree;
+  std::string& data;
+  uint64_t nodes = 0;
+
+  enum Kind : uint8_t { kInner = 3, kOccupied = 1, kFree = 2 };
+
+  // Writes `node` (which has children) and returns kInner, or rolls it back and returns the class
+  // of the leaf it collapses into.
+  Kind Write(const Node* node) {
+    const size_t mark = data.size();
+    const uint64_t nodes_before = nodes;
+    data.append(2, '\0');
+    ++nodes;
+    Kind kinds[8];
+    bool all_leaves_alike = true;
+    for (unsigned i = 0; i < 8; ++i) {
+      const Node* child = ChildOf(node, i);
+      if (child == nullptr) {
+        all_leaves_alike = false;
+        kinds[i] = Kind{0};
+        continue;
+      }
+      kinds[i] = HasChildren(child) ? Write(child) : (tree.isNodeOccupied(child) ? kOccupied : kFree);
+      if (kinds[i] != kInner) ++nodes;
+      if (kinds[i] == kInner || kinds[i] != kinds[0]) all_leaves_alike = false;
+    }
+    if (all_leaves_alike) {
+      data.resize(mark);
+      nodes = nodes_before;
+      return kinds[0];
+    }
+    uint8_t low = 0, high = 0;
+    for (unsigned i = 0; i < 4; ++i) {
+      // Stock's std::bitset: free sets bit 2i, occupied bit 2i + 1, an inner child both.
+      const unsigned code_low = kinds[i] == kInner ? 3u : kinds[i] == kOccupied ? 2u : kinds[i] == kFree ? 1u : 0u;
+      const unsigned code_high =
+          kinds[i + 4] == kInner ? 3u : kinds[i + 4] == kOccupied ? 2u : kinds[i + 4] == kFree ? 1u : 0u;
+      low = static_cast<uint8_t>(low | (code_low << (2 * i)));
+      high = static_cast<uint8_t>(high | (code_high << (2 * i)));
+    }
+    data[mark] = static_cast<char>(low);
+    data[mark + 1] = static_cast<char>(high);
+    return kInner;
+  }
+};
+
+}  // namespace
+
 void OccupancyMap::WriteBinary(std::ostream& out) const {
-  // writeBinary converts to max-likelihood and prunes, which changes the tree: do it on a copy.
-  Tree copy(*tree_);
-  copy.writeBinary(out);
+  // Stock's header (writeBinaryConst) over the data of the max-likelihood pruned tree.
+  std::string data;
+  uint64_t nodes = 0;
+  if (const Node* root = tree_->root_node(); root != nullptr) {
+    if (HasChildren(root)) {
+      BinaryWriter writer{*tree_, data};
+      if (writer.Write(root) == BinaryWriter::kInner) {
+        nodes = writer.nodes;
+      } else {
+        data.clear();  // the whole tree prunes into its root: a leaf root, written as no children
+      }
+    }
+    if (data.empty()) {
+      data.assign(2, '\0');
+      nodes = 1;
+    }
+  }
+  out << "# Octomap OcTree binary file\n# (feel free to add / change comments, but leave the first line as it is!)\n#\n";
+  out << "id " << tree_->getTreeType() << std::endl;
+  out << "size " << nodes << std::endl;
+  out << "res " << tree_->getResolution() << std::endl;
+  out << "data" << std::endl;
+  out.write(data.data(), static_cast<std::streamsize>(data.size()));
 }
 
 void OccupancyMap::WriteFull(std::ostream& out) const { tree_->write(out); }

@@ -34,6 +34,59 @@ std::string BinaryOf(const OccupancyMap& map) {
   return out.str();
 }
 
+// WriteBinary writes from the tree as it is (no copy: issue 11) what stock's writeBinary writes after
+// turning a copy into its max-likelihood pruned form: byte for byte, on maps whose leaves collapse
+// into bigger ones (a uniform box), the empty map, a real file, and maps of random scans at several
+// resolutions.
+TEST(OccupancyMapTest, WriteBinaryIsStockWriteBinaryWithoutTheCopy) {
+  auto stock = [](const OccupancyMap& map) {
+    octomap::OcTree copy(map.tree());
+    std::ostringstream out;
+    copy.writeBinary(out);
+    return out.str();
+  };
+  std::vector<OccupancyMap> maps;
+  maps.emplace_back(Options(0.1));  // empty
+  {
+    OccupancyMap map(Options(0.1));  // mixed: free log-odds differ, so ML pruning merges them
+    map.InsertPointCloud(Wall(), Eigen::Vector3f::Zero());
+    map.InsertPointCloud(Wall(), Eigen::Vector3f(0.3f, 0.2f, 0.0f));
+    maps.push_back(std::move(map));
+  }
+  for (const double r : {0.05, 0.2, 1.0}) {
+    std::mt19937 random(static_cast<uint32_t>(r * 1000));
+    std::uniform_real_distribution<float> u(-4.0f, 4.0f);
+    OccupancyMap map(Options(r));
+    for (int s = 0; s < 6; ++s) {
+      Points3f points;
+      for (int i = 0; i < 3000; ++i) points.emplace_back(u(random), u(random), 0.5f * u(random));
+      map.InsertPointCloud(points, Eigen::Vector3f(0.3f * static_cast<float>(s), 0.1f, 0.0f));
+    }
+    maps.push_back(std::move(map));
+  }
+  {
+    // A 1.6 m cube of voxels set to two different free values: all free after ML, so every level
+    // collapses, up to nodes of 16 voxels a side.
+    OccupancyMap map(Options(0.1));
+    Points3f a, b;
+    for (int x = 0; x < 16; ++x)
+      for (int y = 0; y < 16; ++y)
+        for (int z = 0; z < 16; ++z) ((x + y + z) % 2 ? a : b).emplace_back(0.1f * x + 0.05f, 0.1f * y + 0.05f, 0.1f * z + 0.05f);
+    (void)map.UpdateVoxels({}, 0.0f, a, -1.0f);
+    (void)map.UpdateVoxels({}, 0.0f, b, -1.5f);
+    maps.push_back(std::move(map));
+  }
+  for (const OccupancyMap& map : maps) EXPECT_EQ(BinaryOf(map), stock(map)) << map.NumLeaves() << " leaves";
+  if (const auto sample = testing::FindData("octomap-samples/geb079.bt")) {
+    std::ifstream in(*sample, std::ios::binary);
+    const std::string file((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    OccupancyMap map(Options(0.08));
+    map.Apply(map.ChangesToReplaceWith(file, OctomapFormat::kBinary));
+    EXPECT_EQ(BinaryOf(map), stock(map));
+    EXPECT_EQ(BinaryOf(map), file);  // a pruned max-likelihood file writes back as it was read
+  }
+}
+
 TEST(OccupancyMapTest, SnapshotRebuildsTheSameTree) {
   OccupancyMap map(Options());
   map.InsertPointCloud(Wall(), Eigen::Vector3f::Zero());

@@ -74,7 +74,11 @@ void ServerProcess::Start(StartWait wait) {
   auto given = [this](const char* flag) {
     return std::find(extra_args_.begin(), extra_args_.end(), flag) != extra_args_.end();
   };
-  std::vector<std::string> args = {MAPFUSE_MAPFUSED_PATH, "--port-file", port_file.string()};
+  // MAPFUSE_MAPFUSED: another mapfused binary (benchmarks run one client against a before and an
+  // after build); tests use the build's own.
+  const char* binary = std::getenv("MAPFUSE_MAPFUSED");
+  std::vector<std::string> args = {binary != nullptr && *binary != '\0' ? binary : MAPFUSE_MAPFUSED_PATH, "--port-file",
+                                   port_file.string()};
   if (!given("--port")) args.insert(args.end(), {"--port", "0"});
   if (!given("--db")) args.insert(args.end(), {"--db", db_path().string()});
   args.insert(args.end(), extra_args_.begin(), extra_args_.end());
@@ -129,6 +133,8 @@ void ServerProcess::Start(StartWait wait) {
         // /readyz: since issue 11 the server listens before the stored maps are restored.
         const HttpResponse health = client.Get(wait == StartWait::kReady ? "/readyz" : "/healthz");
         if (health.status == 200) return;
+        // A binary older than /readyz (MAPFUSE_MAPFUSED) restores its maps before it listens.
+        if (wait == StartWait::kReady && health.status == 404 && std::getenv("MAPFUSE_MAPFUSED") != nullptr) return;
         // A TLS-only server (--tls-cert) answers plain HTTP with this: it is up.
         if (health.status == 400 && health.body.find("\"tls_required\"") != std::string::npos) return;
       } catch (const std::runtime_error&) {

@@ -12,6 +12,7 @@
 // rendered at 640 x 480 (ranges to 7 m, Kinect noise, camera pitched down 20 degrees) and at
 // 1280 x 800 (1 M points).
 //   build/bench/fusion_peers_bench [repeats=5] [resolution_m ...]   (default 0.05 0.02)
+//   build/bench/fusion_peers_bench replay [resolution_m=0.05] [repeats=3]   (recorded room frames)
 //   build/bench/fusion_peers_bench export [leaves=10000000] [repeats=3]   (.bt export, no copy)
 #include <octomap/OcTree.h>
 #include <pcl/io/pcd_io.h>
@@ -301,7 +302,57 @@ int ExportMain(size_t leaves, int repeats) {
   return 0;
 }
 
+// Replay of recorded frames (merges and re-fusion run this path): the room sequence of stream_bench
+// (216 frames 640x480, camera pitched 20 degrees, a loop and a 360-degree turn) recorded as a stream
+// records it (sensor frame, one point per cell of half the resolution, 1 mm), replayed into an
+// empty map one after the other (Replay) and in two stages (ReplayInOrder); trees compared.
+int ReplayMain(double resolution, int repeats) {
+  namespace sim = mapfuse::testing;
+  const sim::RoomSpec room = sim::LargeFurnishedRoom();
+  sim::DepthCameraSpec camera;
+  camera.width_px = 640;
+  camera.height_px = 480;
+  const auto poses = sim::RoomTrajectory(room, 144, 72, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  std::vector<mapfuse::core::RecordedScan> records;
+  mapfuse::core::RelativeScanOptions record_options;
+  record_options.cell_m = resolution / 2;
+  size_t kept = 0;
+  for (size_t i = 0; i < poses.size(); ++i) {
+    const auto frame = sim::RenderDepth(room, {poses[i]}, [&] {
+      sim::DepthCameraSpec c = camera;
+      c.seed = 1000 + i;
+      return c;
+    }()).front();
+    const Eigen::Isometry3f to_sensor = poses[i].inverse().cast<float>();
+    Points3f sensor;
+    for (const auto& p : frame.points_map) sensor.push_back(to_sensor * p);
+    mapfuse::core::RecordedScan r;
+    r.node = mapfuse::core::RecordedScan::Node{"bench", i, static_cast<int64_t>(i) * 33'000'000, poses[i]};
+    r.relative = std::make_shared<const mapfuse::core::RelativeScan>(
+        mapfuse::core::MakeRelativeScan(sensor, mapfuse::core::Pose3::Identity(), 8.0, record_options));
+    kept += r.relative->points.size();
+    records.push_back(std::move(r));
+  }
+  OccupancyMap::Options options;
+  options.resolution_m = resolution;
+  std::unique_ptr<OccupancyMap> a, b;
+  const double t_seq = MedianMs(repeats, [&] { a = std::make_unique<OccupancyMap>(options); }, [&] {
+    for (const auto& r : records) (void)a->Replay(r);
+  });
+  const double t_two = MedianMs(repeats, [&] { b = std::make_unique<OccupancyMap>(options); },
+                                [&] { mapfuse::core::ReplayInOrder(*b, records); });
+  std::printf("replay of %zu recorded room frames (%.0f points kept each) at %.0f cm, median of %d: one after the "
+              "other %.0f ms (%.0f frames/s), two stages %.0f ms (%.0f frames/s); %zu leaves, identical %s\n",
+              records.size(), double(kept) / double(records.size()), resolution * 100, repeats, t_seq,
+              1000.0 * double(records.size()) / t_seq, t_two, 1000.0 * double(records.size()) / t_two, b->NumLeaves(),
+              SameTree(a->tree(), b->tree()) ? "yes" : "NO");
+  return 0;
+}
+
 int main(int argc, char** argv) {
+  if (argc > 1 && std::string(argv[1]) == "replay") {
+    return ReplayMain(argc > 2 ? std::atof(argv[2]) : 0.05, argc > 3 ? std::atoi(argv[3]) : 3);
+  }
   if (argc > 1 && std::string(argv[1]) == "export") {
     return ExportMain(argc > 2 ? std::strtoull(argv[2], nullptr, 10) : 10'000'000, argc > 3 ? std::atoi(argv[3]) : 3);
   }

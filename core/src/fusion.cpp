@@ -8,6 +8,9 @@
 #include <algorithm>
 #include <array>
 #include <atomic>
+#include <condition_variable>
+#include <deque>
+#include <mutex>
 #include <cmath>
 #include <cstdlib>
 #include <exception>
@@ -477,6 +480,66 @@ OccupancyMap::PreparedUpdate OccupancyMap::Prepare(const RecordedScan& scan,
 
 ChangeSet OccupancyMap::ApplyPrepared(const PreparedUpdate& update) {
   return ApplyCodes(*tree_, update.codes, update.weights.hit, update.weights.miss);
+}
+
+void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans, const std::function<void()>& check) {
+  if (scans.size() < 2) {
+    for (const RecordedScan& s : scans) {
+      if (check) check();
+      (void)map.Replay(s);
+    }
+    return;
+  }
+  const OccupancyMap resolver(map.options());  // shares nothing with `map`
+  constexpr size_t kAhead = 3;
+  std::mutex mutex;
+  std::condition_variable changed;
+  std::deque<OccupancyMap::PreparedUpdate> queue;
+  bool produced_all = false, stop = false;
+  std::exception_ptr failure;
+  std::thread producer([&] {
+    try {
+      for (const RecordedScan& s : scans) {
+        if (check) check();
+        OccupancyMap::PreparedUpdate update = resolver.Prepare(s);
+        std::unique_lock lock(mutex);
+        changed.wait(lock, [&] { return queue.size() < kAhead || stop; });
+        if (stop) break;
+        queue.push_back(std::move(update));
+        changed.notify_all();
+      }
+    } catch (...) {
+      std::lock_guard lock(mutex);
+      failure = std::current_exception();
+    }
+    std::lock_guard lock(mutex);
+    produced_all = true;
+    changed.notify_all();
+  });
+  std::exception_ptr own_failure;
+  try {
+    for (;;) {
+      OccupancyMap::PreparedUpdate update;
+      {
+        std::unique_lock lock(mutex);
+        changed.wait(lock, [&] { return !queue.empty() || produced_all; });
+        if (queue.empty()) break;
+        update = std::move(queue.front());
+        queue.pop_front();
+        changed.notify_all();
+      }
+      if (check) check();
+      (void)map.ApplyPrepared(update);
+    }
+  } catch (...) {
+    own_failure = std::current_exception();
+    std::lock_guard lock(mutex);
+    stop = true;
+    changed.notify_all();
+  }
+  producer.join();
+  if (own_failure) std::rethrow_exception(own_failure);
+  if (failure) std::rethrow_exception(failure);
 }
 
 RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,

@@ -130,10 +130,8 @@ OccupancyMap BuildMerged(const OccupancyMap::Options& map_options, const Initial
   };
   auto replay_all = [&] {
     ++r.slam_insertions;
-    for (const RecordedScan& scan : measurements) {
-      ThrowIfCancelled(cancelled);
-      map.Replay(scan);
-    }
+    // Exactly Replay of each in order; the next scans' ray casting overlaps this one's tree update.
+    ReplayInOrder(map, measurements, [&] { ThrowIfCancelled(cancelled); });
   };
 
   switch (options.strategy) {

@@ -2,6 +2,7 @@
 #include <octomap/OcTree.h>
 
 #include <cstdio>
+#include <memory>
 #include <random>
 
 #include "mapfuse/core/error.h"
@@ -154,6 +155,48 @@ TEST(FusionTest, RejectsPointsOutsideTheRepresentableVolume) {
     EXPECT_EQ(e.reason(), "out_of_bounds");
   }
   EXPECT_EQ(map.NumNodes(), 0u);
+}
+
+}  // namespace
+}  // namespace mapfuse::core
+
+namespace mapfuse::core {
+namespace {
+
+// The two-stage replay of merges (ReplayInOrder) is the sequential Replay of each scan, exactly, for
+// map-frame and relative records alike; a check that throws stops it and the exception comes out.
+TEST(FusionTest, ReplayInOrderIsSequentialReplay) {
+  std::mt19937 rng(5);
+  OccupancyMap recorder(MapOptions());
+  std::vector<RecordedScan> scans;
+  for (int i = 0; i < 12; ++i) {
+    const Eigen::Vector3f origin(0.2f * static_cast<float>(i % 4), 0.1f * static_cast<float>(i % 3), 0.0f);
+    if (i % 2 == 0) {
+      scans.push_back(recorder.Record(BoxScan(rng, origin, 3000), origin, i % 3 == 0 ? 2.5 : -1.0));
+    } else {
+      RecordedScan r;
+      Pose3 T = Pose3::Identity();
+      T.translation() = origin.cast<double>();
+      r.node = RecordedScan::Node{"s", static_cast<uint64_t>(i), i, T};
+      Points3f local;
+      for (const auto& p : BoxScan(rng, origin, 3000)) local.push_back(p - origin);
+      r.relative = std::make_shared<const RelativeScan>(MakeRelativeScan(local, Pose3::Identity(), -1.0, {}));
+      scans.push_back(std::move(r));
+    }
+  }
+  OccupancyMap sequential(MapOptions()), pipelined(MapOptions());
+  for (const RecordedScan& s : scans) (void)sequential.Replay(s);
+  ReplayInOrder(pipelined, scans);
+  EXPECT_EQ(testing::TreeDifference(pipelined.tree(), sequential.tree()), "");
+  EXPECT_GT(pipelined.NumLeaves(), 1000u);
+
+  int calls = 0;
+  OccupancyMap stopped(MapOptions());
+  EXPECT_THROW(ReplayInOrder(stopped, scans,
+                             [&] {
+                               if (++calls > 10) throw Error(ErrorCode::kUnavailable, "cancelled", "stop");
+                             }),
+               Error);
 }
 
 }  // namespace

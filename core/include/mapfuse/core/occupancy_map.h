@@ -3,6 +3,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <iosfwd>
 #include <memory>
 #include <optional>
@@ -132,6 +133,15 @@ struct OctomapImportOptions {
 
 /// Default bound of ProjectToGrid's cells (width x height).
 inline constexpr uint64_t kDefaultMaxGridCells = 64'000'000;
+
+class OccupancyMap;
+/// Replays `scans` onto `map` in order — exactly map.Replay(s) for each — in two stages: a helper
+/// thread resolves and ray-casts the next scans (Prepare, on its own empty map of the same options)
+/// while this one updates the tree (ApplyPrepared). `check` runs before each scan on both threads
+/// and may throw to stop (e.g. at shutdown); the exception is rethrown here, the map then holds a
+/// prefix of the replay.
+void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans,
+                   const std::function<void()>& check = {});
 
 /// Threads that cast one scan's rays (InsertPointCloud, Replay, Prepare), process-wide; 0 = the
 /// machine's cores, at most 8 (the default). Scans of fewer than 4 096 end-point voxels use one.

@@ -1,5 +1,7 @@
 #include "mapfuse/core/filters.h"
 
+#include "mapfuse/core/occupancy_map.h"
+
 #include <pcl/filters/statistical_outlier_removal.h>
 #include <pcl/filters/voxel_grid.h>
 #include <pcl/point_cloud.h>
@@ -113,6 +115,7 @@ Cloud::Ptr MovingLeastSquares(const Cloud::Ptr& cloud, const FilterOptions::Mls&
   mls.setInputCloud(cloud);
   mls.setComputeNormals(false);
   mls.setPolynomialOrder(2);
+  mls.setNumberOfThreads(static_cast<unsigned>(FusionThreads()));  // OpenMP in PCL: the frame's points split
   mls.setSearchRadius(o.search_radius_m);  // also sets the Gaussian weight's parameter to radius^2
   if (o.upsampling_radius_m > 0.0) {
     mls.setUpsamplingMethod(pcl::MovingLeastSquares<pcl::PointXYZ, pcl::PointXYZ>::SAMPLE_LOCAL_PLANE);
@@ -214,8 +217,10 @@ Points3f ApplyCloudFilters(const Points3f& points, const FilterOptions& o) {
   }
   Cloud::Ptr cloud = ToPcl(points);
   if (cloud->empty()) return {};
-  if (o.statistical_outlier) cloud = RemoveStatisticalOutliers(cloud, *o.statistical_outlier);
-  if (o.voxel_grid && !cloud->empty()) cloud = VoxelGrid(cloud, *o.voxel_grid);
+  // Each stage on as little as it needs (issue 11): the voxel grid first (a 640 x 480 frame at 3 cm
+  // keeps a tenth of its points), then the outlier statistics and the surface fit on what is left.
+  if (o.voxel_grid) cloud = VoxelGrid(cloud, *o.voxel_grid);
+  if (o.statistical_outlier && !cloud->empty()) cloud = RemoveStatisticalOutliers(cloud, *o.statistical_outlier);
   if (o.mls && !cloud->empty()) cloud = MovingLeastSquares(cloud, *o.mls);
   return FromPcl(*cloud);
 }

@@ -1,5 +1,5 @@
 // Point-cloud filters of the streaming pipeline (docs/protocol.md `filters`): a pass-through box,
-// then PCL's statistical outlier removal, voxel-grid down-sampling and moving-least-squares
+// then PCL's voxel-grid down-sampling, statistical outlier removal and moving-least-squares
 // smoothing / up-sampling (Alexa et al. 2003, "Computing and rendering point set surfaces"; PCL's
 // pcl::MovingLeastSquares). PCL stays inside filters.cpp.
 #pragma once
@@ -56,7 +56,7 @@ void Validate(const FilterOptions& options);
 [[nodiscard]] Points3f PassThrough(const Points3f& points, const Eigen::Vector3f& min,
                                    const Eigen::Vector3f& max);
 
-/// Runs the set filters among statistical outlier removal, voxel grid and MLS, in that order; the
+/// Runs the set filters among voxel grid, statistical outlier removal and MLS, in that order; the
 /// pass-through box is not applied here (the pipeline applies it in its frame). Validates `options`
 /// first (see Validate). Non-finite points are dropped. Empty input gives empty output.
 /// Differences from calling PCL directly:

@@ -663,10 +663,12 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   struct LogState {
     uint64_t version = 0;
     uint64_t scans = 0;
+    uint64_t pose_epoch = 0;
     std::vector<core::RecordedScan> measurements;
   };
   auto read_log = [&] {
     LogState log;
+    log.pose_epoch = service_.PoseEpoch(map_id);  // first: a correction after it forces a rebuild
     log.version = service_.LatestVersion(map_id);
     log.scans = service_.store().CountMeasurements(map_id).scans;
     service_.store().ForEachMeasurement(map_id, log.version, [&](const core::RecordedScan& s) {
@@ -705,14 +707,56 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
   core::MergeReport report;
   std::optional<core::OccupancyMap> merged = build(log, report);
 
+  // Online and prior merges end by replaying the whole log in order, so frames fused while the merge
+  // was built only need replaying onto it: the exact result of a rebuild, at the cost of the new
+  // frames. Only when nothing but scans and stream commits landed since (a re-fusion moves old
+  // records, an import or another merge changes what the log means) and every new log row is in
+  // those versions; otherwise false, and the caller rebuilds.
+  uint64_t caught_up = 0;
+  auto catch_up = [&]() -> bool {
+    if (options.strategy == core::MergeStrategy::kIterative) return false;
+    if (service_.PoseEpoch(map_id) != log.pose_epoch) return false;  // old records moved
+    const uint64_t now = service_.LatestVersion(map_id);
+    if (now < log.version) return false;
+    for (const storage::VersionRecord& v : service_.store().ListVersions(map_id, log.version + 1, now)) {
+      const json src = json::parse(v.source, nullptr, false);
+      const json* kind = src.is_object() ? Member(src, "kind") : nullptr;
+      if (kind == nullptr || !kind->is_string() || (*kind != "scan" && *kind != "stream")) return false;
+    }
+    std::vector<core::RecordedScan> added;
+    if (now > log.version) {
+      service_.store().ForEachRecord(map_id, log.version + 1, now, [&](const core::RecordedScan& s, uint64_t) {
+        added.push_back(s);
+      });
+    }
+    const uint64_t scans_now = service_.store().CountMeasurements(map_id).scans;
+    if (log.scans + added.size() != scans_now) return false;
+    try {
+      core::ReplayInOrder(*merged, added, [&] {
+        if (shutting_down_.load()) ThrowShuttingDown();
+      });
+    } catch (const Error& e) {
+      if (e.reason() == "out_of_bounds") return false;  // rebuild: it refuses the same way
+      throw;
+    }
+    log.version = now;
+    log.scans = scans_now;
+    report.measurements += added.size();
+    caught_up += added.size();
+    return true;
+  };
+
   uint64_t based_on = 0;
   std::string source_text = source.dump();
   const auto result = service_.Modify(map_id, source_text, [&](core::OccupancyMap& current) {
     (void)check_log();  // again, inside the commit: nothing can have landed in between
-    if (service_.LatestVersion(map_id) != log.version || service_.store().CountMeasurements(map_id).scans != log.scans) {
-      // The map changed while the merge was built: rebuild from the log as it is now, inside the
-      // commit, so no scan lands between reading the log and committing the result.
+    if ((service_.LatestVersion(map_id) != log.version || service_.store().CountMeasurements(map_id).scans != log.scans) &&
+        !catch_up()) {
+      // The map changed while the merge was built in a way a replay of new frames cannot follow:
+      // rebuild from the log as it is now, inside the commit, so no scan lands between reading the
+      // log and committing the result.
       merged.reset();
+      caught_up = 0;
       log = read_log();
       check_budget(log);
       merged = build(log, report);
@@ -723,11 +767,13 @@ Response InitialGuessRoutes::Merge(const Request& r, int64_t map_id) {
     json completed = source;
     completed["measurements"] = report.measurements;
     completed["based_on_version"] = based_on;
+    if (caught_up > 0) completed["caught_up_measurements"] = caught_up;
     source_text = completed.dump();  // Modify reads the source after mutate returns
     return changes;
   });
   source["measurements"] = report.measurements;
   source["based_on_version"] = based_on;
+  if (caught_up > 0) source["caught_up_measurements"] = caught_up;
   return JsonResponse(200, {{"version", result.version},
                             {"changed_leaves", result.changed_leaves},
                             {"created_version", result.created_version},

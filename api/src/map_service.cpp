@@ -332,6 +332,8 @@ std::shared_ptr<MapService::LiveMap> MapService::Find(int64_t id) {
   ThrowLoading(id);
 }
 
+uint64_t MapService::PoseEpoch(int64_t id) { return Find(id)->pose_epoch.load(); }
+
 MapService::CommitResult MapService::Modify(int64_t id, const std::string& source_json,
                                             const std::function<core::ChangeSet(core::OccupancyMap&)>& mutate,
                                             const std::vector<core::RecordedScan>* measurements,
@@ -366,6 +368,8 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   }
   CommitResult result;
   result.version = write->base_version();
+  // Counted before the store call: a failed commit only makes a merge rebuild needlessly.
+  if (pose_updates != nullptr && !pose_updates->empty()) live->pose_epoch.fetch_add(1);
   if (changes.empty()) {
     // A scan that changed nothing (a saturated map) is still evidence for a later re-fusion.
     if ((measurements != nullptr && !measurements->empty()) || (pose_updates != nullptr && !pose_updates->empty())) {

@@ -130,6 +130,11 @@ class MapService {
                       const std::vector<core::RecordedScan>* measurements = nullptr,
                       const std::vector<storage::NodePose>* pose_updates = nullptr);
 
+  /// Counts the commits (Modify with pose_updates) that changed this map's stored node poses, with
+  /// or without a new version: a merge built before a change of it must be rebuilt. Lock-free (a
+  /// `mutate` may call it). Throws like Find.
+  [[nodiscard]] uint64_t PoseEpoch(int64_t id);
+
   /// A private copy of the map at `version` (re-fusion builds on it). Throws like Read.
   [[nodiscard]] core::OccupancyMap BuildAt(int64_t id, uint64_t version);
 
@@ -179,6 +184,7 @@ class MapService {
     std::unique_ptr<core::SharedMap> shared;
     std::mutex commit_mutex;  ///< serialises Modify on this map
     uint64_t leaves = 0;      ///< of the published version; guarded by commit_mutex
+    std::atomic<uint64_t> pose_epoch{0};  ///< commits that changed stored node poses (re-fusion)
   };
 
   std::shared_ptr<LiveMap> Find(int64_t id);

@@ -361,15 +361,33 @@ TEST_F(MergeTest, MergesRacingWithScansLoseAndRepeatNothing) {
     }
   });
   int merges = 0;
+  std::vector<json> answers;
   {
     testing::HttpClient client(server().port());
     for (int i = 0; i < 6; ++i) {
       const json body = {{"strategy", i % 2 ? "online" : "prior"}, {"initial_guess", raced_ig}};
-      EXPECT_EQ(client.Put(MapPath(raced, "/merge"), body.dump()).status, 200);
+      const auto r = client.Put(MapPath(raced, "/merge"), body.dump());
+      EXPECT_EQ(r.status, 200) << r.body;
+      if (r.status == 200) answers.push_back(json::parse(r.body));
       ++merges;
     }
   }
   scans.join();
+  // Each racing merge is exactly a merge built from scratch over the frames it counted, whether it
+  // was built from the log read before the commit, caught up inside it by replaying the frames that
+  // landed meanwhile (caught_up_measurements), or rebuilt there.
+  size_t caught_up = 0;
+  for (size_t i = 0; i < answers.size(); ++i) {
+    const size_t m = answers[i]["measurements"].get<size_t>();
+    caught_up += answers[i]["source"].value("caught_up_measurements", size_t{0});
+    const int64_t reference = CreateMap("reference" + std::to_string(i), kRes);
+    const int64_t reference_ig = Upload(reference, "", mesh)["id"];
+    for (size_t k = 0; k < m; ++k) InsertBinary(reference, frames[k].points_map, frames[k].origin_map);
+    Merge(reference, {{"strategy", i % 2 ? "online" : "prior"}, {"initial_guess", reference_ig}});
+    const std::string at = "/octomap.ot?version=" + std::to_string(answers[i]["version"].get<uint64_t>());
+    EXPECT_EQ(http().Get(MapPath(raced, at)).body, Bytes(reference)) << "merge " << i << " over " << m << " frames";
+  }
+  std::printf("racing merges: %zu frames caught up inside the commit\n", caught_up);
   for (const auto& f : frames) InsertBinary(quiet, f.points_map, f.origin_map);
   // Rebuilt from the log, the raced map is the quiet one: every scan logged once, in fusion order.
   EXPECT_EQ(Merge(raced, {{"strategy", "online"}, {"initial_guess", raced_ig}})["measurements"], frames.size());

@@ -1637,9 +1637,12 @@ paths:
       summary: Merge an initial guess with the measurements by a strategy (a new version)
       description: |
         Rebuilds the map from empty with the chosen strategy over the initial guess and the map's
-        recorded measurements (every scan and streamed frame, in order), inside the map's commit,
-        and commits the difference as a new version whose `source` says how it was made
-        (`kind: merge`, the strategy and its parameters, `measurements`, `based_on_version`).
+        recorded measurements (every scan and streamed frame, in order) off the map's commit (scans
+        and streams keep landing), then commits the difference as a new version whose `source`
+        says how it was made (`kind: merge`, the strategy and its parameters, `measurements`,
+        `based_on_version`, and `caught_up_measurements` when frames that landed during the build
+        were replayed onto it inside the commit; an iterative merge, or one during which a
+        re-fusion, import or other merge landed, is rebuilt inside the commit).
         Strategies (`docs/merging.md`): `iterative` (the IG and the SLAM cloud as one cloud each,
         in `sequence` order), `online` (IG once, then every scan), `prior` (the IG sets prior
         log-odds of its surface and, for closed meshes, of the volume it encloses; then every

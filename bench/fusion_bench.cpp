@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "bench_util.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/storage/store.h"
 
@@ -27,27 +28,8 @@ using mapfuse::core::Points3f;
 
 namespace {
 
-double MedianMs(int repeats, const std::function<void()>& setup, const std::function<void()>& run) {
-  std::vector<double> ms;
-  for (int i = 0; i < repeats; ++i) {
-    setup();
-    const auto t0 = std::chrono::steady_clock::now();
-    run();
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-  }
-  std::sort(ms.begin(), ms.end());
-  return ms[ms.size() / 2];
-}
-
-bool SameTree(const octomap::OcTree& a, const octomap::OcTree& b) {
-  if (a.size() != b.size() || a.getNumLeafNodes() != b.getNumLeafNodes()) return false;
-  auto ia = a.begin_tree(), ea = a.end_tree();
-  auto ib = b.begin_tree(), eb = b.end_tree();
-  for (; ia != ea && ib != eb; ++ia, ++ib) {
-    if (ia.getKey() != ib.getKey() || ia.getDepth() != ib.getDepth() || ia->getLogOdds() != ib->getLogOdds()) return false;
-  }
-  return ia == ea && ib == eb;
-}
+using mapfuse::bench::MedianMs;
+using mapfuse::bench::SameTree;
 
 // `warm`: the map already holds the same frame seen from 10 cm to the side (the next frame of a
 // stream), so the insertion updates existing voxels instead of creating them.

@@ -33,6 +33,7 @@
 #include <unordered_map>
 #include <vector>
 
+#include "bench_util.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "testing/room_sim.h"
 #ifdef MAPFUSE_HAVE_BONXAI
@@ -44,28 +45,8 @@ using mapfuse::core::Points3f;
 
 namespace {
 
-double MedianMs(int repeats, const std::function<void()>& setup, const std::function<void()>& run) {
-  std::vector<double> ms;
-  for (int i = 0; i < repeats; ++i) {
-    setup();
-    const auto t0 = std::chrono::steady_clock::now();
-    run();
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-  }
-  std::sort(ms.begin(), ms.end());
-  return ms[ms.size() / 2];
-}
-
-bool SameTree(const octomap::OcTree& a, const octomap::OcTree& b) {
-  if (a.size() != b.size() || a.getNumLeafNodes() != b.getNumLeafNodes()) return false;
-  auto ia = a.begin_tree(), ea = a.end_tree();
-  auto ib = b.begin_tree(), eb = b.end_tree();
-  for (; ia != ea && ib != eb; ++ia, ++ib) {
-    if (ia.getKey() != ib.getKey() || ia.getDepth() != ib.getDepth() || ia->getLogOdds() != ib->getLogOdds())
-      return false;
-  }
-  return ia == ea && ib == eb;
-}
+using mapfuse::bench::MedianMs;
+using mapfuse::bench::SameTree;
 
 uint64_t Pack(int x, int y, int z) {
   return (uint64_t(uint16_t(x)) << 32) | (uint64_t(uint16_t(y)) << 16) | uint64_t(uint16_t(z));
@@ -308,11 +289,7 @@ int ExportMain(size_t leaves, int repeats) {
 // empty map one after the other (Replay) and in two stages (ReplayInOrder); trees compared.
 int ReplayMain(double resolution, int repeats) {
   namespace sim = mapfuse::testing;
-  const sim::RoomSpec room = sim::LargeFurnishedRoom();
-  sim::DepthCameraSpec camera;
-  camera.width_px = 640;
-  camera.height_px = 480;
-  const auto poses = sim::RoomTrajectory(room, 144, 72, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  const auto [room, camera, poses] = sim::MakeRoomScaleSequence();
   std::vector<mapfuse::core::RecordedScan> records;
   mapfuse::core::RelativeScanOptions record_options;
   record_options.cell_m = resolution / 2;

@@ -169,11 +169,7 @@ Result RunSession(uint16_t port, int64_t map, const json& filters, int frames, d
 // the middle (216 frames), 640 x 480, ranges to 7 m, Kinect noise; as fast as acks allow and at 30 Hz.
 int RoomMain(int frames, std::vector<double> resolutions) {
   namespace sim = mapfuse::testing;
-  const sim::RoomSpec room = sim::LargeFurnishedRoom();
-  sim::DepthCameraSpec camera;
-  camera.width_px = 640;
-  camera.height_px = 480;
-  const auto poses = sim::RoomTrajectory(room, 144, 72, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  const auto [room, camera, poses] = sim::MakeRoomScaleSequence();
   Sequence seq;
   const double fx = 320.0 / std::tan(camera.horizontal_fov_rad / 2), fy = 240.0 / std::tan(camera.vertical_fov_rad / 2);
   seq.intrinsics = {{"fx", fx}, {"fy", fy}, {"cx", 319.5}, {"cy", 239.5}, {"width", 640}, {"height", 480}};

@@ -277,83 +277,35 @@ CorrectionOutcome Refusion::Apply(int64_t map_id, const std::map<NodeKey, core::
                               "would drop it (re-import or merge again after correcting; docs/refusion.md)");
       }
     }
-    // Two stages: this thread updates the tree, a helper reads, resolves and ray-casts the next
-    // records (on its own empty map of the same options: it shares nothing with `map`). In order,
-    // so the result is the sequential replay's, exactly; the ray casting of frame k+1 overlaps the
-    // tree update of frame k (each was half the time, the other core idle).
-    const core::OccupancyMap resolver(map.options());
-    std::mutex queue_mutex;
-    std::condition_variable queue_changed;
-    std::deque<core::OccupancyMap::PreparedUpdate> queue;
-    bool produced_all = false;
-    bool cancelled = false;
-    std::exception_ptr failure;
-    constexpr size_t kAhead = 3;
-    std::thread producer([&] {
-      try {
-        store.ForEachRecord(map_id, from, to, [&](const core::RecordedScan& record, uint64_t version) {
-          {
-            std::lock_guard lock(mutex_);
-            if (stopping_) ThrowShuttingDown();
-          }
-          logged.erase(version);
-          ++out.frames_replayed;
-          core::OccupancyMap::PreparedUpdate update;
-          const auto it = record.relative && record.node ? moves.find({record.node->session, record.node->node})
-                                                         : moves.end();
-          if (it != moves.end()) {
-            core::RecordedScan at_new = record;
-            at_new.node->T_map_base = it->second;
-            ++out.frames_moved;
-            try {
-              update = resolver.Prepare(at_new);
-            } catch (const core::Error& e) {
-              if (e.reason() != "out_of_bounds") throw;
-              throw core::Error(core::ErrorCode::kUnprocessable, "correction_out_of_bounds",
-                                "at its corrected pose node " + std::to_string(record.node->node) + " of session " +
-                                    record.node->session + " puts points outside the map's volume");
-            }
-          } else {
-            update = resolver.Prepare(record);
-          }
-          std::unique_lock lock(queue_mutex);
-          queue_changed.wait(lock, [&] { return queue.size() < kAhead || cancelled; });
-          if (cancelled) throw core::Error(core::ErrorCode::kInternal, "internal", "replay cancelled");
-          queue.push_back(std::move(update));
-          queue_changed.notify_all();
-        });
-      } catch (...) {
-        std::lock_guard lock(queue_mutex);
-        failure = std::current_exception();
-      }
-      std::lock_guard lock(queue_mutex);
-      produced_all = true;
-      queue_changed.notify_all();
-    });
-    try {
-      for (;;) {
-        core::OccupancyMap::PreparedUpdate update;
+    // Two stages (core::ReplayInOrder): a helper reads, resolves and ray-casts the next records
+    // while this thread updates the tree; in order, so exactly the sequential replay.
+    core::ReplayInOrder(map, [&](const core::EmitRecord& emit) {
+      store.ForEachRecord(map_id, from, to, [&](const core::RecordedScan& record, uint64_t version) {
         {
-          std::unique_lock lock(queue_mutex);
-          queue_changed.wait(lock, [&] { return !queue.empty() || produced_all; });
-          if (queue.empty()) break;
-          update = std::move(queue.front());
-          queue.pop_front();
-          queue_changed.notify_all();
+          std::lock_guard lock(mutex_);
+          if (stopping_) ThrowShuttingDown();
         }
-        (void)map.ApplyPrepared(update);
-      }
-    } catch (...) {
-      {
-        std::lock_guard lock(queue_mutex);
-        cancelled = true;
-        queue_changed.notify_all();
-      }
-      producer.join();
-      throw;
-    }
-    producer.join();
-    if (failure) std::rethrow_exception(failure);
+        logged.erase(version);
+        ++out.frames_replayed;
+        const auto it = record.relative && record.node ? moves.find({record.node->session, record.node->node})
+                                                       : moves.end();
+        if (it == moves.end()) {
+          emit(record);
+          return;
+        }
+        core::RecordedScan at_new = record;
+        at_new.node->T_map_base = it->second;
+        ++out.frames_moved;
+        try {
+          emit(at_new);
+        } catch (const core::Error& e) {
+          if (e.reason() != "out_of_bounds") throw;
+          throw core::Error(core::ErrorCode::kUnprocessable, "correction_out_of_bounds",
+                            "at its corrected pose node " + std::to_string(record.node->node) + " of session " +
+                                record.node->session + " puts points outside the map's volume");
+        }
+      });
+    });
     if (!logged.empty()) {
       throw core::Error(core::ErrorCode::kConflict, "refusion_conflict",
                         "version " + std::to_string(*logged.begin()) +

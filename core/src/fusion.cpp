@@ -482,14 +482,7 @@ ChangeSet OccupancyMap::ApplyPrepared(const PreparedUpdate& update) {
   return ApplyCodes(*tree_, update.codes, update.weights.hit, update.weights.miss);
 }
 
-void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans, const std::function<void()>& check) {
-  if (scans.size() < 2) {
-    for (const RecordedScan& s : scans) {
-      if (check) check();
-      (void)map.Replay(s);
-    }
-    return;
-  }
+void ReplayInOrder(OccupancyMap& map, const std::function<void(const EmitRecord& emit)>& produce) {
   const OccupancyMap resolver(map.options());  // shares nothing with `map`
   constexpr size_t kAhead = 3;
   std::mutex mutex;
@@ -499,15 +492,14 @@ void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans, co
   std::exception_ptr failure;
   std::thread producer([&] {
     try {
-      for (const RecordedScan& s : scans) {
-        if (check) check();
+      produce([&](const RecordedScan& s) {
         OccupancyMap::PreparedUpdate update = resolver.Prepare(s);
         std::unique_lock lock(mutex);
         changed.wait(lock, [&] { return queue.size() < kAhead || stop; });
-        if (stop) break;
+        if (stop) throw Error(ErrorCode::kInternal, "internal", "replay stopped: the tree update failed");
         queue.push_back(std::move(update));
         changed.notify_all();
-      }
+      });
     } catch (...) {
       std::lock_guard lock(mutex);
       failure = std::current_exception();
@@ -528,7 +520,6 @@ void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans, co
         queue.pop_front();
         changed.notify_all();
       }
-      if (check) check();
       (void)map.ApplyPrepared(update);
     }
   } catch (...) {
@@ -540,6 +531,22 @@ void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans, co
   producer.join();
   if (own_failure) std::rethrow_exception(own_failure);
   if (failure) std::rethrow_exception(failure);
+}
+
+void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans, const std::function<void()>& check) {
+  if (scans.size() < 2) {  // nothing to overlap
+    for (const RecordedScan& s : scans) {
+      if (check) check();
+      (void)map.Replay(s);
+    }
+    return;
+  }
+  ReplayInOrder(map, [&](const EmitRecord& emit) {
+    for (const RecordedScan& s : scans) {
+      if (check) check();
+      emit(s);
+    }
+  });
 }
 
 RecordedScan OccupancyMap::Record(const Points3f& points_map, const Eigen::Vector3f& origin_map,

@@ -2,7 +2,6 @@
 // per database; a full disk answers 507 and changes nothing; online backup and restore; per-map leaf
 // budgets; merge budgets; SIGTERM cancels a running merge with an answer to its client.
 #include <signal.h>
-#include <sqlite3.h>
 #include <sys/wait.h>
 
 #include <atomic>
@@ -11,26 +10,18 @@
 #include <thread>
 
 #include "e2e_fixture.h"
+#include "testing/exec_sql.h"
 #include "mapfuse/core/error.h"
 #include "mapfuse/storage/backup.h"
 
 namespace mapfuse::e2e {
 namespace {
 
+using testing::ExecSql;
+
 constexpr double kResolutionM = 0.05;
 constexpr int kScanPoints = 4000;
 
-/// Runs SQL on a database file while no server has it open (to damage it as a disk would).
-void ExecSql(const std::filesystem::path& db, const std::string& sql) {
-  sqlite3* handle = nullptr;
-  ASSERT_EQ(sqlite3_open(db.c_str(), &handle), SQLITE_OK);
-  char* message = nullptr;
-  const int rc = sqlite3_exec(handle, sql.c_str(), nullptr, nullptr, &message);
-  const std::string text = message != nullptr ? message : "";
-  sqlite3_free(message);
-  sqlite3_close(handle);
-  ASSERT_EQ(rc, SQLITE_OK) << sql << ": " << text;
-}
 
 /// Runs `mapfused <args>` to completion: its exit code and what it printed (stdout and stderr).
 std::pair<int, std::string> RunMapfused(const std::vector<std::string>& args) {

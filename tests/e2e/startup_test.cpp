@@ -2,7 +2,6 @@
 // /readyz ready; until a map is restored every route on it answers 503 map_loading with
 // Retry-After, never a 404 or an empty map. The restore is held at a gate file
 // (--load-gate-file, a test hook), so each window is observed without depending on timing.
-#include <sqlite3.h>
 
 #include <chrono>
 #include <filesystem>
@@ -13,10 +12,13 @@
 #include <thread>
 
 #include "e2e_fixture.h"
+#include "testing/exec_sql.h"
 #include "testing/ws_client.h"
 
 namespace mapfuse::e2e {
 namespace {
+
+using testing::ExecSql;
 
 constexpr double kResolutionM = 0.05;
 constexpr int kScanPoints = 3000;
@@ -135,17 +137,6 @@ class StartupTest : public MapfusedTest {
   }
 };
 
-/// Runs SQL on a database file while no server has it open (to damage it as a disk would).
-void ExecSql(const std::filesystem::path& db, const std::string& sql) {
-  sqlite3* handle = nullptr;
-  ASSERT_EQ(sqlite3_open(db.c_str(), &handle), SQLITE_OK);
-  char* message = nullptr;
-  const int rc = sqlite3_exec(handle, sql.c_str(), nullptr, nullptr, &message);
-  const std::string text = message != nullptr ? message : "";
-  sqlite3_free(message);
-  sqlite3_close(handle);
-  ASSERT_EQ(rc, SQLITE_OK) << sql << ": " << text;
-}
 
 // ---- the restore window ---------------------------------------------------------------------
 

@@ -17,6 +17,8 @@
 #include "mapfuse/core/change_set.h"
 #include "mapfuse/core/error.h"
 #include "mapfuse/storage/store.h"
+#include "testing/exec_sql.h"
+#include "testing/temp_dir.h"
 
 namespace mapfuse::storage {
 namespace {
@@ -89,38 +91,9 @@ TEST(SnapshotPolicyTest, PlacementAlongAHistory) {
 
 // ---- the store: a consistent synthetic history ------------------------------------------------
 
-/// A fresh directory removed with everything in it when the test ends.
-class TempDir {
- public:
-  TempDir() {
-    const char* base = std::getenv("TMPDIR");
-    std::string pattern =
-        std::string(base != nullptr && *base != '\0' ? base : "/tmp") + "/mapfuse-history-XXXXXX";
-    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    path_ = pattern;
-  }
-  ~TempDir() {
-    std::error_code ignored;
-    std::filesystem::remove_all(path_, ignored);
-  }
-  TempDir(const TempDir&) = delete;
-  TempDir& operator=(const TempDir&) = delete;
-  [[nodiscard]] std::string File(const std::string& name) const { return (path_ / name).string(); }
+using testing::TempDir;
 
- private:
-  std::filesystem::path path_;
-};
-
-void Exec(const std::string& path, const std::string& sql) {
-  sqlite3* db = nullptr;
-  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
-  char* message = nullptr;
-  const int rc = sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &message);
-  const std::string text = message != nullptr ? message : "";
-  sqlite3_free(message);
-  sqlite3_close(db);
-  ASSERT_EQ(rc, SQLITE_OK) << sql << ": " << text;
-}
+void Exec(const std::string& path, const std::string& sql) { testing::ExecSql(path, sql); }
 
 using State = std::map<uint64_t, float>;  // packed address -> log-odds of the leaf there
 

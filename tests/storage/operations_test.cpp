@@ -15,6 +15,7 @@
 #include "mapfuse/core/error.h"
 #include "mapfuse/storage/backup.h"
 #include "mapfuse/storage/store.h"
+#include "testing/temp_dir.h"
 
 namespace mapfuse::storage {
 namespace {
@@ -25,26 +26,7 @@ constexpr double kResolutionM = 0.05;
 constexpr int64_t kTimeMs = 1'700'000'000'000;
 constexpr const char* kSource = R"({"kind":"scan"})";
 
-class TempDir {
- public:
-  TempDir() {
-    const char* base = std::getenv("TMPDIR");
-    std::string pattern =
-        std::string(base != nullptr && *base != '\0' ? base : "/tmp") + "/mapfuse-ops-XXXXXX";
-    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    path_ = pattern;
-  }
-  ~TempDir() {
-    std::error_code ignored;
-    std::filesystem::remove_all(path_, ignored);
-  }
-  TempDir(const TempDir&) = delete;
-  TempDir& operator=(const TempDir&) = delete;
-  [[nodiscard]] std::string File(const std::string& name) const { return (path_ / name).string(); }
-
- private:
-  std::filesystem::path path_;
-};
+using testing::TempDir;
 
 StoreOptions OptionsFor(const std::string& path, uint64_t max_db_bytes = 0) {
   StoreOptions options;

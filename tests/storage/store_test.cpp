@@ -21,6 +21,7 @@
 
 #include "mapfuse/core/change_set.h"
 #include "mapfuse/core/error.h"
+#include "testing/temp_dir.h"
 
 namespace mapfuse::storage {
 namespace {
@@ -35,27 +36,7 @@ constexpr const char* kCreateSource = R"({"kind":"create"})";
 
 // ---- helpers ----------------------------------------------------------------------------------
 
-/// A fresh directory removed with everything in it when the test ends.
-class TempDir {
- public:
-  TempDir() {
-    const char* base = std::getenv("TMPDIR");
-    std::string pattern = std::string(base != nullptr && *base != '\0' ? base : "/tmp") + "/mapfuse-store-XXXXXX";
-    if (mkdtemp(pattern.data()) == nullptr) throw std::runtime_error("mkdtemp failed");
-    path_ = pattern;
-  }
-  ~TempDir() {
-    std::error_code ignored;
-    std::filesystem::remove_all(path_, ignored);
-  }
-  TempDir(const TempDir&) = delete;
-  TempDir& operator=(const TempDir&) = delete;
-
-  [[nodiscard]] std::string File(const std::string& name) const { return (path_ / name).string(); }
-
- private:
-  std::filesystem::path path_;
-};
+using testing::TempDir;
 
 StoreOptions OptionsFor(const std::string& path, SyncMode sync = SyncMode::kFull) {
   StoreOptions options;

@@ -193,21 +193,40 @@ std::vector<Eigen::Isometry3d> RoomTrajectory(const RoomSpec& room, int loop_pos
   return poses;
 }
 
-std::vector<float> RenderDepthImage(const RoomSpec& room, const Eigen::Isometry3d& T_map_camera,
-                                    const DepthCameraSpec& camera, uint64_t rng_seed) {
-  std::vector<Box3d> solids = SolidBoxes(room);
-  for (const Box3d& b : SurroundingBoxes(room)) solids.push_back(b);
-  std::mt19937_64 rng(rng_seed);
-  std::normal_distribution<double> gauss(0.0, 1.0);
-  std::uniform_real_distribution<double> uniform(0.0, 1.0);
+RoomScaleSequence MakeRoomScaleSequence() {
+  RoomScaleSequence seq;
+  seq.room = LargeFurnishedRoom();
+  seq.camera.width_px = 640;
+  seq.camera.height_px = 480;
+  seq.poses = RoomTrajectory(seq.room, 144, 72, 1.2, 20.0 * 3.14159265358979323846 / 180.0);
+  return seq;
+}
+
+namespace {
+
+// The random numbers of a rendering, kept across poses (the normal distribution caches a value).
+struct Noise {
+  explicit Noise(uint64_t seed) : rng(seed) {}
+  std::mt19937_64 rng;
+  std::normal_distribution<double> gauss{0.0, 1.0};
+  std::uniform_real_distribution<double> uniform{0.0, 1.0};
+};
+
+// Ray casts every pixel of one pose against `solids`, drawing a drop-out and a noise number per
+// pixel (both for every pixel, so the sequence does not depend on what is hit), and calls
+// on_return(u, v, depth, dir_map) for each return kept (depth along the optical axis; the point is
+// origin + depth * dir_map).
+template <class OnReturn>
+void RenderPose(const std::vector<Box3d>& solids, const Eigen::Isometry3d& T_map_camera,
+                const DepthCameraSpec& camera, Noise& noise, OnReturn&& on_return) {
   const double fx = (camera.width_px / 2.0) / std::tan(camera.horizontal_fov_rad / 2);
   const double fy = (camera.height_px / 2.0) / std::tan(camera.vertical_fov_rad / 2);
-  std::vector<float> image(static_cast<size_t>(camera.width_px) * camera.height_px, 0.0f);
   const Eigen::Vector3d origin = T_map_camera.translation();
   for (int v = 0; v < camera.height_px; ++v) {
     for (int u = 0; u < camera.width_px; ++u) {
-      const double drop = uniform(rng);
-      const double n = gauss(rng);
+      const double drop = noise.uniform(noise.rng);
+      const double n = noise.gauss(noise.rng);
+      // Ray with unit depth (z = 1) in the optical frame.
       const Eigen::Vector3d ray_camera((u + 0.5 - camera.width_px / 2.0) / fx,
                                        (v + 0.5 - camera.height_px / 2.0) / fy, 1.0);
       const Eigen::Vector3d dir_map = T_map_camera.linear() * ray_camera;
@@ -218,47 +237,43 @@ std::vector<float> RenderDepthImage(const RoomSpec& room, const Eigen::Isometry3
       if (!std::isfinite(depth) || drop < camera.missing_fraction) continue;
       if (camera.noise) depth += n * (0.0012 + 0.0019 * (depth - 0.4) * (depth - 0.4));
       if (depth < camera.min_depth_m || depth > camera.max_depth_m) continue;
-      image[static_cast<size_t>(v) * camera.width_px + u] = static_cast<float>(depth);
+      on_return(u, v, depth, dir_map);
     }
   }
+}
+
+std::vector<Box3d> RenderedBoxes(const RoomSpec& room) {
+  std::vector<Box3d> solids = SolidBoxes(room);
+  for (const Box3d& b : SurroundingBoxes(room)) solids.push_back(b);
+  return solids;
+}
+
+}  // namespace
+
+std::vector<float> RenderDepthImage(const RoomSpec& room, const Eigen::Isometry3d& T_map_camera,
+                                    const DepthCameraSpec& camera, uint64_t rng_seed) {
+  Noise noise(rng_seed);
+  std::vector<float> image(static_cast<size_t>(camera.width_px) * camera.height_px, 0.0f);
+  RenderPose(RenderedBoxes(room), T_map_camera, camera, noise, [&](int u, int v, double depth, const Eigen::Vector3d&) {
+    image[static_cast<size_t>(v) * camera.width_px + u] = static_cast<float>(depth);
+  });
   return image;
 }
 
 std::vector<SimulatedFrame> RenderDepth(const RoomSpec& room,
                                         const std::vector<Eigen::Isometry3d>& trajectory,
                                         const DepthCameraSpec& camera) {
-  std::vector<Box3d> solids = SolidBoxes(room);
-  for (const Box3d& b : SurroundingBoxes(room)) solids.push_back(b);
-  std::mt19937_64 rng(camera.seed);
-  std::normal_distribution<double> gauss(0.0, 1.0);
-  std::uniform_real_distribution<double> uniform(0.0, 1.0);
-  const double fx = (camera.width_px / 2.0) / std::tan(camera.horizontal_fov_rad / 2);
-  const double fy = (camera.height_px / 2.0) / std::tan(camera.vertical_fov_rad / 2);
+  const std::vector<Box3d> solids = RenderedBoxes(room);
+  Noise noise(camera.seed);  // one sequence over all poses
   std::vector<SimulatedFrame> frames;
   for (const Eigen::Isometry3d& T_map_camera : trajectory) {
     SimulatedFrame frame;
     frame.T_map_camera = T_map_camera;
     frame.origin_map = T_map_camera.translation().cast<float>();
     const Eigen::Vector3d origin = T_map_camera.translation();
-    for (int v = 0; v < camera.height_px; ++v) {
-      for (int u = 0; u < camera.width_px; ++u) {
-        // Draw both numbers for every pixel so the sequence does not depend on what is hit.
-        const double drop = uniform(rng);
-        const double n = gauss(rng);
-        // Ray with unit depth (z = 1) in the optical frame.
-        const Eigen::Vector3d ray_camera((u + 0.5 - camera.width_px / 2.0) / fx,
-                                         (v + 0.5 - camera.height_px / 2.0) / fy, 1.0);
-        const Eigen::Vector3d dir_map = T_map_camera.linear() * ray_camera;
-        double depth = std::numeric_limits<double>::infinity();
-        for (const Box3d& b : solids) {
-          if (const std::optional<double> t = Intersect(b, origin, dir_map)) depth = std::min(depth, *t);
-        }
-        if (!std::isfinite(depth) || drop < camera.missing_fraction) continue;
-        if (camera.noise) depth += n * (0.0012 + 0.0019 * (depth - 0.4) * (depth - 0.4));
-        if (depth < camera.min_depth_m || depth > camera.max_depth_m) continue;
-        frame.points_map.push_back((origin + depth * dir_map).cast<float>());
-      }
-    }
+    RenderPose(solids, T_map_camera, camera, noise, [&](int, int, double depth, const Eigen::Vector3d& dir_map) {
+      frame.points_map.push_back((origin + depth * dir_map).cast<float>());
+    });
     frames.push_back(std::move(frame));
   }
   return frames;

@@ -84,6 +84,16 @@ struct SimulatedFrame {
                                                             int turn_poses, double height_m = 1.2,
                                                             double pitch_rad = 0.0);
 
+/// Issue 11's room-scale sequence (stream_bench room, fusion_peers_bench replay): LargeFurnishedRoom,
+/// a loop of 144 poses and a 360-degree turn of 72 (216 frames), camera 1.2 m high pitched down 20
+/// degrees, 640 x 480, ranges to 7 m.
+struct RoomScaleSequence {
+  RoomSpec room;
+  DepthCameraSpec camera;
+  std::vector<Eigen::Isometry3d> poses;
+};
+[[nodiscard]] RoomScaleSequence MakeRoomScaleSequence();
+
 /// One depth image (metres along the optical axis, row-major, 0 = no return) of the camera at a pose,
 /// with the same noise and drop-outs RenderDepth draws from `rng_seed`.
 [[nodiscard]] std::vector<float> RenderDepthImage(const RoomSpec& room, const Eigen::Isometry3d& T_map_camera,

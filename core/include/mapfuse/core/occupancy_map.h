@@ -135,11 +135,15 @@ struct OctomapImportOptions {
 inline constexpr uint64_t kDefaultMaxGridCells = 64'000'000;
 
 class OccupancyMap;
-/// Replays `scans` onto `map` in order — exactly map.Replay(s) for each — in two stages: a helper
-/// thread resolves and ray-casts the next scans (Prepare, on its own empty map of the same options)
-/// while this one updates the tree (ApplyPrepared). `check` runs before each scan on both threads
-/// and may throw to stop (e.g. at shutdown); the exception is rethrown here, the map then holds a
-/// prefix of the replay.
+/// Replays records onto `map` in order — exactly map.Replay(r) for each — in two stages: a helper
+/// thread resolves and ray-casts the next records (Prepare, on its own empty map of the same
+/// options) while this one updates the tree (ApplyPrepared). `produce` runs on the helper and calls
+/// `emit` for each record in order; emit throws what Prepare throws (and stops the producer once the
+/// tree update failed). An exception from either side is rethrown here (the tree update's first);
+/// the map then holds a prefix of the replay.
+using EmitRecord = std::function<void(const RecordedScan&)>;
+void ReplayInOrder(OccupancyMap& map, const std::function<void(const EmitRecord& emit)>& produce);
+/// The same over a list; `check` runs before each record and may throw to stop (e.g. at shutdown).
 void ReplayInOrder(OccupancyMap& map, const std::vector<RecordedScan>& scans,
                    const std::function<void()>& check = {});
 

@@ -12,6 +12,7 @@
 // rendered at 640 x 480 (ranges to 7 m, Kinect noise, camera pitched down 20 degrees) and at
 // 1280 x 800 (1 M points).
 //   build/bench/fusion_peers_bench [repeats=5] [resolution_m ...]   (default 0.05 0.02)
+//   build/bench/fusion_peers_bench filters [repeats=3]   (the thesis filter chain, before/after order)
 //   build/bench/fusion_peers_bench replay [resolution_m=0.05] [repeats=3]   (recorded room frames)
 //   build/bench/fusion_peers_bench export [leaves=10000000] [repeats=3]   (.bt export, no copy)
 #include <octomap/OcTree.h>
@@ -34,6 +35,7 @@
 #include <vector>
 
 #include "bench_util.h"
+#include "mapfuse/core/filters.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "testing/room_sim.h"
 #ifdef MAPFUSE_HAVE_BONXAI
@@ -326,7 +328,37 @@ int ReplayMain(double resolution, int repeats) {
   return 0;
 }
 
+// The thesis filter chain on one room-scale 640x480 frame (voxel grid 3 cm, statistical outlier
+// removal k = 8, MLS r = 6 cm): the order before issue 11 (outlier removal on the whole frame, then
+// the voxel grid, then MLS on one thread, each stage run alone in that order) against
+// ApplyCloudFilters now (voxel grid first, MLS on the fusion threads).
+int FiltersMain(int repeats) {
+  using mapfuse::core::ApplyCloudFilters;
+  using mapfuse::core::FilterOptions;
+  const Points3f frame = RoomFrame(640, 480);
+  FilterOptions sor, voxel, mls, chain;
+  sor.statistical_outlier = FilterOptions::StatisticalOutlier{8, 1.0};
+  voxel.voxel_grid = FilterOptions::VoxelGrid{0.03};
+  mls.mls = FilterOptions::Mls{0.06, 0.0, 0.0};
+  chain.statistical_outlier = sor.statistical_outlier;
+  chain.voxel_grid = voxel.voxel_grid;
+  chain.mls = mls.mls;
+  size_t before_points = 0, after_points = 0;
+  const double t_before = MedianMs(repeats, [] { mapfuse::core::SetFusionThreads(1); }, [&] {
+    before_points = ApplyCloudFilters(ApplyCloudFilters(ApplyCloudFilters(frame, sor), voxel), mls).size();
+  });
+  mapfuse::core::SetFusionThreads(0);
+  const double t_after = MedianMs(repeats, [] {}, [&] { after_points = ApplyCloudFilters(frame, chain).size(); });
+  std::printf("filter chain on a %zu-point room frame, median of %d: before (SOR, voxel, MLS on one thread) %.0f ms "
+              "(%.1f frames/s, %zu points out); now (voxel, SOR, MLS on %zu threads) %.0f ms (%.1f frames/s, %zu "
+              "points out)\n",
+              frame.size(), repeats, t_before, 1000.0 / t_before, before_points, mapfuse::core::FusionThreads(), t_after,
+              1000.0 / t_after, after_points);
+  return 0;
+}
+
 int main(int argc, char** argv) {
+  if (argc > 1 && std::string(argv[1]) == "filters") return FiltersMain(argc > 2 ? std::atoi(argv[2]) : 3);
   if (argc > 1 && std::string(argv[1]) == "replay") {
     return ReplayMain(argc > 2 ? std::atof(argv[2]) : 0.05, argc > 3 ? std::atoi(argv[3]) : 3);
   }

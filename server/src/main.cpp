@@ -71,8 +71,9 @@ int main(int argc, char** argv) {
     std::optional<server::Server> server(std::in_place, options.server, api);
     server->Run();
     // From here on a second SIGTERM/SIGINT (Ctrl-C twice, a supervisor's repeat) must not kill the
-    // process half-way through the API's teardown, where sessions commit what they hold. The
-    // server's signal set restores the default action when it is destroyed: ignore them again then.
+    // process half-way through the API's teardown, where sessions commit what they hold. ~Server
+    // releases its signal set and ignores them again itself (the set's destruction restores the
+    // default action); this covers the rest.
     IgnoreStopSignals();
     const int left = server->handlers_left();
     if (left == 0) {

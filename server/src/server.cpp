@@ -265,6 +265,16 @@ Server::~Server() {
   impl_->ioc.stop();
   for (auto& thread : impl_->io_threads) thread.join();
   impl_->workers.join();
+  if (impl_->options.handle_signals) {
+    // Destroying the signal set restores the default action, and the rest of the teardown (the
+    // pool, the io_context, the sessions of `state`) takes a while: a supervisor's second SIGTERM
+    // then killed the process half-way (exit 143). Release the set here and ignore the signals at
+    // once, before the members go.
+    boost::system::error_code ignored;
+    impl_->signals.clear(ignored);
+    std::signal(SIGTERM, SIG_IGN);
+    std::signal(SIGINT, SIG_IGN);
+  }
 }
 
 void Server::Run() {

@@ -44,6 +44,7 @@ target_link_libraries(mapfuse_octomap INTERFACE ${OCTOMAP_LIBRARIES})
 add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 add_subdirectory(core)
+add_subdirectory(core/rbpf)  # mapfuse_rbpf: the laser SLAM filter (issue 12)
 add_subdirectory(storage)
 add_subdirectory(api)
 if(MAPFUSE_FUZZ)

@@ -65,3 +65,10 @@ endif()
 # before schema 5 against the current one, in process on the storage API.
 add_executable(history_bench history_bench.cpp)
 target_link_libraries(history_bench PRIVATE mapfuse_storage mapfuse_core)
+
+# The RBPF laser SLAM filter on the CARMEN corrected logs (issue 12, docs/rbpf.md).
+find_package(ZLIB REQUIRED)
+add_executable(rbpf_bench rbpf_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/carmen_log.cpp)
+target_include_directories(rbpf_bench PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+target_compile_definitions(rbpf_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
+target_link_libraries(rbpf_bench PRIVATE mapfuse_rbpf ZLIB::ZLIB)

@@ -68,19 +68,12 @@ TiledGrid::Tile* TiledGrid::MutableTile(int tx, int ty) {
   return slot.get();
 }
 
-const TiledGrid::Tile* TiledGrid::TileAt(int cx, int cy) const {
-  const int tx = (cx >> kTileBits) - tile_x0_;
-  const int ty = (cy >> kTileBits) - tile_y0_;
-  if (tx < 0 || ty < 0 || tx >= tiles_w_ || ty >= tiles_h_) return nullptr;
-  return tiles_[static_cast<size_t>(ty) * tiles_w_ + tx].get();
-}
-
 void TiledGrid::Add(int cx, int cy, float delta, float min, float max) {
   const int tx = cx >> kTileBits;
   const int ty = cy >> kTileBits;
   Cover(tx, ty, tx, ty);
   Tile* tile = MutableTile(tx, ty);
-  float& cell = tile->log_odds[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))];
+  float& cell = tile->cells[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))].log_odds;
   cell = Apply(cell, delta, min, max);
 }
 
@@ -91,10 +84,12 @@ void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan
   const double s = std::sin(T_map_laser.theta_rad);
   const CellIndex start = CellOf(T_map_laser.x_m, T_map_laser.y_m);
   std::vector<CellIndex> ends(scan.beams.size());
+  std::vector<std::pair<double, double>> ends_m(scan.beams.size());
   int x_lo = start.x, x_hi = start.x, y_lo = start.y, y_hi = start.y;
   for (size_t i = 0; i < scan.beams.size(); ++i) {
     const Beam& b = scan.beams[i];
-    ends[i] = CellOf(T_map_laser.x_m + c * b.x_m - s * b.y_m, T_map_laser.y_m + s * b.x_m + c * b.y_m);
+    ends_m[i] = {T_map_laser.x_m + c * b.x_m - s * b.y_m, T_map_laser.y_m + s * b.x_m + c * b.y_m};
+    ends[i] = CellOf(ends_m[i].first, ends_m[i].second);
     x_lo = std::min(x_lo, ends[i].x);
     x_hi = std::max(x_hi, ends[i].x);
     y_lo = std::min(y_lo, ends[i].y);
@@ -105,7 +100,7 @@ void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan
   int cached_tx = std::numeric_limits<int>::min();
   int cached_ty = 0;
   Tile* cached = nullptr;
-  const auto update = [&](int cx, int cy, float delta) {
+  const auto update = [&](int cx, int cy, float delta) -> Cell& {
     const int tx = cx >> kTileBits;
     const int ty = cy >> kTileBits;
     if (tx != cached_tx || ty != cached_ty) {
@@ -113,9 +108,12 @@ void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan
       cached_tx = tx;
       cached_ty = ty;
     }
-    float& cell = cached->log_odds[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))];
-    cell = Apply(cell, delta, min, max);
+    Cell& cell = cached->cells[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))];
+    cell.log_odds = Apply(cell.log_odds, delta, min, max);
+    return cell;
   };
+  const double inv_res = 1.0 / resolution_m_;
+  const auto sub_cell = [](double v) { return std::clamp(v * 256.0, 0.0, 255.0); };
 
   for (size_t i = 0; i < scan.beams.size(); ++i) {
     // Bresenham from the laser's cell to the end cell; the end cell itself is handled after.
@@ -136,7 +134,18 @@ void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan
         y += sy;
       }
     }
-    update(end.x, end.y, scan.beams[i].hit ? hit : miss);
+    if (!scan.beams[i].hit) {
+      update(end.x, end.y, miss);
+      continue;
+    }
+    Cell& cell = update(end.x, end.y, hit);
+    // Running mean of the hit positions (a moving average once the count saturates).
+    const double fx = sub_cell(ends_m[i].first * inv_res - end.x);
+    const double fy = sub_cell(ends_m[i].second * inv_res - end.y);
+    if (cell.hits < 255) ++cell.hits;
+    const double k = 1.0 / cell.hits;
+    cell.mean_x = static_cast<uint8_t>(std::lround(std::clamp(cell.mean_x + k * (fx - 0.5 - cell.mean_x), 0.0, 255.0)));
+    cell.mean_y = static_cast<uint8_t>(std::lround(std::clamp(cell.mean_y + k * (fy - 0.5 - cell.mean_y), 0.0, 255.0)));
   }
 }
 
@@ -190,8 +199,8 @@ double TiledGrid::MemoryBytes() const {
 }
 
 bool TiledGrid::SharesTileAt(const TiledGrid& other, int cx, int cy) const {
-  const Tile* a = TileAt(cx, cy);
-  return a != nullptr && a == other.TileAt(cx, cy);
+  const Tile* a = TileOf(cx, cy);
+  return a != nullptr && a == other.TileOf(cx, cy);
 }
 
 }  // namespace mapfuse::rbpf

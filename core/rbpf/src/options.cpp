@@ -45,7 +45,10 @@ void Validate(const RbpfOptions& o) {
   Positive(m.angular_step_rad, "matcher.angular_step_rad");
   IntRange(m.refinements, 0, 20, "matcher.refinements");
   IntRange(m.max_iterations, 1, 10000, "matcher.max_iterations");
+  IntRange(m.rotation_presearch_steps, 0, 10, "matcher.rotation_presearch_steps");
   IntRange(m.kernel_size, 0, 5, "matcher.kernel_size");
+  Finite(m.unmatched_log_likelihood, "matcher.unmatched_log_likelihood");
+  if (m.unmatched_log_likelihood >= 0.0) Bad("matcher.unmatched_log_likelihood must be < 0");
   Positive(m.sigma_m, "matcher.sigma_m");
   Positive(m.likelihood_sigma_m, "matcher.likelihood_sigma_m");
   IntRange(m.skip_beams, 0, 100, "matcher.skip_beams");

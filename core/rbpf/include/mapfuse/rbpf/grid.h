@@ -41,8 +41,17 @@ class TiledGrid {
  public:
   static constexpr int kTileBits = 6;
   static constexpr int kTileSize = 1 << kTileBits;  ///< cells per tile side
+  /// One cell: its log-odds and, as GMapping's PointAccumulator, the mean of the beam ends that hit
+  /// it (in 1/256 of the cell from its lower corner), which gives the matcher sub-cell precision.
+  struct Cell {
+    float log_odds = 0.0f;
+    uint8_t mean_x = 128;
+    uint8_t mean_y = 128;
+    uint8_t hits = 0;  ///< saturates at 255: the mean becomes a moving average
+    uint8_t unused = 0;
+  };
   struct Tile {
-    std::array<float, kTileSize * kTileSize> log_odds{};
+    std::array<Cell, kTileSize * kTileSize> cells{};
   };
 
   /// An empty grid of cells `resolution_m` wide (> 0; checked by RbpfOptions' Validate).
@@ -53,12 +62,32 @@ class TiledGrid {
 
   /// The cell's log-odds; 0 when unknown or outside the grid.
   [[nodiscard]] float LogOdds(int cx, int cy) const {
+    const Cell* cell = CellAt(cx, cy);
+    return cell == nullptr ? 0.0f : cell->log_odds;
+  }
+
+  /// The cell, or null when its tile was never written.
+  [[nodiscard]] const Cell* CellAt(int cx, int cy) const {
     const int tx = (cx >> kTileBits) - tile_x0_;
     const int ty = (cy >> kTileBits) - tile_y0_;
-    if (tx < 0 || ty < 0 || tx >= tiles_w_ || ty >= tiles_h_) return 0.0f;
+    if (tx < 0 || ty < 0 || tx >= tiles_w_ || ty >= tiles_h_) return nullptr;
     const Tile* tile = tiles_[static_cast<size_t>(ty) * tiles_w_ + tx].get();
-    if (tile == nullptr) return 0.0f;
-    return tile->log_odds[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))];
+    if (tile == nullptr) return nullptr;
+    return &tile->cells[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))];
+  }
+
+  /// The tile holding cell (cx, cy), or null when never written (for fast scans over a block).
+  [[nodiscard]] const Tile* TileOf(int cx, int cy) const {
+    const int tx = (cx >> kTileBits) - tile_x0_;
+    const int ty = (cy >> kTileBits) - tile_y0_;
+    if (tx < 0 || ty < 0 || tx >= tiles_w_ || ty >= tiles_h_) return nullptr;
+    return tiles_[static_cast<size_t>(ty) * tiles_w_ + tx].get();
+  }
+
+  /// The mean hit position of a cell in the map frame (its centre when never hit).
+  void MeanHit(int cx, int cy, const Cell& cell, double& x_m, double& y_m) const {
+    x_m = (cx + (cell.mean_x + 0.5) / 256.0) * resolution_m_;
+    y_m = (cy + (cell.mean_y + 0.5) / 256.0) * resolution_m_;
   }
 
   /// Adds `delta` to the cell's log-odds, clamped to [min, max]; grows the grid and clones a shared tile
@@ -86,7 +115,6 @@ class TiledGrid {
   void Cover(int tx_min, int ty_min, int tx_max, int ty_max);
   /// The tile at table slot (tx, ty) (already covered), allocated or cloned so this grid owns it alone.
   Tile* MutableTile(int tx, int ty);
-  [[nodiscard]] const Tile* TileAt(int cx, int cy) const;
 
   double resolution_m_;
   int tile_x0_ = 0;  ///< tile coordinates of table slot (0, 0)

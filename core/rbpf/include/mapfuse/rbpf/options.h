@@ -19,8 +19,8 @@ enum class NoReturnPolicy {
 ///   rot1, rot2: alpha1 * rot^2 + alpha2 * trans^2,   trans: alpha3 * trans^2 + alpha4 * (rot1^2 + rot2^2).
 struct MotionModelOptions {
   double alpha1 = 0.05;   ///< rad^2 / rad^2: rotation noise from rotation; >= 0
-  double alpha2 = 0.005;  ///< rad^2 / m^2: rotation noise from translation; >= 0
-  double alpha3 = 0.01;   ///< m^2 / m^2: translation noise from translation; >= 0
+  double alpha2 = 0.0015;  ///< rad^2 / m^2: rotation noise from translation; >= 0 (2.2 deg/m)
+  double alpha3 = 0.003;   ///< m^2 / m^2: translation noise from translation; >= 0 (5.5 %)
   double alpha4 = 0.001;  ///< m^2 / rad^2: translation noise from rotation; >= 0
   /// Floors of the standard deviations so that a standing robot still spreads a little; >= 0.
   double min_sigma_trans_m = 0.005;
@@ -28,16 +28,23 @@ struct MotionModelOptions {
 };
 
 /// The scan matcher (GMapping's ScanMatcher): hill climbing on a score that, for each beam end,
-/// looks in a (2k+1)^2 kernel of cells for the nearest occupied cell whose cell one step back along
-/// the beam is not occupied, and adds exp(-d^2 / (2 sigma^2)).
+/// looks in a (2k+1)^2 kernel of cells for the nearest mean hit point d of an occupied cell whose cell
+/// one step back along the beam is not occupied, and adds exp(-d^2 / (2 sigma^2)). GMapping writes
+/// exp(-d^2 / sigma) with sigma = 0.05 and -d^2 / lsigma with lsigma = 0.075; the defaults here are the
+/// same functions (sigma_m = sqrt(0.05 / 2), likelihood_sigma_m = sqrt(0.075 / 2)).
 struct ScanMatcherOptions {
   double linear_step_m = 0.05;     ///< first step of the hill climbing in x and y; > 0
   double angular_step_rad = 0.05;  ///< first step in theta; > 0
   int refinements = 5;             ///< the steps are halved this many times when no move improves; [0, 20]
-  int max_iterations = 100;        ///< score evaluations of a match at most (GMapping's iterations); [1, 10000]
+  int max_iterations = 100;        ///< score evaluations of a match at most; [1, 10000]
+  /// Before the climb, headings start +- i * angular_step_rad / 2 for i = 1..n are tried at the start
+  /// position (a heading error otherwise sends the climb to a translation that makes up for it). [0, 10]
+  int rotation_presearch_steps = 2;
   int kernel_size = 1;             ///< k of the (2k+1)^2 search kernel, in cells; [0, 5]
-  double sigma_m = 0.05;           ///< width of the score's Gaussian; > 0
-  double likelihood_sigma_m = 0.075;  ///< width of the likelihood's Gaussian per beam (GMapping lsigma); > 0
+  double sigma_m = 0.158;          ///< width of the score's Gaussian; > 0
+  double likelihood_sigma_m = 0.194;  ///< width of the likelihood's Gaussian per beam; > 0
+  /// Log-likelihood of a beam that found no occupied cell in its kernel (GMapping: -0.5 / lsigma); < 0.
+  double unmatched_log_likelihood = -6.67;
   int skip_beams = 1;                 ///< use every (skip+1)-th beam for matching and the likelihood; [0, 100]
   /// Below this score (sum over used beams, in [0, used beams]) the match failed: the pose comes from the
   /// motion model and the weight from the scan likelihood there. GMapping's minimumScore.
@@ -46,8 +53,8 @@ struct ScanMatcherOptions {
   /// that dependent beams do not make the weights collapse every update. In (0, 1].
   double likelihood_gain = 1.0 / 3.0;
   /// The K points of the Gaussian fit around the match: a 3x3x3 grid with these spacings.
-  double proposal_delta_m = 0.02;      ///< > 0
-  double proposal_delta_rad = 0.02;    ///< > 0
+  double proposal_delta_m = 0.01;      ///< > 0 (GMapping's llsamplestep)
+  double proposal_delta_rad = 0.005;   ///< > 0 (GMapping's lasamplestep)
 };
 
 /// All options of one filter. Units are in the names.

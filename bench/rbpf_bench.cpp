@@ -12,6 +12,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <numbers>
 #include <sstream>
@@ -29,7 +30,8 @@ using namespace mapfuse;
 struct Run {
   double odom_trans = 0, odom_rot = 0, ours_trans = 0, ours_trans_std = 0, ours_rot = 0;
   double odom_trans_1 = 0, ours_trans_1 = 0;
-  double seconds = 0, updates_per_s = 0, memory_mib = 0, mean_neff = 0;
+  double seconds = 0, cpu_seconds = 0, updates_per_s = 0, updates_per_cpu_s = 0, memory_mib = 0,
+         mean_neff = 0;
   size_t updates = 0, resamples = 0, scans = 0, corrections = 0;
 };
 
@@ -57,27 +59,52 @@ int main(int argc, char** argv) {
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string k = argv[i];
     const char* v = argv[i + 1];
-    if (k == "--logs") logs = v;
-    else if (k == "--seeds") seeds = std::atoi(v);
-    else if (k == "--particles") options.particles = std::atoi(v);
-    else if (k == "--scans") max_scans = std::strtoul(v, nullptr, 10);
-    else if (k == "--trans") noise.translation_sigma_fraction = std::atof(v);
-    else if (k == "--rot-deg-per-m") rot_deg_per_m = std::atof(v);
-    else if (k == "--rot-per-rad") noise.rotation_sigma_rad_per_rad = std::atof(v);
-    else if (k == "--bias") noise.scale_bias = std::atof(v);
-    else if (k == "--linear-update") options.linear_update_m = std::atof(v);
-    else if (k == "--angular-update") options.angular_update_rad = std::atof(v);
-    else if (k == "--min-score") options.matcher.min_score = std::atof(v);
-    else if (k == "--gain") options.matcher.likelihood_gain = std::atof(v);
-    else if (k == "--skip") options.matcher.skip_beams = std::atoi(v);
-    else if (k == "--alpha2") options.motion.alpha2 = std::atof(v);
-    else if (k == "--alpha3") options.motion.alpha3 = std::atof(v);
-    else if (k == "--alpha1") options.motion.alpha1 = std::atof(v);
-    else if (k == "--kernel") options.matcher.kernel_size = std::atoi(v);
-    else if (k == "--sigma") options.matcher.sigma_m = std::atof(v);
-    else if (k == "--lsigma") options.matcher.likelihood_sigma_m = std::atof(v);
-    else if (k == "--dxy") options.matcher.proposal_delta_m = std::atof(v);
-    else if (k == "--dth") options.matcher.proposal_delta_rad = std::atof(v);
+    if (k == "--logs")
+      logs = v;
+    else if (k == "--seeds")
+      seeds = std::atoi(v);
+    else if (k == "--particles")
+      options.particles = std::atoi(v);
+    else if (k == "--scans")
+      max_scans = std::strtoul(v, nullptr, 10);
+    else if (k == "--trans")
+      noise.translation_sigma_fraction = std::atof(v);
+    else if (k == "--rot-deg-per-m")
+      rot_deg_per_m = std::atof(v);
+    else if (k == "--rot-per-rad")
+      noise.rotation_sigma_rad_per_rad = std::atof(v);
+    else if (k == "--bias")
+      noise.scale_bias = std::atof(v);
+    else if (k == "--linear-update")
+      options.linear_update_m = std::atof(v);
+    else if (k == "--angular-update")
+      options.angular_update_rad = std::atof(v);
+    else if (k == "--min-score")
+      options.matcher.min_score = std::atof(v);
+    else if (k == "--gain")
+      options.matcher.likelihood_gain = std::atof(v);
+    else if (k == "--ogain")
+      options.observation_gain = std::atof(v);
+    else if (k == "--skip")
+      options.matcher.skip_beams = std::atoi(v);
+    else if (k == "--alpha2")
+      options.motion.alpha2 = std::atof(v);
+    else if (k == "--alpha3")
+      options.motion.alpha3 = std::atof(v);
+    else if (k == "--alpha1")
+      options.motion.alpha1 = std::atof(v);
+    else if (k == "--kernel")
+      options.matcher.kernel_size = std::atoi(v);
+    else if (k == "--icp")
+      options.matcher.icp_iterations = std::atoi(v);
+    else if (k == "--sigma")
+      options.matcher.sigma_m = std::atof(v);
+    else if (k == "--lsigma")
+      options.matcher.likelihood_sigma_m = std::atof(v);
+    else if (k == "--dxy")
+      options.matcher.proposal_delta_m = std::atof(v);
+    else if (k == "--dth")
+      options.matcher.proposal_delta_rad = std::atof(v);
     else {
       std::fprintf(stderr, "unknown option %s\n", k.c_str());
       return 2;
@@ -85,16 +112,21 @@ int main(int argc, char** argv) {
   }
   noise.rotation_sigma_rad_per_m = rot_deg_per_m * std::numbers::pi / 180.0;
   const char* env = std::getenv("MAPFUSE_DATA_DIR");
-  const std::filesystem::path data = std::filesystem::path(env != nullptr ? env : MAPFUSE_DEFAULT_DATA_DIR) / "carmen-corrected";
+  const std::filesystem::path data =
+      std::filesystem::path(env != nullptr ? env : MAPFUSE_DEFAULT_DATA_DIR) / "carmen-corrected";
 
-  std::printf("noise: translation %.3f of distance, rotation %.2f deg/m + %.3f rad/rad, scale bias %.3f; "
-              "%d particles, %.3f m cells, updates every %.2f m / %.2f rad\n",
-              noise.translation_sigma_fraction, rot_deg_per_m, noise.rotation_sigma_rad_per_rad, noise.scale_bias,
-              options.particles, options.resolution_m, options.linear_update_m, options.angular_update_rad);
-  std::printf("relations: every consecutive pair + 1000 random pairs 1..50 scans apart (seed 1); 'consec' = consecutive only\n");
-  std::printf("%-14s %4s %5s %6s %8s %9s %9s %10s %9s %10s %9s %9s %7s %6s %7s\n", "log", "seed", "scans", "upd",
-              "time_s", "upd/s", "odom_t_m", "ours_t_m", "odom_r", "ours_r_rad", "odomC_m", "oursC_m", "mem_MiB",
-              "neff", "resamp");
+  std::printf(
+      "noise: translation %.3f of distance, rotation %.2f deg/m + %.3f rad/rad, scale bias %.3f; "
+      "%d particles, %.3f m cells, updates every %.2f m / %.2f rad\n",
+      noise.translation_sigma_fraction, rot_deg_per_m, noise.rotation_sigma_rad_per_rad, noise.scale_bias,
+      options.particles, options.resolution_m, options.linear_update_m, options.angular_update_rad);
+  std::printf(
+      "relations: every consecutive pair + 1000 random pairs 1..50 scans apart (seed 1); 'consec' = "
+      "consecutive only\n");
+  std::printf("times: wall clock; upd/cpu_s = updates per second of this process's CPU time (one thread)\n");
+  std::printf("%-14s %4s %5s %6s %8s %9s %9s %10s %9s %10s %9s %9s %7s %6s %7s\n", "log", "seed", "scans",
+              "upd", "time_s", "upd/cpu_s", "odom_t_m", "ours_t_m", "odom_r", "ours_r_rad", "odomC_m",
+              "oursC_m", "mem_MiB", "neff", "resamp");
   for (const std::string& name : Split(logs)) {
     const std::filesystem::path path = data / (name + "-corrected.log.gz");
     if (!std::filesystem::exists(path)) {
@@ -118,9 +150,10 @@ int main(int argc, char** argv) {
       Run run;
       double neff_sum = 0;
       const auto t0 = std::chrono::steady_clock::now();
+      const std::clock_t c0 = std::clock();
       for (size_t i = 0; i < scans.size(); ++i) {
-        const rbpf::UpdateResult r = filter.Process({odom[i].stamp_ns, odom[i].T_map_base},
-                                                    {odom[i].id, odom[i].stamp_ns, lasers[i]});
+        const rbpf::UpdateResult r =
+            filter.Process({odom[i].stamp_ns, odom[i].T_map_base}, {odom[i].id, odom[i].stamp_ns, lasers[i]});
         if (r.updated) {
           ++run.updates;
           neff_sum += r.n_eff;
@@ -129,15 +162,21 @@ int main(int argc, char** argv) {
         run.corrections += r.trajectory_changed ? 1 : 0;
       }
       run.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+      run.cpu_seconds = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
+      run.updates_per_cpu_s = static_cast<double>(run.updates) / run.cpu_seconds;
       run.scans = scans.size();
       run.updates_per_s = static_cast<double>(run.updates) / run.seconds;
       run.memory_mib = filter.MemoryPerParticleBytes() / (1024.0 * 1024.0);
       run.mean_neff = neff_sum / static_cast<double>(std::max<size_t>(run.updates, 1));
       const std::vector<rbpf::TrajectoryPose> est = filter.BestTrajectory();
-      const rbpf::RelationError eo = rbpf::ComputeRelationError(reference, odom, all, rbpf::Association::kById);
-      const rbpf::RelationError ee = rbpf::ComputeRelationError(reference, est, all, rbpf::Association::kById);
-      const rbpf::RelationError co = rbpf::ComputeRelationError(reference, odom, consecutive, rbpf::Association::kById);
-      const rbpf::RelationError ce = rbpf::ComputeRelationError(reference, est, consecutive, rbpf::Association::kById);
+      const rbpf::RelationError eo =
+          rbpf::ComputeRelationError(reference, odom, all, rbpf::Association::kById);
+      const rbpf::RelationError ee =
+          rbpf::ComputeRelationError(reference, est, all, rbpf::Association::kById);
+      const rbpf::RelationError co =
+          rbpf::ComputeRelationError(reference, odom, consecutive, rbpf::Association::kById);
+      const rbpf::RelationError ce =
+          rbpf::ComputeRelationError(reference, est, consecutive, rbpf::Association::kById);
       run.odom_trans = eo.translation_m.mean;
       run.odom_rot = eo.rotation_rad.mean;
       run.ours_trans = ee.translation_m.mean;
@@ -145,10 +184,11 @@ int main(int argc, char** argv) {
       run.ours_rot = ee.rotation_rad.mean;
       run.odom_trans_1 = co.translation_m.mean;
       run.ours_trans_1 = ce.translation_m.mean;
-      std::printf("%-14s %4d %5zu %6zu %8.2f %9.1f %9.3f %6.3f+-%-5.3f %7.3f %10.4f %9.3f %9.3f %7.2f %6.1f %7zu\n",
-                  name.c_str(), seed, run.scans, run.updates, run.seconds, run.updates_per_s, run.odom_trans,
-                  run.ours_trans, run.ours_trans_std, run.odom_rot, run.ours_rot, run.odom_trans_1, run.ours_trans_1,
-                  run.memory_mib, run.mean_neff, run.resamples);
+      std::printf(
+          "%-14s %4d %5zu %6zu %8.2f %9.1f %9.3f %6.3f+-%-5.3f %7.3f %10.4f %9.3f %9.3f %7.2f %6.1f %7zu\n",
+          name.c_str(), seed, run.scans, run.updates, run.seconds, run.updates_per_cpu_s, run.odom_trans,
+          run.ours_trans, run.ours_trans_std, run.odom_rot, run.ours_rot, run.odom_trans_1, run.ours_trans_1,
+          run.memory_mib, run.mean_neff, run.resamples);
       std::fflush(stdout);
       runs.push_back(run);
     }
@@ -157,11 +197,13 @@ int main(int argc, char** argv) {
       for (const Run& r : runs) v.push_back(r.*field);
       return Median(v);
     };
-    std::printf("%-14s %4s %5zu %6s %8.2f %9.1f %9.3f %6.3f%6s %7.3f %10.4f %9.3f %9.3f %7.2f %6.1f  ratio odom/ours %.1fx\n",
-                name.c_str(), "med", runs.empty() ? 0 : runs[0].scans, "", med(&Run::seconds), med(&Run::updates_per_s),
-                med(&Run::odom_trans), med(&Run::ours_trans), "", med(&Run::odom_rot), med(&Run::ours_rot),
-                med(&Run::odom_trans_1), med(&Run::ours_trans_1), med(&Run::memory_mib), med(&Run::mean_neff),
-                med(&Run::odom_trans) / med(&Run::ours_trans));
+    std::printf(
+        "%-14s %4s %5zu %6s %8.2f %9.1f %9.3f %6.3f%6s %7.3f %10.4f %9.3f %9.3f %7.2f %6.1f  ratio odom/ours "
+        "%.1fx\n",
+        name.c_str(), "med", runs.empty() ? 0 : runs[0].scans, "", med(&Run::seconds),
+        med(&Run::updates_per_cpu_s), med(&Run::odom_trans), med(&Run::ours_trans), "", med(&Run::odom_rot),
+        med(&Run::ours_rot), med(&Run::odom_trans_1), med(&Run::ours_trans_1), med(&Run::memory_mib),
+        med(&Run::mean_neff), med(&Run::odom_trans) / med(&Run::ours_trans));
   }
   return 0;
 }

@@ -18,7 +18,8 @@ struct CarmenScan {
 
 /// The FLASER lines of a plain or gzip-compressed CARMEN log, at most `max_scans` (0 = all). Other lines
 /// are skipped. Throws std::runtime_error when the file cannot be read or a FLASER line is malformed.
-[[nodiscard]] std::vector<CarmenScan> ReadCarmenScans(const std::filesystem::path& path, size_t max_scans = 0);
+[[nodiscard]] std::vector<CarmenScan> ReadCarmenScans(const std::filesystem::path& path,
+                                                      size_t max_scans = 0);
 
 /// The geometry the corrected logs imply (data/carmen-corrected/SOURCE.md): 180 degrees from -90 degrees,
 /// n-1 steps for an odd count; ranges >= 81.8 m are no return (the logs write ~81.9 for it).

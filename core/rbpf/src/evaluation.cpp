@@ -108,7 +108,8 @@ RelationError ComputeRelationError(const std::vector<TrajectoryPose>& reference,
 std::vector<TrajectoryPose> MakeNoisyOdometry(const std::vector<TrajectoryPose>& reference,
                                               const OdometryNoise& noise) {
   const auto check = [](double v, const char* name) {
-    if (!std::isfinite(v) || v < 0.0) core::ThrowInvalid("invalid_odometry_noise", std::string(name) + " must be finite and >= 0");
+    if (!std::isfinite(v) || v < 0.0)
+      core::ThrowInvalid("invalid_odometry_noise", std::string(name) + " must be finite and >= 0");
   };
   check(noise.translation_sigma_fraction, "translation_sigma_fraction");
   check(noise.rotation_sigma_rad_per_m, "rotation_sigma_rad_per_m");
@@ -130,7 +131,8 @@ std::vector<TrajectoryPose> MakeNoisyOdometry(const std::vector<TrajectoryPose>&
                                       noise.rotation_sigma_rad_per_rad * std::abs(d.theta_rad));
     // Draw order fixed (x, y, theta) so that a seed gives the same odometry on every platform's libstdc++.
     const double nx = n01(rng), ny = n01(rng), nt = n01(rng);
-    const Pose2 noisy{(1.0 + noise.scale_bias) * d.x_m + sigma_t * nx, (1.0 + noise.scale_bias) * d.y_m + sigma_t * ny,
+    const Pose2 noisy{(1.0 + noise.scale_bias) * d.x_m + sigma_t * nx,
+                      (1.0 + noise.scale_bias) * d.y_m + sigma_t * ny,
                       NormalizeAngle(d.theta_rad + sigma_r * nt)};
     TrajectoryPose p = reference[i];
     p.T_map_base = Compose(out.back().T_map_base, noisy);

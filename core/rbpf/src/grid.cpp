@@ -24,7 +24,8 @@ float Apply(float old, float delta, float min, float max) {
 TiledGrid::TiledGrid(double resolution_m) : resolution_m_(resolution_m) {}
 
 CellIndex TiledGrid::CellOf(double x_m, double y_m) const {
-  return {static_cast<int>(std::floor(x_m / resolution_m_)), static_cast<int>(std::floor(y_m / resolution_m_))};
+  return {static_cast<int>(std::floor(x_m / resolution_m_)),
+          static_cast<int>(std::floor(y_m / resolution_m_))};
 }
 
 void TiledGrid::Cover(int tx_min, int ty_min, int tx_max, int ty_max) {
@@ -144,15 +145,18 @@ void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan
     const double fy = sub_cell(ends_m[i].second * inv_res - end.y);
     if (cell.hits < 255) ++cell.hits;
     const double k = 1.0 / cell.hits;
-    cell.mean_x = static_cast<uint8_t>(std::lround(std::clamp(cell.mean_x + k * (fx - 0.5 - cell.mean_x), 0.0, 255.0)));
-    cell.mean_y = static_cast<uint8_t>(std::lround(std::clamp(cell.mean_y + k * (fy - 0.5 - cell.mean_y), 0.0, 255.0)));
+    cell.mean_x =
+        static_cast<uint8_t>(std::lround(std::clamp(cell.mean_x + k * (fx - 0.5 - cell.mean_x), 0.0, 255.0)));
+    cell.mean_y =
+        static_cast<uint8_t>(std::lround(std::clamp(cell.mean_y + k * (fy - 0.5 - cell.mean_y), 0.0, 255.0)));
   }
 }
 
 GridImage TiledGrid::Export() const {
   GridImage image;
   image.resolution_m = resolution_m_;
-  int x_lo = std::numeric_limits<int>::max(), y_lo = x_lo, x_hi = std::numeric_limits<int>::min(), y_hi = x_hi;
+  int x_lo = std::numeric_limits<int>::max(), y_lo = x_lo, x_hi = std::numeric_limits<int>::min(),
+      y_hi = x_hi;
   for (int ty = 0; ty < tiles_h_; ++ty) {
     for (int tx = 0; tx < tiles_w_; ++tx) {
       if (!tiles_[static_cast<size_t>(ty) * tiles_w_ + tx]) continue;
@@ -182,12 +186,13 @@ GridImage TiledGrid::Export() const {
 }
 
 size_t TiledGrid::TileCount() const {
-  return static_cast<size_t>(std::count_if(tiles_.begin(), tiles_.end(), [](const auto& t) { return t != nullptr; }));
+  return static_cast<size_t>(
+      std::count_if(tiles_.begin(), tiles_.end(), [](const auto& t) { return t != nullptr; }));
 }
 
 size_t TiledGrid::OwnedTileCount() const {
-  return static_cast<size_t>(
-      std::count_if(tiles_.begin(), tiles_.end(), [](const auto& t) { return t != nullptr && t.use_count() == 1; }));
+  return static_cast<size_t>(std::count_if(tiles_.begin(), tiles_.end(),
+                                           [](const auto& t) { return t != nullptr && t.use_count() == 1; }));
 }
 
 double TiledGrid::MemoryBytes() const {

@@ -45,16 +45,16 @@ Pose2 OdometryMotionModel::Sample(const Pose2& T_map_prev, const Pose2& odom_pre
   const double rot2 = u.rot2_rad - sigma.rot2 * n01(rng);
   const double heading = T_map_prev.theta_rad + rot1;
   const double signed_trans = u.backward ? -trans : trans;
-  return {T_map_prev.x_m + signed_trans * std::cos(heading), T_map_prev.y_m + signed_trans * std::sin(heading),
-          NormalizeAngle(heading + rot2)};
+  return {T_map_prev.x_m + signed_trans * std::cos(heading),
+          T_map_prev.y_m + signed_trans * std::sin(heading), NormalizeAngle(heading + rot2)};
 }
 
 // The density of the same model linearised about the odometry's increment: in the frame of the previous
 // pose turned by rot1 (along, perpendicular to the displacement), the displacement error is
 // (n_trans, trans * n_rot1) and the heading error n_rot1 + n_rot2. This is a proper 3D Gaussian even
 // for a turn on the spot, where the exact rot1 of a hypothesis is undefined.
-double OdometryMotionModel::LogDensity(const Pose2& T_map_now, const Pose2& T_map_prev, const Pose2& odom_prev,
-                                       const Pose2& odom_now) const {
+double OdometryMotionModel::LogDensity(const Pose2& T_map_now, const Pose2& T_map_prev,
+                                       const Pose2& odom_prev, const Pose2& odom_now) const {
   const OdometryIncrement u = DecomposeIncrement(odom_prev, odom_now);
   const Sigmas sigma = SigmasOf(u.rot1_rad, u.trans_m, u.rot2_rad);
   const double ts = u.backward ? -u.trans_m : u.trans_m;
@@ -77,7 +77,8 @@ double OdometryMotionModel::LogDensity(const Pose2& T_map_now, const Pose2& T_ma
   const double b = ts * s1;
   const double d = s1 + sigma.rot2 * sigma.rot2;
   const double det = a * d - b * b;
-  const double q = along * along / var_along + (d * perp * perp - 2.0 * b * perp * etheta + a * etheta * etheta) / det;
+  const double q =
+      along * along / var_along + (d * perp * perp - 2.0 * b * perp * etheta + a * etheta * etheta) / det;
   return -0.5 * q - 0.5 * std::log(var_along * det);
 }
 

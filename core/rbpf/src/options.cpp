@@ -23,10 +23,12 @@ void Positive(double v, const char* name) {
 }
 void InRange(double v, double min, double max, const char* name) {
   Finite(v, name);
-  if (v < min || v > max) Bad(std::string(name) + " must be in [" + std::to_string(min) + ", " + std::to_string(max) + "]");
+  if (v < min || v > max)
+    Bad(std::string(name) + " must be in [" + std::to_string(min) + ", " + std::to_string(max) + "]");
 }
 void IntRange(int v, int min, int max, const char* name) {
-  if (v < min || v > max) Bad(std::string(name) + " must be in [" + std::to_string(min) + ", " + std::to_string(max) + "]");
+  if (v < min || v > max)
+    Bad(std::string(name) + " must be in [" + std::to_string(min) + ", " + std::to_string(max) + "]");
 }
 
 }  // namespace
@@ -46,6 +48,7 @@ void Validate(const RbpfOptions& o) {
   IntRange(m.refinements, 0, 20, "matcher.refinements");
   IntRange(m.max_iterations, 1, 10000, "matcher.max_iterations");
   IntRange(m.rotation_presearch_steps, 0, 10, "matcher.rotation_presearch_steps");
+  IntRange(m.icp_iterations, 0, 20, "matcher.icp_iterations");
   IntRange(m.kernel_size, 0, 5, "matcher.kernel_size");
   Finite(m.unmatched_log_likelihood, "matcher.unmatched_log_likelihood");
   if (m.unmatched_log_likelihood >= 0.0) Bad("matcher.unmatched_log_likelihood must be < 0");
@@ -59,9 +62,11 @@ void Validate(const RbpfOptions& o) {
   AtLeast(o.linear_update_m, 0.0, "linear_update_m");
   AtLeast(o.angular_update_rad, 0.0, "angular_update_rad");
   InRange(o.resample_threshold, 0.0, 1.0, "resample_threshold");
+  InRange(o.observation_gain, 1.0, 1e6, "observation_gain");
   Positive(o.max_usable_range_m, "max_usable_range_m");
   Positive(o.max_range_m, "max_range_m");
-  if (o.no_return != NoReturnPolicy::kSkip && o.no_return != NoReturnPolicy::kClearToUsableRange) Bad("no_return is not a policy");
+  if (o.no_return != NoReturnPolicy::kSkip && o.no_return != NoReturnPolicy::kClearToUsableRange)
+    Bad("no_return is not a policy");
   Positive(o.log_odds_hit, "log_odds_hit");
   Finite(o.log_odds_miss, "log_odds_miss");
   if (o.log_odds_miss >= 0.0) Bad("log_odds_miss must be < 0");

@@ -49,7 +49,8 @@ Rbpf::Rbpf(const RbpfOptions& options, const Pose2& T_map_base_initial)
       matcher_(options),
       rng_(options.seed),
       initial_(T_map_base_initial) {
-  if (!IsFinite(T_map_base_initial)) core::ThrowInvalid("invalid_rbpf_options", "initial pose must be finite");
+  if (!IsFinite(T_map_base_initial))
+    core::ThrowInvalid("invalid_rbpf_options", "initial pose must be finite");
   initial_.theta_rad = NormalizeAngle(initial_.theta_rad);
 }
 
@@ -66,7 +67,8 @@ UpdateResult Rbpf::Process(const Odometry2& odom, const LaserScan2& scan) {
                                               " beams or other angles; the sensor's first scan had " +
                                               std::to_string(beam_count_));
   }
-  if (!IsFinite(odom.T_odom_base)) core::ThrowInvalid("rbpf_invalid_odometry", "odometry pose must be finite");
+  if (!IsFinite(odom.T_odom_base))
+    core::ThrowInvalid("rbpf_invalid_odometry", "odometry pose must be finite");
   if (!scans_.empty()) {
     if (scan.stamp_ns < scans_.back().stamp_ns || odom.stamp_ns < odom_stamp_ns_) {
       core::ThrowInvalid("rbpf_out_of_order", "scan or odometry stamp is older than the previous one");
@@ -122,9 +124,9 @@ UpdateResult Rbpf::Process(const Odometry2& odom, const LaserScan2& scan) {
 void Rbpf::Initialise(const PreparedScan& scan) {
   const size_t n = static_cast<size_t>(options_.particles);
   TiledGrid grid(options_.resolution_m);
-  grid.IntegrateScan(Compose(initial_, options_.T_base_laser), scan, static_cast<float>(options_.log_odds_hit),
-                     static_cast<float>(options_.log_odds_miss), static_cast<float>(options_.log_odds_min),
-                     static_cast<float>(options_.log_odds_max));
+  grid.IntegrateScan(Compose(initial_, options_.T_base_laser), scan,
+                     static_cast<float>(options_.log_odds_hit), static_cast<float>(options_.log_odds_miss),
+                     static_cast<float>(options_.log_odds_min), static_cast<float>(options_.log_odds_max));
   const auto node = std::make_shared<Node>(initial_, 0, nullptr);
   particles_.assign(n, Particle{initial_, grid, 0.0, node});
   best_ = 0;
@@ -148,7 +150,7 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
     const ScanMatch match = matcher_.Match(p.grid, scan, guess);
     if (match.fit.score < mo.min_score) {
       // Matching failed (little map, few hits): the motion model is the proposal, the likelihood the weight.
-      p.log_weight += gain * matcher_.Fit(p.grid, scan, guess).log_likelihood;
+      p.log_weight += gain * matcher_.LogLikelihood(p.grid, scan, guess);
       p.T_map_base = guess;
       continue;
     }
@@ -164,7 +166,7 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
           x[j] = {ix * dxy, iy * dxy, it * dth};
           const Pose2 xj{match.T_map_base.x_m + x[j].x(), match.T_map_base.y_m + x[j].y(),
                          NormalizeAngle(match.T_map_base.theta_rad + x[j].z())};
-          l[j] = gain * matcher_.Fit(p.grid, scan, xj).log_likelihood +
+          l[j] = gain * matcher_.LogLikelihood(p.grid, scan, xj) +
                  motion_.LogDensity(xj, p.T_map_base, odom_prev, odom_now);
           l_max = std::max(l_max, l[j]);
         }
@@ -191,7 +193,7 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
     p.log_weight += l_max + std::log(eta) + log_cell_volume;
   }
 
-  // Normalise, N_eff (Doucet; Grisetti 2007 eq. 20), best particle.
+  // Normalise (tempered as GMapping's normalize()), N_eff (Grisetti 2007 eq. 20), best particle.
   double max_lw = -std::numeric_limits<double>::infinity();
   size_t best = 0;
   for (size_t i = 0; i < particles_.size(); ++i) {
@@ -202,9 +204,10 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
   }
   std::vector<double> weights(particles_.size());
   double sum = 0.0;
+  const double temper = 1.0 / (options_.observation_gain * static_cast<double>(particles_.size()));
   for (size_t i = 0; i < particles_.size(); ++i) {
     particles_[i].log_weight -= max_lw;
-    weights[i] = std::exp(particles_[i].log_weight);
+    weights[i] = std::exp(temper * particles_[i].log_weight);
     sum += weights[i];
   }
   double sum_sq = 0.0;
@@ -248,9 +251,10 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
 
   const size_t index = scans_.size() - 1;
   for (Particle& p : particles_) {
-    p.grid.IntegrateScan(Compose(p.T_map_base, options_.T_base_laser), scan,
-                         static_cast<float>(options_.log_odds_hit), static_cast<float>(options_.log_odds_miss),
-                         static_cast<float>(options_.log_odds_min), static_cast<float>(options_.log_odds_max));
+    p.grid.IntegrateScan(
+        Compose(p.T_map_base, options_.T_base_laser), scan, static_cast<float>(options_.log_odds_hit),
+        static_cast<float>(options_.log_odds_miss), static_cast<float>(options_.log_odds_min),
+        static_cast<float>(options_.log_odds_max));
     p.node = std::make_shared<Node>(p.T_map_base, index, p.node);
   }
   odom_last_update_ = odom_now;

@@ -9,7 +9,8 @@ namespace mapfuse::rbpf {
 
 void CheckScanGeometry(const core::LaserScan& scan) {
   const auto bad = [](const char* message) { core::ThrowInvalid("rbpf_invalid_scan", message); };
-  if (!std::isfinite(scan.angle_min) || !std::isfinite(scan.angle_increment)) bad("scan angles must be finite");
+  if (!std::isfinite(scan.angle_min) || !std::isfinite(scan.angle_increment))
+    bad("scan angles must be finite");
   if (scan.angle_increment == 0.0f) bad("scan angle_increment must not be 0");
   if (scan.ranges.empty()) bad("scan has no ranges");
   if (scan.ranges.size() > core::kMaxLaserRanges) bad("scan has more ranges than kMaxLaserRanges");

@@ -19,8 +19,8 @@ std::vector<TrajectoryPose> Line(size_t n, double step_m) {
 
 TEST(RelationErrorTest, ZeroForTheReferenceItself) {
   const auto ref = Line(20, 0.5);
-  const RelationError e = ComputeRelationError(ref, ref, MakeRelations(ref.size(), {true, 50, 10, 3}),
-                                               Association::kById);
+  const RelationError e =
+      ComputeRelationError(ref, ref, MakeRelations(ref.size(), {true, 50, 10, 3}), Association::kById);
   EXPECT_EQ(e.relations, 19u + 50u);
   EXPECT_NEAR(e.translation_m.mean, 0.0, 1e-12);
   EXPECT_NEAR(e.rotation_rad.mean, 0.0, 1e-12);
@@ -96,7 +96,11 @@ TEST(OdometryNoiseTest, BadLevelsAreRefused) {
   const auto ref = Line(3, 0.5);
   testing::ExpectReason([&] { (void)MakeNoisyOdometry(ref, {-0.1, 0, 0, 0, 1}); }, "invalid_odometry_noise");
   testing::ExpectReason([&] { (void)MakeNoisyOdometry(ref, {0, 0, 0, 1.0, 1}); }, "invalid_odometry_noise");
-  testing::ExpectReason([&] { (void)ComputeRelationError(ref, ref, {{0, 7}}, Association::kById); }, "invalid_relation");
+  testing::ExpectReason(
+      [&] {
+        (void)ComputeRelationError(ref, ref, {{0, 7}}, Association::kById);
+      },
+      "invalid_relation");
 }
 
 }  // namespace

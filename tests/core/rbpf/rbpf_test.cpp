@@ -74,7 +74,8 @@ TEST(RbpfTest, SameSeedGivesTheSameTrajectory) {
   other.seed = kSeed + 1;
   const Replay c = RunRoom(other, noise);
   bool differs = false;
-  for (size_t i = 0; i < a.estimate.size(); ++i) differs |= a.estimate[i].T_map_base.x_m != c.estimate[i].T_map_base.x_m;
+  for (size_t i = 0; i < a.estimate.size(); ++i)
+    differs |= a.estimate[i].T_map_base.x_m != c.estimate[i].T_map_base.x_m;
   EXPECT_TRUE(differs);
 }
 
@@ -104,7 +105,8 @@ TEST(RbpfTest, UpdatesOnlyAfterMovingAndComposesOdometryBetween) {
   const Pose2 odom0{10.0, -4.0, 1.0};  // the odometry frame is not the map frame
   EXPECT_TRUE(filter.Process({0, odom0}, {0, 0, testing::SimulateScan(world, start)}).updated);
   const Pose2 step{0.3, 0.0, 0.05};
-  const UpdateResult r = filter.Process({1, Compose(odom0, step)}, {1, 1, testing::SimulateScan(world, Compose(start, step))});
+  const UpdateResult r =
+      filter.Process({1, Compose(odom0, step)}, {1, 1, testing::SimulateScan(world, Compose(start, step))});
   EXPECT_FALSE(r.updated);
   EXPECT_TRUE(std::isnan(r.n_eff));
   const Pose2 expected = Compose(filter.BestTrajectory()[0].T_map_base, step);
@@ -140,15 +142,27 @@ TEST(RbpfTest, BadInputIsRefusedAndChangesNothing) {
   testing::ExpectReason([&] { (void)filter.Process({200, start}, {1, 200, fewer}); }, "rbpf_beam_count");
   core::LaserScan bad_angles = good;
   bad_angles.angle_increment = 0.0f;
-  testing::ExpectReason([&] { (void)filter.Process({200, start}, {1, 200, bad_angles}); }, "rbpf_invalid_scan");
+  testing::ExpectReason(
+      [&] {
+        (void)filter.Process({200, start}, {1, 200, bad_angles});
+      },
+      "rbpf_invalid_scan");
   core::LaserScan empty = good;
   empty.ranges.clear();
   testing::ExpectReason([&] { (void)filter.Process({200, start}, {1, 200, empty}); }, "rbpf_invalid_scan");
   testing::ExpectReason([&] { (void)filter.Process({50, start}, {1, 200, good}); }, "rbpf_out_of_order");
   testing::ExpectReason([&] { (void)filter.Process({200, start}, {1, 50, good}); }, "rbpf_out_of_order");
-  testing::ExpectReason([&] { (void)filter.Process({200, {2000.0, 2.5, 0.0}}, {1, 200, good}); }, "rbpf_odometry_jump");
+  testing::ExpectReason(
+      [&] {
+        (void)filter.Process({200, {2000.0, 2.5, 0.0}}, {1, 200, good});
+      },
+      "rbpf_odometry_jump");
   const double nan = std::numeric_limits<double>::quiet_NaN();
-  testing::ExpectReason([&] { (void)filter.Process({200, {nan, 2.5, 0.0}}, {1, 200, good}); }, "rbpf_invalid_odometry");
+  testing::ExpectReason(
+      [&] {
+        (void)filter.Process({200, {nan, 2.5, 0.0}}, {1, 200, good});
+      },
+      "rbpf_invalid_odometry");
   EXPECT_EQ(filter.ScanCount(), 1u);
 
   // NaN, infinite, negative and over-range beams are no returns, not errors.
@@ -201,7 +215,8 @@ TEST(RbpfCarmenTest, IntelRelationErrorWellBelowNoisyOdometry) {
   const std::vector<testing::CarmenScan> scans = testing::ReadCarmenScans(log, kScans);
   ASSERT_EQ(scans.size(), kScans);
   const std::vector<TrajectoryPose> reference = testing::CarmenReference(scans);
-  const std::vector<TrajectoryPose> odometry = MakeNoisyOdometry(reference, OdometryNoise{0.05, 0.0349, 0.02, 0.02, 1});
+  const std::vector<TrajectoryPose> odometry =
+      MakeNoisyOdometry(reference, OdometryNoise{0.05, 0.0349, 0.02, 0.02, 1});
   RbpfOptions options;
   options.seed = 1;
   Rbpf filter(options, reference.front().T_map_base);
@@ -211,7 +226,8 @@ TEST(RbpfCarmenTest, IntelRelationErrorWellBelowNoisyOdometry) {
   }
   const auto relations = MakeRelations(reference.size(), {true, 1000, 50, 1});
   const RelationError odom = ComputeRelationError(reference, odometry, relations, Association::kById);
-  const RelationError ours = ComputeRelationError(reference, filter.BestTrajectory(), relations, Association::kById);
+  const RelationError ours =
+      ComputeRelationError(reference, filter.BestTrajectory(), relations, Association::kById);
   EXPECT_LT(ours.translation_m.mean, 0.4 * odom.translation_m.mean)
       << "ours " << ours.translation_m.mean << " m, odometry " << odom.translation_m.mean << " m";
   EXPECT_LT(ours.rotation_rad.mean, 0.4 * odom.rotation_rad.mean);

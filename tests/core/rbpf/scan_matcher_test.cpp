@@ -25,14 +25,16 @@ TEST(ScanMatcherTest, RecoversAKnownOffsetOnASimulatedScan) {
   const RbpfOptions options;
   const auto world = ShiftedRoom();
   TiledGrid grid(options.resolution_m);
-  for (const Pose2& p : {Pose2{1.5, 3.0, 0.0}, Pose2{2.5, 3.2, 0.3}, Pose2{3.0, 2.5, -0.2}, Pose2{5.0, 3.0, 0.5}}) {
+  for (const Pose2& p :
+       {Pose2{1.5, 3.0, 0.0}, Pose2{2.5, 3.2, 0.3}, Pose2{3.0, 2.5, -0.2}, Pose2{5.0, 3.0, 0.5}}) {
     grid.IntegrateScan(p, PrepareScan(testing::SimulateScan(world, p), options), 0.85f, -0.4f, -4.0f, 4.0f);
   }
   const ScanMatcher matcher(options);
   const Pose2 kOffset{0.06, -0.05, 0.03};  // 7.8 cm and 1.7 degrees
   double sum_m = 0.0;
   int n = 0;
-  for (const Pose2& truth : {Pose2{2.2, 2.8, 0.1}, Pose2{3.4, 3.0, -0.2}, Pose2{2.8, 2.4, 0.25}, Pose2{4.6, 2.9, 0.0}}) {
+  for (const Pose2& truth :
+       {Pose2{2.2, 2.8, 0.1}, Pose2{3.4, 3.0, -0.2}, Pose2{2.8, 2.4, 0.25}, Pose2{4.6, 2.9, 0.0}}) {
     const PreparedScan scan = PrepareScan(testing::SimulateScan(world, truth), options);
     const Pose2 guess{truth.x_m + kOffset.x_m, truth.y_m + kOffset.y_m, truth.theta_rad + kOffset.theta_rad};
     const ScanMatch m = matcher.Match(grid, scan, guess);

@@ -49,16 +49,16 @@ struct ErrorStats {
 struct RelationError {
   ErrorStats translation_m;
   ErrorStats rotation_rad;
-  size_t relations = 0;   ///< relations scored
-  size_t unmatched = 0;   ///< relations skipped because an end had no estimate pose
+  size_t relations = 0;  ///< relations scored
+  size_t unmatched = 0;  ///< relations skipped because an end had no estimate pose
 };
 
 /// Scores `estimate` against `reference` over `relations` (indices into reference). Throws
 /// core::Error(kInvalidArgument, "invalid_relation") for an index out of range. Thread safe.
 [[nodiscard]] RelationError ComputeRelationError(const std::vector<TrajectoryPose>& reference,
                                                  const std::vector<TrajectoryPose>& estimate,
-                                                 const std::vector<Relation>& relations, Association association,
-                                                 int64_t max_stamp_gap_ns = 0);
+                                                 const std::vector<Relation>& relations,
+                                                 Association association, int64_t max_stamp_gap_ns = 0);
 
 /// Wheel odometry made from a reference: each reference increment (dx, dy, dtheta) in the robot frame,
 /// of length d = |(dx, dy)|, becomes
@@ -68,10 +68,10 @@ struct RelationError {
 /// the reference's first pose. Noise is per increment, so its effect depends on the spacing of the
 /// reference (the CARMEN corrected logs: about 0.3-0.6 m and 0.1 rad per scan).
 struct OdometryNoise {
-  double translation_sigma_fraction = 0.05;   ///< >= 0
-  double rotation_sigma_rad_per_m = 0.0349;   ///< >= 0 (2 deg/m)
-  double rotation_sigma_rad_per_rad = 0.02;   ///< >= 0
-  double scale_bias = 0.02;                   ///< (-1, 1): odometry reads 2 % long
+  double translation_sigma_fraction = 0.05;  ///< >= 0
+  double rotation_sigma_rad_per_m = 0.0349;  ///< >= 0 (2 deg/m)
+  double rotation_sigma_rad_per_rad = 0.02;  ///< >= 0
+  double scale_bias = 0.02;                  ///< (-1, 1): odometry reads 2 % long
   uint64_t seed = 1;
 };
 

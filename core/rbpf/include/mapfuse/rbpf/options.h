@@ -18,10 +18,10 @@ enum class NoReturnPolicy {
 /// increment is rot1, trans, rot2, each perturbed by zero-mean Gaussian noise of variance
 ///   rot1, rot2: alpha1 * rot^2 + alpha2 * trans^2,   trans: alpha3 * trans^2 + alpha4 * (rot1^2 + rot2^2).
 struct MotionModelOptions {
-  double alpha1 = 0.05;   ///< rad^2 / rad^2: rotation noise from rotation; >= 0
+  double alpha1 = 0.05;    ///< rad^2 / rad^2: rotation noise from rotation; >= 0
   double alpha2 = 0.0015;  ///< rad^2 / m^2: rotation noise from translation; >= 0 (2.2 deg/m)
   double alpha3 = 0.003;   ///< m^2 / m^2: translation noise from translation; >= 0 (5.5 %)
-  double alpha4 = 0.001;  ///< m^2 / rad^2: translation noise from rotation; >= 0
+  double alpha4 = 0.001;   ///< m^2 / rad^2: translation noise from rotation; >= 0
   /// Floors of the standard deviations so that a standing robot still spreads a little; >= 0.
   double min_sigma_trans_m = 0.005;
   double min_sigma_rot_rad = 0.005;
@@ -40,27 +40,31 @@ struct ScanMatcherOptions {
   /// Before the climb, headings start +- i * angular_step_rad / 2 for i = 1..n are tried at the start
   /// position (a heading error otherwise sends the climb to a translation that makes up for it). [0, 10]
   int rotation_presearch_steps = 2;
-  int kernel_size = 1;             ///< k of the (2k+1)^2 search kernel, in cells; [0, 5]
-  double sigma_m = 0.158;          ///< width of the score's Gaussian; > 0
+  /// After the climb, this many point-to-point alignments of the beam ends to the mean hit points the
+  /// kernel search pairs them with (closed-form 2D Procrustes): the climb's score is flat below a
+  /// centimetre, this gives the sub-cell pose. Kept only if the score does not drop. [0, 20]
+  int icp_iterations = 3;
+  int kernel_size = 1;                ///< k of the (2k+1)^2 search kernel, in cells; [0, 5]
+  double sigma_m = 0.158;             ///< width of the score's Gaussian; > 0
   double likelihood_sigma_m = 0.194;  ///< width of the likelihood's Gaussian per beam; > 0
   /// Log-likelihood of a beam that found no occupied cell in its kernel (GMapping: -0.5 / lsigma); < 0.
   double unmatched_log_likelihood = -6.67;
-  int skip_beams = 1;                 ///< use every (skip+1)-th beam for matching and the likelihood; [0, 100]
+  int skip_beams = 1;  ///< use every (skip+1)-th beam for matching and the likelihood; [0, 100]
   /// Below this score (sum over used beams, in [0, used beams]) the match failed: the pose comes from the
   /// motion model and the weight from the scan likelihood there. GMapping's minimumScore.
   double min_score = 20.0;
-  /// Gain on the log-likelihood before it becomes a weight: GMapping divides by obsSigmaGain (3) so
-  /// that dependent beams do not make the weights collapse every update. In (0, 1].
-  double likelihood_gain = 1.0 / 3.0;
+  /// Gain on the scan log-likelihood in the proposal (the Gaussian fit and the fallback weight); below
+  /// 1 widens the proposal for beams that are not independent. In (0, 1].
+  double likelihood_gain = 1.0;
   /// The K points of the Gaussian fit around the match: a 3x3x3 grid with these spacings.
-  double proposal_delta_m = 0.01;      ///< > 0 (GMapping's llsamplestep)
-  double proposal_delta_rad = 0.005;   ///< > 0 (GMapping's lasamplestep)
+  double proposal_delta_m = 0.01;     ///< > 0 (GMapping's llsamplestep)
+  double proposal_delta_rad = 0.005;  ///< > 0 (GMapping's lasamplestep)
 };
 
 /// All options of one filter. Units are in the names.
 struct RbpfOptions {
-  int particles = 30;              ///< [1, 10000]
-  double resolution_m = 0.05;      ///< grid cell side; [0.005, 1]
+  int particles = 30;          ///< [1, 10000]
+  double resolution_m = 0.05;  ///< grid cell side; [0.005, 1]
   MotionModelOptions motion;
   ScanMatcherOptions matcher;
   /// The filter updates only after the robot moved this far or turned this much since the last update
@@ -69,6 +73,11 @@ struct RbpfOptions {
   double angular_update_rad = 0.25;
   /// Resample when N_eff < resample_threshold * particles (GMapping's resampleThreshold); [0, 1].
   double resample_threshold = 0.5;
+  /// GMapping's obsSigmaGain: the normalised weights are exp((log w - max log w) / (observation_gain *
+  /// particles)), which keeps a few dozen dependent beams from making the weights collapse at every
+  /// update (and the filter resample away its diversity). The best particle is the one of highest
+  /// log w whatever the gain. [1, 1e6].
+  double observation_gain = 3.0;
   /// Ranges beyond it are cut to it: cells along the beam are cleared, no hit is marked, the matcher
   /// ignores the beam (GMapping's maxUrange). > 0.
   double max_usable_range_m = 30.0;
@@ -77,10 +86,10 @@ struct RbpfOptions {
   double max_range_m = 80.0;
   NoReturnPolicy no_return = NoReturnPolicy::kSkip;
   /// Log-odds added to a cell per hit / per pass of a beam, and the clamp (in log-odds).
-  double log_odds_hit = 0.85;    ///< > 0 (p = 0.7)
-  double log_odds_miss = -0.4;   ///< < 0 (p = 0.4)
-  double log_odds_min = -4.0;    ///< < 0
-  double log_odds_max = 4.0;     ///< > 0
+  double log_odds_hit = 0.85;   ///< > 0 (p = 0.7)
+  double log_odds_miss = -0.4;  ///< < 0 (p = 0.4)
+  double log_odds_min = -4.0;   ///< < 0
+  double log_odds_max = 4.0;    ///< > 0
   /// The laser in the robot's base frame (the session's T_base_sensor, flattened to the plane).
   Pose2 T_base_laser{};
   /// An odometry increment between two consecutive scans longer than this is refused as a jump

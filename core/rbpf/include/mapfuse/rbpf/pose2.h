@@ -37,7 +37,9 @@ struct Pose2 {
 }
 
 /// T_a_b^-1 * T_a_c = T_b_c: pose c seen from pose b (the odometry increment from b to c).
-[[nodiscard]] inline Pose2 Between(const Pose2& T_a_b, const Pose2& T_a_c) { return Compose(Inverse(T_a_b), T_a_c); }
+[[nodiscard]] inline Pose2 Between(const Pose2& T_a_b, const Pose2& T_a_c) {
+  return Compose(Inverse(T_a_b), T_a_c);
+}
 
 /// Whether all three values are finite.
 [[nodiscard]] inline bool IsFinite(const Pose2& p) {

@@ -35,9 +35,9 @@ struct UpdateResult {
   /// The best particle's pose at this scan; between updates the last best pose composed with the
   /// odometry increment since.
   Pose2 T_map_base;
-  double n_eff = 0.0;            ///< effective number of particles after this update's weighting
+  double n_eff = 0.0;  ///< effective number of particles after this update's weighting
   bool resampled = false;
-  int matched_particles = 0;     ///< particles whose scan match succeeded (the rest used the motion model)
+  int matched_particles = 0;  ///< particles whose scan match succeeded (the rest used the motion model)
   /// The best trajectory moved by more than correction_tolerance_m/_rad at some scan already reported
   /// (the best particle changed lineage): the session should send BestTrajectory() as a correction.
   bool trajectory_changed = false;
@@ -111,8 +111,8 @@ class Rbpf {
   float angle_increment_ = 0.0f;
   size_t beam_count_ = 0;
   int64_t odom_stamp_ns_ = 0;
-  std::shared_ptr<Node> reported_head_;      ///< best particle's node when poses were last reported
-  std::vector<Pose2> reported_;              ///< the pose reported for each scan (the session's view)
+  std::shared_ptr<Node> reported_head_;  ///< best particle's node when poses were last reported
+  std::vector<Pose2> reported_;          ///< the pose reported for each scan (the session's view)
   Pose2 initial_;
   TiledGrid empty_grid_{options_.resolution_m};
 };

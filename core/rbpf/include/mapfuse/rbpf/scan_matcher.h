@@ -33,12 +33,24 @@ class ScanMatcher {
   /// The fit of `scan` taken with the base at T_map_base.
   [[nodiscard]] ScanFit Fit(const TiledGrid& grid, const PreparedScan& scan, const Pose2& T_map_base) const;
 
-  /// Hill climbing from `T_map_base_guess`: six moves (+-x, +-y, +-theta) by the current steps, the best
-  /// improving one taken, steps halved when none improves (matcher.refinements times), at most
-  /// matcher.max_iterations fits.
-  [[nodiscard]] ScanMatch Match(const TiledGrid& grid, const PreparedScan& scan, const Pose2& T_map_base_guess) const;
+  /// Fit(...).log_likelihood without the score (cheaper).
+  [[nodiscard]] double LogLikelihood(const TiledGrid& grid, const PreparedScan& scan,
+                                     const Pose2& T_map_base) const;
+
+  /// Hill climbing from `T_map_base_guess`: first the heading pre-search (rotation_presearch_steps),
+  /// then six moves (+-x, +-y, +-theta) by the current steps, the best improving one taken, steps halved
+  /// when none improves (matcher.refinements times), at most matcher.max_iterations fits; then the ICP
+  /// refinement (icp_iterations), kept if it does not lower the score.
+  [[nodiscard]] ScanMatch Match(const TiledGrid& grid, const PreparedScan& scan,
+                                const Pose2& T_map_base_guess) const;
 
  private:
+  /// The ICP refinement of a pose (icp_iterations); returns the pose it ends at.
+  [[nodiscard]] Pose2 Refine(const TiledGrid& grid, const PreparedScan& scan, const Pose2& T_map_base) const;
+  template <bool kScore>
+  [[nodiscard]] ScanFit FitImpl(const TiledGrid& grid, const PreparedScan& scan,
+                                const Pose2& T_map_base) const;
+
   ScanMatcherOptions options_;
   double resolution_m_;
   Pose2 T_base_laser_;

@@ -59,6 +59,9 @@ endif()
 if(TARGET mapfuse_testing)
   add_executable(startup_bench startup_bench.cpp)
   target_link_libraries(startup_bench PRIVATE mapfuse_testing mapfuse_core)
+  # Memory per leaf: import and restore, peak and steady, against stock OctoMap (issue 11).
+  add_executable(memory_bench memory_bench.cpp)
+  target_link_libraries(memory_bench PRIVATE mapfuse_testing mapfuse_core mapfuse_octomap)
 endif()
 
 # History cost (issue 11): diffs and past versions at 10, 500 and 50 000 versions, the snapshot rule

@@ -1,6 +1,9 @@
 // Batch point queries: in-process OcTree::search against POST /query/points (binary form) on a real
 // mapfused, on the real geb079.bt; and diff sizes per changed leaf against the full .bt.
-//   build/bench/query_bench [points=1000000] [repeats=5]
+//   build/bench/query_bench [points=1000000] [repeats=5] [leaves]
+// With `leaves`, the map is bench/synthetic_map.h's cube of that many full-depth leaves (imported as
+// .ot) instead of geb079, and the points are uniform inside the cube.
+#include <octomap/AbstractOcTree.h>
 #include <octomap/OcTree.h>
 
 #include <algorithm>
@@ -8,11 +11,14 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <memory>
 #include <random>
+#include <sstream>
 
 #include "mapfuse/core/change_set.h"
 #include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/storage/store.h"
+#include "synthetic_map.h"
 #include "testing/data_dir.h"
 #include "testing/http_client.h"
 #include "testing/server_process.h"
@@ -28,14 +34,36 @@ double Seconds(std::chrono::steady_clock::time_point t0) {
 int main(int argc, char** argv) {
   const size_t n = argc > 1 ? std::stoul(argv[1]) : 1000000;
   const int repeats = argc > 2 ? std::atoi(argv[2]) : 5;
-  const auto data = mapfuse::testing::DataDir();
-  if (!data || !std::filesystem::exists(*data / "octomap-samples/geb079.bt")) {
-    std::printf("geb079.bt not found (set MAPFUSE_DATA_DIR)\n");
-    return 0;
+  const size_t synthetic_leaves = argc > 3 ? std::stoul(argv[3]) : 0;
+  double resolution = 0.08;
+  std::string file;  // the map as imported: geb079.bt or the synthetic .ot
+  if (synthetic_leaves > 0) {
+    resolution = 0.05;
+    std::ostringstream out;
+    mapfuse::bench::SyntheticMap(synthetic_leaves, resolution).WriteFull(out);
+    file = out.str();
+  } else {
+    const auto data = mapfuse::testing::DataDir();
+    if (!data || !std::filesystem::exists(*data / "octomap-samples/geb079.bt")) {
+      std::printf("geb079.bt not found (set MAPFUSE_DATA_DIR)\n");
+      return 0;
+    }
+    std::ifstream in(*data / "octomap-samples/geb079.bt", std::ios::binary);
+    file.assign(std::istreambuf_iterator<char>(in), {});
   }
-  const auto path = *data / "octomap-samples/geb079.bt";
-  octomap::OcTree tree(0.08);
-  tree.readBinary(path.string());
+  const bool binary_file = synthetic_leaves == 0;
+  std::unique_ptr<octomap::OcTree> tree_owner;
+  {
+    std::istringstream in(file);
+    if (binary_file) {
+      tree_owner = std::make_unique<octomap::OcTree>(resolution);
+      tree_owner->readBinary(in);
+    } else {
+      tree_owner.reset(dynamic_cast<octomap::OcTree*>(octomap::AbstractOcTree::read(in)));
+    }
+  }
+  octomap::OcTree& tree = *tree_owner;
+  std::printf("map: %s, %zu leaves\n", binary_file ? "geb079.bt" : "synthetic cube", tree.getNumLeafNodes());
   double x0, y0, z0, x1, y1, z1;
   tree.getMetricMin(x0, y0, z0);
   tree.getMetricMax(x1, y1, z1);
@@ -64,10 +92,10 @@ int main(int argc, char** argv) {
 
   {
     mapfuse::core::OccupancyMap::Options options;
-    options.resolution_m = 0.08;
+    options.resolution_m = resolution;
     mapfuse::core::OccupancyMap map(options);
-    std::ifstream bt_in(path, std::ios::binary);
-    map.Apply(map.ChangesToReplaceWith(bt_in, true));
+    std::istringstream file_in(file);
+    map.Apply(map.ChangesToReplaceWith(file_in, binary_file));
     std::vector<mapfuse::core::PointResult> results(n);
     double best = 1e9;
     for (int r = 0; r < repeats; ++r) {
@@ -79,12 +107,13 @@ int main(int argc, char** argv) {
                 best * 1e3, n / best / 1e6);
   }
 
-  mapfuse::testing::ServerProcess server;
+  mapfuse::testing::ServerProcess server({"--max-import-nodes", "100000000", "--max-body-bytes", "2GiB",
+                                          "--max-map-leaves", "100000000"});
   mapfuse::testing::HttpClient client(server.port(), 300);
-  (void)client.Post("/v1/maps", R"({"name":"geb079","resolution_m":0.08})");
-  std::ifstream in(path, std::ios::binary);
-  const std::string bt((std::istreambuf_iterator<char>(in)), {});
-  client.Post("/v1/maps/1/octomap", bt, "application/octet-stream");
+  (void)client.Post("/v1/maps", "{\"name\":\"q\",\"resolution_m\":" + std::to_string(resolution) + "}");
+  const auto imported = client.Post("/v1/maps/1/octomap", file, "application/octet-stream");
+  if (imported.status != 200) std::printf("import: HTTP %d %s\n", imported.status, imported.body.substr(0, 200).c_str());
+  const std::string& bt = file;
   std::string body(reinterpret_cast<const char*>(xyz.data()), xyz.size() * 4);
   double best_http = 1e9;
   size_t bytes = 0;
@@ -98,6 +127,7 @@ int main(int argc, char** argv) {
   std::printf("HTTP POST /query/points binary:     %zu points in %.1f ms = %.2f M points/s (request %zu B, answer %zu B)\n",
               n, best_http * 1e3, n / best_http / 1e6, body.size(), bytes);
 
+  if (!binary_file) return 0;
   // Diff sizes: the import as one version, and one scan-sized change.
   auto diff = client.Get("/v1/maps/1/diff?from=0&to=1");
   const auto changes = mapfuse::core::Decode(mapfuse::storage::Store::Decompress(diff.body));

@@ -20,5 +20,10 @@ target_compile_definitions(mapfuse_server PRIVATE MAPFUSE_VERSION="${PROJECT_VER
 target_link_libraries(mapfuse_server PUBLIC mapfuse_api PRIVATE Boost::boost Boost::program_options Threads::Threads
   OpenSSL::SSL OpenSSL::Crypto)  # HTTPS and WSS (--tls-cert/--tls-key), inside server/src only
 
+# jemalloc (Debian libjemalloc-dev) as the server's allocator: an octree is millions of 16-byte nodes
+# and 64-byte child arrays, which glibc's malloc pads to 32 and 80 bytes (a map cost 98 B per leaf;
+# with jemalloc's size classes 58), and imports run about 1.8x faster (docs/performance.md, memory_bench).
+# Linked into the executable alone, so libraries and the sanitizer/fuzz builds keep the system malloc.
+pkg_check_modules(JEMALLOC REQUIRED IMPORTED_TARGET jemalloc)
 add_executable(mapfused src/main.cpp)
-target_link_libraries(mapfused PRIVATE mapfuse_server)
+target_link_libraries(mapfused PRIVATE mapfuse_server PkgConfig::JEMALLOC)

@@ -18,6 +18,7 @@ RUN_PACKAGES=(
   zlib1g-dev  # tools/: the CLI reads gzip-compressed CARMEN logs
   libssl-dev  # api/: API token hashes (SHA-256) and secrets (RAND_bytes) via libcrypto; server/: HTTPS and WSS
   prometheus-cpp-dev  # api/: GET /metrics (core library and TextSerializer only; no civetweb exposer)
+  libjemalloc-dev  # server/: mapfused's allocator (octree nodes without glibc's per-chunk padding)
 )
 TEST_PACKAGES=(
   wrk  # bench/ load tests

@@ -1232,7 +1232,7 @@ struct Api::Impl {
     const core::ChangeSet changes = service.Diff(id, from, to);
     Response response;
     response.content_type = "application/zstd";
-    response.body = storage::Store::Compress(core::Encode(changes));
+    response.body = storage::Store::CompressChanges(changes);
     response.headers.emplace_back("X-Mapfuse-From", std::to_string(from));
     response.headers.emplace_back("X-Mapfuse-To", std::to_string(to));
     response.headers.emplace_back("X-Mapfuse-Changes", std::to_string(changes.size()));

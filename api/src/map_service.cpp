@@ -345,6 +345,7 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
     if (!maps_.count(id)) MapNotFound(id);  // deleted while we waited
   }
   auto write = live->shared->BeginWrite();
+  const bool was_empty = write->map().NumNodes() == 0;
   core::ChangeSet changes;
   try {
     changes = mutate(write->map());
@@ -353,10 +354,11 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
     write->Discard();
     throw;
   }
-  write->Track(changes);  // from here a throw rolls the copy back by the inverse changes
+  write->Track(std::move(changes));  // from here a throw rolls the copy back by the inverse changes
+  const core::ChangeSet& tracked = write->changes();  // valid until Publish
   // Leaves after the change: each changed address gains or loses a leaf.
   int64_t leaf_delta = 0;
-  for (const core::LeafChange& c : changes.changes)
+  for (const core::LeafChange& c : tracked.changes)
     leaf_delta += int64_t{c.after.is_leaf} - int64_t{c.before.is_leaf};
   const uint64_t leaves_after =
       static_cast<uint64_t>(std::max<int64_t>(0, static_cast<int64_t>(live->leaves) + leaf_delta));
@@ -370,7 +372,7 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
   result.version = write->base_version();
   // Counted before the store call: a failed commit only makes a merge rebuild needlessly.
   if (pose_updates != nullptr && !pose_updates->empty()) live->pose_epoch.fetch_add(1);
-  if (changes.empty()) {
+  if (tracked.empty()) {
     // A scan that changed nothing (a saturated map) is still evidence for a later re-fusion.
     if ((measurements != nullptr && !measurements->empty()) || (pose_updates != nullptr && !pose_updates->empty())) {
       static const std::vector<core::RecordedScan> kNone;
@@ -379,14 +381,17 @@ MapService::CommitResult MapService::Modify(int64_t id, const std::string& sourc
     return result;
   }
   result.version += 1;
-  result.changed_leaves = changes.size();
+  result.changed_leaves = tracked.size();
   result.created_version = true;
   // Under the commit lock, so no other version of this map lands between the two calls.
-  const bool snapshot_due = store_.SnapshotDue(id, changes.size(), leaves_after);
+  const bool snapshot_due = store_.SnapshotDue(id, tracked.size(), leaves_after);
+  // From an empty map the change set is the snapshot (every leaf, absent before): no second copy
+  // of an import's leaves.
   core::ChangeSet snapshot;
-  if (snapshot_due) snapshot = write->map().Snapshot();
+  if (snapshot_due && !was_empty) snapshot = write->map().Snapshot();
+  const core::ChangeSet* snapshot_set = snapshot_due ? (was_empty ? &tracked : &snapshot) : nullptr;
   // Throws on failure; the Write's destructor then rolls the copy back: nothing is published.
-  store_.CommitVersion(id, result.version, NowMs(), source_json, changes, snapshot_due ? &snapshot : nullptr,
+  store_.CommitVersion(id, result.version, NowMs(), source_json, tracked, snapshot_set,
                        measurements, pose_updates);
   write->Publish(result.version);
   feed_.PublishVersion(id, result.version, result.changed_leaves, source_json);  // watchers pull the diff

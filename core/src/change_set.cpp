@@ -218,10 +218,16 @@ void Normalize(ChangeSet& changes) {
   std::erase_if(v, [](const LeafChange& c) { return c.before == c.after; });
 }
 
-std::string Encode(const ChangeSet& changes) {
+void EncodeChunks(const ChangeSet& changes, const std::function<void(std::string_view)>& sink, size_t chunk_bytes) {
   const auto& v = changes.changes;
   std::string out;
-  out.reserve(16 + v.size() * 8);
+  out.reserve(chunk_bytes + 16);
+  const auto flush = [&](bool force) {
+    if (out.size() >= chunk_bytes || (force && !out.empty())) {
+      sink(out);
+      out.clear();
+    }
+  };
   out.append(kMagic, 4);
   for (int i = 0; i < 8; ++i) out.push_back(static_cast<char>((uint64_t{v.size()} >> (8 * i)) & 0xFF));
   uint64_t previous = 0;
@@ -229,13 +235,42 @@ std::string Encode(const ChangeSet& changes) {
     const uint64_t packed = c.address.Packed();
     PutVarint(out, packed - previous);
     previous = packed;
+    flush(false);
   }
-  for (const auto& c : v)
+  for (const auto& c : v) {
     out.push_back(static_cast<char>((c.before.is_leaf ? 1 : 0) | (c.after.is_leaf ? 2 : 0)));
-  for (const auto& c : v)
+    flush(false);
+  }
+  for (const auto& c : v) {
     if (c.before.is_leaf) PutFloat(out, c.before.log_odds);
-  for (const auto& c : v)
+    flush(false);
+  }
+  for (const auto& c : v) {
     if (c.after.is_leaf) PutFloat(out, c.after.log_odds);
+    flush(false);
+  }
+  flush(true);
+}
+
+uint64_t EncodedSize(const ChangeSet& changes) {
+  uint64_t bytes = 12 + changes.changes.size();
+  uint64_t previous = 0;
+  for (const auto& c : changes.changes) {
+    uint64_t delta = c.address.Packed() - previous;
+    previous = c.address.Packed();
+    do {
+      ++bytes;
+      delta >>= 7;
+    } while (delta != 0);
+    bytes += 4 * (uint64_t{c.before.is_leaf} + uint64_t{c.after.is_leaf});
+  }
+  return bytes;
+}
+
+std::string Encode(const ChangeSet& changes) {
+  std::string out;
+  out.reserve(EncodedSize(changes));
+  EncodeChunks(changes, [&](std::string_view chunk) { out.append(chunk); }, size_t{1} << 16);
   return out;
 }
 

@@ -151,6 +151,14 @@ ChangeSet OccupancyMap::ChangesToReplaceWith(std::string_view file, OctomapForma
                                              const OctomapImportOptions& options) const {
   OccupancyMap incoming(options_);
   detail::ReadOctomap(file, format, options.max_nodes, *incoming.tree_);
+  if (tree_->root_node() == nullptr) {
+    // Into an empty map every incoming leaf is a change: reserved (nodes bound leaves), because the
+    // vector's doubling would otherwise hold up to 64 B a leaf while it grows (a 10 M-leaf import).
+    ChangeSet out;
+    out.changes.reserve(incoming.tree_->size());
+    if (const Node* b = incoming.tree_->root_node()) DiffRecurs(nullptr, b, 0, 0, out.changes);
+    return out;
+  }
   return DiffTo(incoming);
 }
 

@@ -18,14 +18,25 @@ SharedMap::Write::Write(SharedMap& owner) : owner_(owner), lock_(owner.writer_mu
     pause = std::min(pause * 2, std::chrono::microseconds(2000));
   }
   if (!owner_.pending_.empty()) {
-    owner_.maps_[index_].Apply(owner_.pending_);
-    owner_.pending_ = {};
+    OccupancyMap& target = owner_.maps_[index_];
+    const OccupancyMap& published = owner_.maps_[1 - index_];
+    if (owner_.pending_.size() >= published.NumNodes() / 2) {
+      // A change as big as the map (an import) is lighter to copy than to replay: the replay holds
+      // the change set (32 B a leaf), the old tree and the published one at once. The old tree goes
+      // before the copy is made.
+      owner_.pending_ = {};
+      target = OccupancyMap(target.options());
+      target = published.Clone();
+    } else {
+      target.Apply(owner_.pending_);
+      owner_.pending_ = {};
+    }
   }
   owner_.versions_[index_].store(owner_.versions_[1 - index_].load());
 }
 
-void SharedMap::Write::Track(const ChangeSet& changes) {
-  changes_ = changes_.empty() ? changes : Compose(changes_, changes);
+void SharedMap::Write::Track(ChangeSet changes) {
+  changes_ = changes_.empty() ? std::move(changes) : Compose(changes_, changes);
 }
 
 void SharedMap::Write::Publish(uint64_t version) {

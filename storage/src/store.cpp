@@ -445,8 +445,10 @@ void Store::CommitVersion(int64_t map_id, uint64_t version, int64_t time_ms, con
   assert(IsNormalized(changes) && "CommitVersion: changes must be sorted by address and unique");
   assert((snapshot == nullptr || IsNormalized(*snapshot)) && "CommitVersion: snapshot must be normalized");
   const int level = impl_->options.zstd_level;
-  const std::string diff = Compress(core::Encode(changes), level);
-  const std::string snapshot_data = snapshot != nullptr ? Compress(core::Encode(*snapshot), level) : std::string();
+  const std::string diff = CompressChanges(changes, level);
+  // The first version's changes are its snapshot (MapService passes the same set): encoded once.
+  const std::string snapshot_data =
+      snapshot == nullptr ? std::string() : snapshot == &changes ? diff : CompressChanges(*snapshot, level);
   std::vector<std::string> measurement_data;
   if (measurements != nullptr) {
     measurement_data.reserve(measurements->size());
@@ -649,6 +651,34 @@ std::string Store::Compress(const std::string& raw, int level) {
     throw core::Error(core::ErrorCode::kInternal, "internal_error", "zstd compression failed", ZSTD_getErrorName(size));
   }
   out.resize(size);
+  return out;
+}
+
+std::string Store::CompressChanges(const core::ChangeSet& changes, int level) {
+  std::unique_ptr<ZSTD_CCtx, decltype(&ZSTD_freeCCtx)> context(ZSTD_createCCtx(), &ZSTD_freeCCtx);
+  if (!context) throw core::Error(core::ErrorCode::kInternal, "internal_error", "out of memory compressing");
+  ZSTD_CCtx_setParameter(context.get(), ZSTD_c_compressionLevel, level);
+  ZSTD_CCtx_setParameter(context.get(), ZSTD_c_checksumFlag, 1);
+  // The frame header declares the content size, as Compress's one-shot frames do.
+  ZSTD_CCtx_setPledgedSrcSize(context.get(), core::EncodedSize(changes));
+  std::string out;
+  std::string buffer(ZSTD_CStreamOutSize(), '\0');
+  const auto feed = [&](std::string_view chunk, ZSTD_EndDirective mode) {
+    ZSTD_inBuffer in{chunk.data(), chunk.size(), 0};
+    for (;;) {
+      ZSTD_outBuffer o{buffer.data(), buffer.size(), 0};
+      const size_t remaining = ZSTD_compressStream2(context.get(), &o, &in, mode);
+      if (ZSTD_isError(remaining)) {
+        throw core::Error(core::ErrorCode::kInternal, "internal_error", "zstd compression failed",
+                          ZSTD_getErrorName(remaining));
+      }
+      out.append(buffer.data(), o.pos);
+      const bool done = mode == ZSTD_e_end ? remaining == 0 : in.pos == in.size;
+      if (done) return;
+    }
+  };
+  core::EncodeChunks(changes, [&](std::string_view chunk) { feed(chunk, ZSTD_e_continue); });
+  feed({}, ZSTD_e_end);
   return out;
 }
 

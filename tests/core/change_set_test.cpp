@@ -54,6 +54,28 @@ TEST(ChangeSetTest, EncodeDecodeRoundTrip) {
   EXPECT_EQ(Decode(Encode(ChangeSet{})), ChangeSet{});
 }
 
+TEST(ChangeSetTest, EncodeChunksConcatenateToEncodeAndEncodedSizeMatches) {
+  std::mt19937_64 rng(2);
+  for (const size_t n : {size_t{0}, size_t{1}, size_t{5000}}) {
+    const ChangeSet cs = RandomChangeSet(rng, n);
+    const std::string whole = Encode(cs);
+    EXPECT_EQ(EncodedSize(cs), whole.size()) << n;
+    for (const size_t chunk : {size_t{1}, size_t{7}, size_t{4096}}) {
+      std::string joined;
+      size_t pieces = 0;
+      EncodeChunks(cs, [&](std::string_view piece) {
+        EXPECT_FALSE(piece.empty());
+        joined.append(piece);
+        ++pieces;
+      }, chunk);
+      EXPECT_EQ(joined, whole) << n << " " << chunk;
+      if (chunk == 7) {
+        EXPECT_GE(pieces, whole.size() / 16) << "pieces of about the chunk size";
+      }
+    }
+  }
+}
+
 TEST(ChangeSetTest, ComposeChainsAndDropsNoOps) {
   ChangeSet a{{Leaf(8, 16, std::nullopt, 0.4f), Leaf(16, 16, 1.0f, 2.0f)}};
   ChangeSet b{{Leaf(8, 16, 0.4f, std::nullopt), Leaf(16, 16, 2.0f, 3.0f), Leaf(24, 16, std::nullopt, -1.0f)}};

@@ -87,5 +87,41 @@ TEST(SharedMapTest, DiscardRestoresThePublishedCopyAfterAnUntrackedChange) {
   shared.Read([&](const OccupancyMap& map, uint64_t) { EXPECT_TRUE(write->map().DiffTo(map).empty()); });
 }
 
+// A published change as big as the map (an import) is caught up by copying the published tree rather
+// than replaying the change (BeginWrite): the copy must be the published map, and further writes
+// and a rollback must work on it.
+TEST(SharedMapTest, CatchUpAfterAChangeAsBigAsTheMapGivesThePublishedMap) {
+  SharedMap shared(OccupancyMap(Options()), 0);
+  OccupancyMap reference(Options());
+  {
+    auto write = shared.BeginWrite();
+    write->Track(write->map().InsertPointCloud(Line(1.0f), Eigen::Vector3f::Zero()));
+    (void)reference.InsertPointCloud(Line(1.0f), Eigen::Vector3f::Zero());
+    write->Publish(1);
+  }
+  {
+    // Many more leaves than the map had: the pending change is larger than half its nodes.
+    Points3f wide;
+    for (float x = 2.0f; x <= 4.0f; x += 0.1f)
+      for (float z = -1.0f; z <= 1.0f; z += 0.1f) wide.emplace_back(x, 0.35f, z);
+    auto write = shared.BeginWrite();
+    write->Track(write->map().InsertPointCloud(wide, Eigen::Vector3f(0, 0.35f, 0)));
+    (void)reference.InsertPointCloud(wide, Eigen::Vector3f(0, 0.35f, 0));
+    write->Publish(2);
+  }
+  {
+    auto write = shared.BeginWrite();  // catches up on the big change
+    EXPECT_TRUE(write->map().DiffTo(reference).empty());
+    EXPECT_EQ(write->base_version(), 2u);
+    write->Track(write->map().InsertPointCloud(Line(-1.0f), Eigen::Vector3f::Zero()));
+  }  // rolled back: not published
+  auto write = shared.BeginWrite();
+  EXPECT_TRUE(write->map().DiffTo(reference).empty());
+  shared.Read([&](const OccupancyMap& map, uint64_t version) {
+    EXPECT_EQ(version, 2u);
+    EXPECT_TRUE(map.DiffTo(reference).empty());
+  });
+}
+
 }  // namespace
 }  // namespace mapfuse::core

@@ -334,7 +334,7 @@ TEST_F(StoreTest, ListVersionsIncludesCreationAndMetadata) {
   EXPECT_EQ(versions[1].changed_leaves, 10u);
   EXPECT_EQ(versions[1].source, kScanSource);
   EXPECT_FALSE(versions[1].has_snapshot);
-  EXPECT_EQ(versions[1].diff_bytes, Store::Compress(core::Encode(MakeChanges(1, 10))).size());
+  EXPECT_EQ(versions[1].diff_bytes, Store::CompressChanges(MakeChanges(1, 10)).size());
 
   EXPECT_EQ(versions[2].version, 2u);
   EXPECT_EQ(versions[2].changed_leaves, 20u);
@@ -817,6 +817,18 @@ TEST(CompressTest, DecodesFramesWithoutDeclaredSize) {
   compressed.resize(size);
   ASSERT_EQ(ZSTD_getFrameContentSize(compressed.data(), compressed.size()), ZSTD_CONTENTSIZE_UNKNOWN);
   EXPECT_EQ(Store::Decompress(compressed), raw);
+}
+
+TEST(CompressTest, ChangesCompressAsTheirEncodingWithTheSizeDeclared) {
+  // 300 000 changes: several of EncodeChunks' 1 MiB pieces.
+  for (const size_t count : {size_t{0}, size_t{1}, size_t{5000}, size_t{300'000}}) {
+    const core::ChangeSet changes = MakeChanges(9, count);
+    const std::string raw = core::Encode(changes);
+    const std::string compressed = Store::CompressChanges(changes);
+    EXPECT_EQ(ZSTD_getFrameContentSize(compressed.data(), compressed.size()), raw.size()) << count;
+    EXPECT_EQ(Store::Decompress(compressed), raw) << count;
+    EXPECT_EQ(Store::Decompress(Store::CompressChanges(changes, 19)), raw) << count << " level 19";
+  }
 }
 
 TEST(CompressTest, DecodesConcatenatedFrames) {

@@ -2,7 +2,9 @@
 // since the previous version; a snapshot is the change set from the empty map. See docs/formats/diff.md.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -64,6 +66,14 @@ void Normalize(ChangeSet& changes);
 
 /// Uncompressed binary encoding (docs/formats/diff.md). Deterministic.
 [[nodiscard]] std::string Encode(const ChangeSet& changes);
+
+/// Encode()'s bytes handed to `sink` in pieces of about `chunk_bytes` (concatenated they are
+/// Encode()'s output), so a big set can be compressed without its whole encoding in memory.
+void EncodeChunks(const ChangeSet& changes, const std::function<void(std::string_view)>& sink,
+                  size_t chunk_bytes = size_t{1} << 20);
+
+/// The size of Encode()'s output, without encoding.
+[[nodiscard]] uint64_t EncodedSize(const ChangeSet& changes);
 
 /// Decodes Encode()'s output. Throws core::Error(kInvalidArgument, "invalid_diff") on malformed input.
 [[nodiscard]] ChangeSet Decode(std::string_view bytes);

@@ -51,7 +51,9 @@ class SharedMap {
     [[nodiscard]] OccupancyMap& map() { return owner_.maps_[index_]; }
     [[nodiscard]] uint64_t base_version() const { return owner_.versions_[1 - index_].load(); }
     /// Records a change made to map() so it can be replayed on the other copy (or rolled back).
-    void Track(const ChangeSet& changes);
+    /// Takes the set over when nothing was tracked before (no copy: a 10 M-leaf import's set is
+    /// 320 MB); read it back through changes().
+    void Track(ChangeSet changes);
     /// All changes tracked so far, composed.
     [[nodiscard]] const ChangeSet& changes() const { return changes_; }
     /// Throws away whatever was done to map(), tracked or not (after a failure half-way through

@@ -270,6 +270,9 @@ class Store {
 
   /// zstd helpers shared with the API (the diff endpoint serves the same compressed form).
   [[nodiscard]] static std::string Compress(const std::string& raw, int level = 3);
+  /// Compress(core::Encode(changes)) without the whole encoding in memory (a 10 M-leaf import's is
+  /// about 90 MB): the encoding is compressed as it is made. Decompress reads either the same way.
+  [[nodiscard]] static std::string CompressChanges(const core::ChangeSet& changes, int level = 3);
   /// Throws core::Error(kInvalidArgument, "invalid_diff") on corrupt input or output over max_bytes.
   [[nodiscard]] static std::string Decompress(const std::string& compressed, uint64_t max_bytes = 4ull << 30);
 

@@ -12,7 +12,8 @@
 // rendered at 640 x 480 (ranges to 7 m, Kinect noise, camera pitched down 20 degrees) and at
 // 1280 x 800 (1 M points).
 //   build/bench/fusion_peers_bench [repeats=5] [resolution_m ...]   (default 0.05 0.02)
-//   build/bench/fusion_peers_bench filters [repeats=3]   (the thesis filter chain, before/after order)
+//   build/bench/fusion_peers_bench filters [repeats=3]   (the thesis filter chain: PCL's classes vs ours)
+//   build/bench/fusion_peers_bench filters-map [resolution_m=0.05] [stride=1]   (its effect on the room map)
 //   build/bench/fusion_peers_bench replay [resolution_m=0.05] [repeats=3]   (recorded room frames)
 //   build/bench/fusion_peers_bench export [leaves=10000000] [repeats=3]   (.bt export, no copy)
 #include <octomap/OcTree.h>
@@ -24,6 +25,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <functional>
 #include <memory>
@@ -328,12 +330,21 @@ int ReplayMain(double resolution, int repeats) {
   return 0;
 }
 
+// CPU time of this process so far, in ms.
+double CpuMs() {
+  timespec t{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t);
+  return double(t.tv_sec) * 1e3 + double(t.tv_nsec) * 1e-6;
+}
+
 // The thesis filter chain on one room-scale 640x480 frame (voxel grid 3 cm, statistical outlier
-// removal k = 8, MLS r = 6 cm): the order before issue 11 (outlier removal on the whole frame, then
-// the voxel grid, then MLS on one thread, each stage run alone in that order) against
-// ApplyCloudFilters now (voxel grid first, MLS on the fusion threads).
+// removal k = 8, MLS r = 6 cm), in the order of issue 11 (voxel grid, SOR, MLS): PCL's own classes
+// (ApplyCloudFiltersWithPcl: k-d trees, MLS on the fusion threads through OpenMP; the path before
+// this change) against ApplyCloudFilters (cell grids, PCL's arithmetic, all stages on the fusion
+// threads), the whole chain and stage by stage on the same inputs, with the outputs compared.
 int FiltersMain(int repeats) {
   using mapfuse::core::ApplyCloudFilters;
+  using mapfuse::core::ApplyCloudFiltersWithPcl;
   using mapfuse::core::FilterOptions;
   const Points3f frame = RoomFrame(640, 480);
   FilterOptions sor, voxel, mls, chain;
@@ -343,22 +354,180 @@ int FiltersMain(int repeats) {
   chain.statistical_outlier = sor.statistical_outlier;
   chain.voxel_grid = voxel.voxel_grid;
   chain.mls = mls.mls;
-  size_t before_points = 0, after_points = 0;
-  const double t_before = MedianMs(repeats, [] { mapfuse::core::SetFusionThreads(1); }, [&] {
-    before_points = ApplyCloudFilters(ApplyCloudFilters(ApplyCloudFilters(frame, sor), voxel), mls).size();
-  });
   mapfuse::core::SetFusionThreads(0);
-  const double t_after = MedianMs(repeats, [] {}, [&] { after_points = ApplyCloudFilters(frame, chain).size(); });
-  std::printf("filter chain on a %zu-point room frame, median of %d: before (SOR, voxel, MLS on one thread) %.0f ms "
-              "(%.1f frames/s, %zu points out); now (voxel, SOR, MLS on %zu threads) %.0f ms (%.1f frames/s, %zu "
-              "points out)\n",
-              frame.size(), repeats, t_before, 1000.0 / t_before, before_points, mapfuse::core::FusionThreads(), t_after,
-              1000.0 / t_after, after_points);
+  Points3f pcl_out, ours_out;
+  const double t_pcl = MedianMs(
+      repeats, [] {}, [&] { pcl_out = ApplyCloudFiltersWithPcl(frame, chain); });
+  const double t_ours = MedianMs(
+      repeats, [] {}, [&] { ours_out = ApplyCloudFilters(frame, chain); });
+  std::printf(
+      "filter chain (voxel 3 cm, SOR k=8, MLS r=6 cm) on a %zu-point room frame, %zu threads, median of %d: "
+      "PCL classes %.1f ms (%.1f frames/s, %zu points out); ApplyCloudFilters %.1f ms (%.1f frames/s, %zu "
+      "points out)\n",
+      frame.size(), mapfuse::core::FusionThreads(), repeats, t_pcl, 1000.0 / t_pcl, pcl_out.size(), t_ours,
+      1000.0 / t_ours, ours_out.size());
+  // The work itself, less exposed to other load than wall time: ApplyCloudFilters on one thread, the
+  // process's CPU time (median).
+  {
+    mapfuse::core::SetFusionThreads(1);
+    std::vector<double> cpu_ms;
+    for (int i = 0; i < repeats; ++i) {
+      const double c0 = CpuMs();
+      ours_out = ApplyCloudFilters(frame, chain);
+      cpu_ms.push_back(CpuMs() - c0);
+    }
+    mapfuse::core::SetFusionThreads(0);
+    std::sort(cpu_ms.begin(), cpu_ms.end());
+    std::printf("  ApplyCloudFilters on one thread: %.1f ms CPU a frame\n", cpu_ms[cpu_ms.size() / 2]);
+  }
+  // Stage by stage, each on the same input for both.
+  struct Stage {
+    const char* name;
+    const FilterOptions* options;
+  };
+  const Stage stages[] = {{"voxel grid", &voxel}, {"SOR", &sor}, {"MLS", &mls}};
+  Points3f input = frame;
+  for (const Stage& s : stages) {
+    Points3f a, b;
+    const double ta = MedianMs(
+        repeats, [] {}, [&] { a = ApplyCloudFiltersWithPcl(input, *s.options); });
+    const double tb = MedianMs(
+        repeats, [] {}, [&] { b = ApplyCloudFilters(input, *s.options); });
+    // MLS: PCL's OpenMP output order varies; compare with PCL on one thread (input order).
+    if (s.options == &mls) {
+      mapfuse::core::SetFusionThreads(1);
+      a = ApplyCloudFiltersWithPcl(input, *s.options);
+      mapfuse::core::SetFusionThreads(0);
+    }
+    size_t identical = 0;
+    double max_diff = 0.0;
+    if (a.size() == b.size()) {
+      for (size_t i = 0; i < a.size(); ++i) {
+        identical += a[i] == b[i];
+        max_diff = std::max(max_diff, double((a[i] - b[i]).norm()));
+      }
+    }
+    std::printf(
+        "  %-10s %7zu -> %6zu points: PCL %6.1f ms, ours %5.1f ms; %s, %zu of %zu bit-identical, max "
+        "difference %.2g m\n",
+        s.name, input.size(), b.size(), ta, tb, a.size() == b.size() ? "same count" : "COUNTS DIFFER",
+        identical, a.size(), max_diff);
+    input = b;
+  }
+  return 0;
+}
+
+// What the thesis chain does to the map: the room sequence (216 frames 640x480, Kinect noise) fused
+// at `resolution` without filters, with the voxel grid alone and with the whole chain, against the
+// same sequence rendered without noise or drop-outs and against the room's true surfaces
+// (GroundTruth surfaces_only, the outer shell seen through the openings included). Off-surface:
+// occupied voxels that are no true surface voxel (noise thickens surfaces); outliers: occupied voxels
+// farther than 2 voxels (Chebyshev) from every true surface voxel. Completeness: the share of the true
+// surface voxels the noise-free map occupies (what the trajectory can see) that the map occupies too.
+int FiltersMapMain(double resolution, int stride) {
+  namespace sim = mapfuse::testing;
+  using mapfuse::core::ApplyCloudFilters;
+  using mapfuse::core::FilterOptions;
+  const auto [room, camera, poses] = sim::MakeRoomScaleSequence();
+  FilterOptions voxel, chain;
+  voxel.voxel_grid = FilterOptions::VoxelGrid{0.03};
+  chain.voxel_grid = voxel.voxel_grid;
+  chain.statistical_outlier = FilterOptions::StatisticalOutlier{8, 1.0};
+  chain.mls = FilterOptions::Mls{0.06, 0.0, 0.0};
+  OccupancyMap::Options options;
+  options.resolution_m = resolution;
+  OccupancyMap clean(options), raw(options), voxel_map(options), chain_map(options);
+  std::vector<double> chain_ms;
+  size_t frames = 0, raw_points = 0, chain_points = 0;
+  for (size_t i = 0; i < poses.size(); i += static_cast<size_t>(stride)) {
+    sim::DepthCameraSpec noisy = camera, perfect = camera;
+    noisy.seed = 1000 + i;
+    perfect.noise = false;
+    perfect.missing_fraction = 0.0;
+    const auto frame = sim::RenderDepth(room, {poses[i]}, noisy).front();
+    const auto ideal = sim::RenderDepth(room, {poses[i]}, perfect).front();
+    clean.InsertPointCloud(ideal.points_map, ideal.origin_map);
+    raw.InsertPointCloud(frame.points_map, frame.origin_map);
+    voxel_map.InsertPointCloud(ApplyCloudFilters(frame.points_map, voxel), frame.origin_map);
+    const auto t0 = std::chrono::steady_clock::now();
+    const Points3f filtered = ApplyCloudFilters(frame.points_map, chain);
+    chain_ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    chain_map.InsertPointCloud(filtered, frame.origin_map);
+    ++frames;
+    raw_points += frame.points_map.size();
+    chain_points += filtered.size();
+  }
+  sim::GroundTruthOptions truth_options;
+  truth_options.resolution_m = resolution;
+  truth_options.include_surroundings = true;
+  truth_options.surfaces_only = true;
+  const auto truth_voxels = StockVoxels(sim::GroundTruth(room, truth_options).tree());
+  std::unordered_map<uint64_t, bool> surface;  // true surface voxels
+  for (const auto& [k, occupied] : truth_voxels)
+    if (occupied) surface.emplace(k, true);
+  auto near_surface = [&](uint64_t k) {
+    const int x = int((k >> 32) & 0xffff), y = int((k >> 16) & 0xffff), z = int(k & 0xffff);
+    for (int dx = -2; dx <= 2; ++dx)
+      for (int dy = -2; dy <= 2; ++dy)
+        for (int dz = -2; dz <= 2; ++dz)
+          if (surface.contains(Pack(x + dx, y + dy, z + dz))) return true;
+    return false;
+  };
+  const auto clean_voxels = StockVoxels(clean.tree());
+  std::vector<uint64_t> visible;  // true surface voxels the noise-free map occupies
+  for (const auto& [k, occupied] : clean_voxels)
+    if (occupied && surface.contains(k)) visible.push_back(k);
+  std::printf(
+      "room sequence, %zu frames (every %d of %zu), %.0f cm map; thesis chain (voxel 3 cm, SOR k=8, MLS r=6 "
+      "cm): %.0f points a frame in, %.0f out; chain median %.1f ms a frame on %zu threads (%.1f frames/s)\n",
+      frames, stride, poses.size(), resolution * 100, double(raw_points) / double(frames),
+      double(chain_points) / double(frames),
+      [&] {
+        std::vector<double> v = chain_ms;
+        std::sort(v.begin(), v.end());
+        return v[v.size() / 2];
+      }(),
+      mapfuse::core::FusionThreads(),
+      1000.0 /
+          [&] {
+            std::vector<double> v = chain_ms;
+            std::sort(v.begin(), v.end());
+            return v[v.size() / 2];
+          }());
+  std::printf("  %zu true surface voxels, %zu of them occupied by the noise-free map (the visible surface)\n",
+              surface.size(), visible.size());
+  const std::pair<const char*, const OccupancyMap*> maps[] = {
+      {"noise-free", &clean}, {"no filter", &raw}, {"voxel 3 cm", &voxel_map}, {"thesis chain", &chain_map}};
+  for (const auto& [name, map] : maps) {
+    const auto voxels = StockVoxels(map->tree());
+    size_t occupied = 0, off_surface = 0, outliers = 0, found = 0;
+    for (const auto& [k, occ] : voxels) {
+      if (!occ) continue;
+      ++occupied;
+      off_surface += !surface.contains(k);
+      outliers += !near_surface(k);
+    }
+    for (const uint64_t k : visible) {
+      const auto it = voxels.find(k);
+      found += it != voxels.end() && it->second;
+    }
+    std::printf(
+        "  %-13s occupied %7zu   off a true surface %6zu   outliers (> 2 voxels from one) %5zu (%.2f %%)   "
+        "visible surface occupied %6zu (%.1f %%)\n",
+        name, occupied, off_surface, outliers,
+        100.0 * double(outliers) / double(std::max<size_t>(occupied, 1)), found,
+        100.0 * double(found) / double(std::max<size_t>(visible.size(), 1)));
+  }
   return 0;
 }
 
 int main(int argc, char** argv) {
   if (argc > 1 && std::string(argv[1]) == "filters") return FiltersMain(argc > 2 ? std::atoi(argv[2]) : 3);
+  if (argc > 1 && std::string(argv[1]) == "filters-map") {
+    return FiltersMapMain(argc > 2 ? std::atof(argv[2]) : 0.05,
+                          argc > 3 ? std::max(1, std::atoi(argv[3])) : 1);
+  }
   if (argc > 1 && std::string(argv[1]) == "replay") {
     return ReplayMain(argc > 2 ? std::atof(argv[2]) : 0.05, argc > 3 ? std::atoi(argv[3]) : 3);
   }

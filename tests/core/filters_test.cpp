@@ -11,9 +11,11 @@
 #include <tuple>
 
 #include "mapfuse/core/error.h"
+#include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/core/sensor.h"
 #include "testing/data_dir.h"
 #include "testing/expect_error.h"
+#include "testing/room_sim.h"
 
 namespace mapfuse::core {
 namespace {
@@ -81,6 +83,44 @@ Points3f TumCloud() {
   const CameraIntrinsics K;
   return BackProject(depth.ptr<uint16_t>(0), K.width, K.height, K, kTumDepthScale, {});
 }
+
+// A 640 x 480 frame of the furnished room (issue 11's thesis-chain input): Kinect noise, ranges to 7 m.
+Points3f RoomFrame() {
+  const auto room = ::mapfuse::testing::LargeFurnishedRoom();
+  ::mapfuse::testing::DepthCameraSpec camera;
+  camera.width_px = 640;
+  camera.height_px = 480;
+  const auto poses = ::mapfuse::testing::RoomTrajectory(room, 0, 8, 1.2, 20.0 * 3.14159265358979 / 180.0);
+  return ::mapfuse::testing::RenderDepth(room, {poses[1]}, camera).front().points_map;
+}
+
+// Every `stride`-th point: PCL's k-d tree paths on a whole raw frame are slow for a unit test.
+Points3f EveryNth(const Points3f& points, size_t stride) {
+  Points3f out;
+  for (size_t i = 0; i < points.size(); i += stride) out.push_back(points[i]);
+  return out;
+}
+
+// Sets the fusion threads for a scope (the filters split their points over them).
+class ScopedFusionThreads {
+ public:
+  explicit ScopedFusionThreads(size_t threads) { SetFusionThreads(threads); }
+  ~ScopedFusionThreads() { SetFusionThreads(0); }
+  ScopedFusionThreads(const ScopedFusionThreads&) = delete;
+  ScopedFusionThreads& operator=(const ScopedFusionThreads&) = delete;
+};
+
+void ExpectBitIdentical(const Points3f& expected, const Points3f& actual) {
+  ASSERT_EQ(actual.size(), expected.size());
+  size_t differing = 0;
+  for (size_t i = 0; i < actual.size(); ++i) differing += actual[i] != expected[i];
+  EXPECT_EQ(differing, 0u);
+}
+
+// The thesis chain of issue 11: voxel grid 3 cm, SOR k = 8, MLS r = 6 cm.
+constexpr double kThesisLeafM = 0.03;
+constexpr int kThesisMeanK = 8;
+constexpr double kThesisMlsRadiusM = 0.06;
 
 TEST(PassThroughTest, KeepsPointsInTheInclusiveBox) {
   const Points3f points = {{0, 0, 0}, {1, 1, 1}, {1.01f, 0, 0}, {-1, -1, -1}, {0.5f, -0.5f, 2}};
@@ -264,6 +304,151 @@ TEST(FiltersTest, NonFinitePointsAreDropped) {
   ASSERT_EQ(filtered.size(), 1u);
   EXPECT_EQ(filtered[0], Eigen::Vector3f(1, 2, 3));
   EXPECT_TRUE(ApplyCloudFilters({{nan, nan, nan}}, options).empty());
+}
+
+// ---- against PCL's own classes (ApplyCloudFiltersWithPcl) on real and simulated frames ----
+
+TEST(VoxelGridTest, MatchesPclBitForBitOnTheRoomFrame) {
+  const Points3f frame = RoomFrame();
+  for (const double leaf_m : {0.01, kThesisLeafM, 0.05}) {
+    FilterOptions options;
+    options.voxel_grid = FilterOptions::VoxelGrid{leaf_m};
+    SCOPED_TRACE(leaf_m);
+    ExpectBitIdentical(ApplyCloudFiltersWithPcl(frame, options), ApplyCloudFilters(frame, options));
+  }
+}
+
+TEST(VoxelGridTest, MatchesPclBitForBitOnARealTumFrame) {
+  (void)MAPFUSE_REQUIRE_DATA(kTumDepth);
+  const Points3f points_camera = TumCloud();
+  for (const double leaf_m : {0.005, 0.02, 0.05}) {
+    FilterOptions options;
+    options.voxel_grid = FilterOptions::VoxelGrid{leaf_m};
+    SCOPED_TRACE(leaf_m);
+    ExpectBitIdentical(ApplyCloudFiltersWithPcl(points_camera, options),
+                       ApplyCloudFilters(points_camera, options));
+  }
+}
+
+TEST(StatisticalOutlierTest, KeepsExactlyPclsPointsAfterTheVoxelGrid) {
+  const Points3f frame = RoomFrame();
+  for (const int mean_k : {1, kThesisMeanK, 30}) {
+    for (const double stddev_mul : {0.5, 1.0, 2.0}) {
+      FilterOptions options;
+      options.voxel_grid = FilterOptions::VoxelGrid{kThesisLeafM};
+      options.statistical_outlier = FilterOptions::StatisticalOutlier{mean_k, stddev_mul};
+      SCOPED_TRACE(::testing::Message() << "mean_k " << mean_k << " stddev_mul " << stddev_mul);
+      const Points3f ours = ApplyCloudFilters(frame, options);
+      ExpectBitIdentical(ApplyCloudFiltersWithPcl(frame, options), ours);
+      FilterOptions voxel_only;
+      voxel_only.voxel_grid = options.voxel_grid;
+      EXPECT_LT(ours.size(), ApplyCloudFilters(frame, voxel_only).size());  // it did remove some
+    }
+  }
+}
+
+TEST(StatisticalOutlierTest, KeepsExactlyPclsPointsOnARawTumFrame) {
+  // No voxel grid first: the grid's cell is estimated from the cloud; the kept set must not care.
+  (void)MAPFUSE_REQUIRE_DATA(kTumDepth);
+  const Points3f points_camera = EveryNth(TumCloud(), 5);
+  for (const int mean_k : {kThesisMeanK, 50}) {
+    FilterOptions options;
+    options.statistical_outlier = FilterOptions::StatisticalOutlier{mean_k, 1.0};
+    SCOPED_TRACE(mean_k);
+    ExpectBitIdentical(ApplyCloudFiltersWithPcl(points_camera, options),
+                       ApplyCloudFilters(points_camera, options));
+  }
+}
+
+TEST(StatisticalOutlierTest, SparseIsolatedPointsMatchPcl) {
+  // Clusters far apart for the leaf: most k-th neighbours lie beyond the first block of cells, so the
+  // search grows its rings (and reaches across empty cells).
+  std::mt19937 rng(kSeed);
+  std::uniform_real_distribution<float> box(-2.0f, 2.0f), jitter(-0.05f, 0.05f);
+  Points3f points;
+  for (int c = 0; c < 200; ++c) {
+    const Eigen::Vector3f centre(box(rng), box(rng), box(rng));
+    for (int i = 0; i < 1 + c % 7; ++i)
+      points.push_back(centre + Eigen::Vector3f(jitter(rng), jitter(rng), jitter(rng)));
+  }
+  FilterOptions options;
+  options.voxel_grid = FilterOptions::VoxelGrid{0.01};
+  options.statistical_outlier = FilterOptions::StatisticalOutlier{6, 1.0};
+  ExpectBitIdentical(ApplyCloudFiltersWithPcl(points, options), ApplyCloudFilters(points, options));
+}
+
+TEST(StatisticalOutlierTest, CloudsTooSpreadForTheGridMatchPcl) {
+  // 1 mm leaves over 200 km: more cells than the grid takes (PCL's k-d tree runs instead).
+  const Points3f points = {{0, 0, 0},    {0.01f, 0, 0},   {0, 0.01f, 0}, {0.01f, 0.01f, 0},
+                           {2e5f, 0, 0}, {0.5f, 0.5f, 0}, {0.02f, 0, 0}, {0, 0.02f, 0}};
+  FilterOptions options;
+  options.voxel_grid = FilterOptions::VoxelGrid{0.001};
+  options.statistical_outlier = FilterOptions::StatisticalOutlier{3, 1.0};
+  ExpectBitIdentical(ApplyCloudFiltersWithPcl(points, options), ApplyCloudFilters(points, options));
+}
+
+// PCL's MLS on one thread (its output then in input order) against ours, point for point.
+void ExpectMlsMatchesPcl(const Points3f& input, const FilterOptions& options, double tolerance_m) {
+  Points3f expected;
+  {
+    ScopedFusionThreads one(1);
+    expected = ApplyCloudFiltersWithPcl(input, options);
+  }
+  const Points3f ours = ApplyCloudFilters(input, options);
+  ASSERT_EQ(ours.size(), expected.size());
+  double worst = 0.0;
+  for (size_t i = 0; i < ours.size(); ++i) worst = std::max(worst, double((ours[i] - expected[i]).norm()));
+  EXPECT_LT(worst, tolerance_m);
+}
+
+TEST(MlsTest, MatchesPclWithinRoundingOnTheThesisChain) {
+  const Points3f frame = RoomFrame();
+  FilterOptions voxel_sor;
+  voxel_sor.voxel_grid = FilterOptions::VoxelGrid{kThesisLeafM};
+  voxel_sor.statistical_outlier = FilterOptions::StatisticalOutlier{kThesisMeanK, 1.0};
+  const Points3f input = ApplyCloudFilters(frame, voxel_sor);  // = PCL's (tests above)
+  for (const double radius_m : {0.04, kThesisMlsRadiusM, 0.1}) {
+    FilterOptions options;
+    options.mls = FilterOptions::Mls{radius_m, 0.0, 0.0};
+    SCOPED_TRACE(radius_m);
+    ExpectMlsMatchesPcl(input, options, 1e-6);
+  }
+}
+
+TEST(MlsTest, MatchesPclWithinRoundingOnARawTumFrame) {
+  (void)MAPFUSE_REQUIRE_DATA(kTumDepth);
+  FilterOptions options;
+  options.mls = FilterOptions::Mls{0.03, 0.0, 0.0};
+  ExpectMlsMatchesPcl(EveryNth(TumCloud(), 20), options, 1e-6);
+}
+
+TEST(MlsTest, UpsamplingMatchesPclWithinRounding) {
+  std::mt19937 rng(kSeed);
+  Points3f points = NoisyPlane(rng, 30, 0.02f, 0.002f);
+  for (auto& p : points) p.z() += 0.1f * p.x() * p.x();  // curved, so the polynomial matters
+  FilterOptions options;
+  options.mls =
+      FilterOptions::Mls{.search_radius_m = 0.06, .upsampling_radius_m = 0.02, .upsampling_step_m = 0.01};
+  ExpectMlsMatchesPcl(points, options, 1e-6);
+}
+
+TEST(FiltersTest, ThesisChainMatchesPclAndNotTheThreadCount) {
+  const Points3f frame = RoomFrame();
+  FilterOptions chain;
+  chain.voxel_grid = FilterOptions::VoxelGrid{kThesisLeafM};
+  chain.statistical_outlier = FilterOptions::StatisticalOutlier{kThesisMeanK, 1.0};
+  chain.mls = FilterOptions::Mls{kThesisMlsRadiusM, 0.0, 0.0};
+  ExpectMlsMatchesPcl(frame, chain, 1e-6);
+  Points3f one, three;
+  {
+    ScopedFusionThreads t(1);
+    one = ApplyCloudFilters(frame, chain);
+  }
+  {
+    ScopedFusionThreads t(3);
+    three = ApplyCloudFilters(frame, chain);
+  }
+  ExpectBitIdentical(one, three);
 }
 
 // ---- malformed input ----

@@ -59,15 +59,37 @@ void Validate(const FilterOptions& options);
 /// Runs the set filters among voxel grid, statistical outlier removal and MLS, in that order; the
 /// pass-through box is not applied here (the pipeline applies it in its frame). Validates `options`
 /// first (see Validate). Non-finite points are dropped. Empty input gives empty output.
+/// PCL's semantics and arithmetic, with neighbours found from grids of cells instead of k-d trees
+/// (after the voxel grid about one point is left per leaf, so a point's neighbours lie in the few
+/// cells around its own) and every stage split over FusionThreads() threads:
+/// - the voxel grid is pcl::VoxelGrid's output bit for bit (its float cell arithmetic, its sort, so its
+///   order of points within a cell and its float sums);
+/// - statistical outlier removal keeps exactly the points pcl::StatisticalOutlierRemoval keeps (exact
+///   k nearest, FLANN's float distances, PCL's statistics);
+/// - MLS fits PCL's equations (pcl::MLSResult) to the same neighbour sets as PCL's radius search, but
+///   sums the polynomial's normal equations point by point in the grid's order where PCL multiplies
+///   dynamic matrices in its k-d tree's order: results agree to rounding (tested within 1e-6 m; on the
+///   room frame every output float is PCL's); the output is in input order and the same at any thread
+///   count (PCL's OpenMP output order varies from run to run).
 /// Differences from calling PCL directly:
 /// - statistical outlier removal on a cloud of at most mean_k points uses k = size - 1 (PCL would
 ///   read past the end of its neighbour distances), and is skipped below 3 points (no spread to judge);
 /// - the voxel grid falls back to VoxelCentroids() when PCL's integer cell index would overflow
 ///   (large extent for the leaf size; PCL then warns and returns the input unfiltered);
 /// - MLS drops points with fewer than 3 neighbours within search_radius_m, as PCL does.
-/// Thread safe (no shared state); cost grows with the neighbourhood sizes, so large MLS radii on
-/// dense clouds are slow.
+/// PCL's own classes run instead (ApplyCloudFiltersWithPcl's stages) when a cloud spans over 2^21
+/// cells on an axis or 2^22 rows of cells for the stage's cell size (leaf, or about half the MLS
+/// radius), and for SOR with mean_k >= 250 (FLANN returns that many neighbours unsorted and PCL sums
+/// them in that order).
+/// Thread safe (no shared state; starts up to FusionThreads() - 1 helper threads per stage); cost
+/// grows with the neighbourhood sizes, so large MLS radii on dense clouds are slow.
 [[nodiscard]] Points3f ApplyCloudFilters(const Points3f& points, const FilterOptions& options);
+
+/// The same chain run by PCL's own classes (pcl::VoxelGrid, pcl::StatisticalOutlierRemoval on its
+/// k-d tree, pcl::MovingLeastSquares with FusionThreads() OpenMP threads): the reference that
+/// ApplyCloudFilters is tested and benchmarked against, with the same clamps and fallbacks. Several
+/// times slower; with more than one fusion thread PCL's MLS output order varies from run to run.
+[[nodiscard]] Points3f ApplyCloudFiltersWithPcl(const Points3f& points, const FilterOptions& options);
 
 /// The centroid of the points in each occupied cell (floor(x / leaf), floor(y / leaf),
 /// floor(z / leaf)), ordered by cell z, then y, then x: the cells and order of pcl::VoxelGrid, for any

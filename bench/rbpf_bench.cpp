@@ -3,7 +3,8 @@
 // per log and seed, the relation error (Kuemmerle et al. 2009) of the noisy odometry and of the
 // filter's best trajectory, updates/s, total time and memory per particle; then medians over seeds.
 //
-//   rbpf_bench [--logs intel,aces,freiburg-079,csail] [--seeds 3] [--particles 30] [--scans N]
+//   rbpf_bench [--logs intel,aces,freiburg-079,csail] [--seeds 3] [--particles 30] [--scans N]  (flags: see
+//   main)
 //              [--trans 0.05] [--rot-deg-per-m 2] [--rot-per-rad 0.02] [--bias 0.02]
 //              [--linear-update 0.5] [--angular-update 0.25]
 #include <algorithm>
@@ -14,6 +15,8 @@
 #include <cstring>
 #include <ctime>
 #include <filesystem>
+#include <functional>
+#include <map>
 #include <numbers>
 #include <sstream>
 #include <string>
@@ -56,59 +59,44 @@ int main(int argc, char** argv) {
   rbpf::RbpfOptions options;
   rbpf::OdometryNoise noise;
   double rot_deg_per_m = 2.0;
+  const auto d = [](double& field) { return [&field](const char* v) { field = std::atof(v); }; };
+  const auto n = [](int& field) { return [&field](const char* v) { field = std::atoi(v); }; };
+  const std::map<std::string, std::function<void(const char*)>> flags = {
+      {"--logs", [&](const char* v) { logs = v; }},
+      {"--seeds", n(seeds)},
+      {"--scans", [&](const char* v) { max_scans = std::strtoul(v, nullptr, 10); }},
+      {"--particles", n(options.particles)},
+      {"--trans", d(noise.translation_sigma_fraction)},
+      {"--rot-deg-per-m", d(rot_deg_per_m)},
+      {"--rot-per-rad", d(noise.rotation_sigma_rad_per_rad)},
+      {"--bias", d(noise.scale_bias)},
+      {"--noise-length", d(noise.noise_length_m)},
+      {"--linear-update", d(options.linear_update_m)},
+      {"--angular-update", d(options.angular_update_rad)},
+      {"--alpha1", d(options.motion.alpha1)},
+      {"--alpha2", d(options.motion.alpha2)},
+      {"--alpha3", d(options.motion.alpha3)},
+      {"--ogain", d(options.observation_gain)},
+      {"--gain", d(options.matcher.likelihood_gain)},
+      {"--min-score", d(options.matcher.min_score)},
+      {"--skip", n(options.matcher.skip_beams)},
+      {"--lskip", n(options.matcher.likelihood_skip_beams)},
+      {"--kernel", n(options.matcher.kernel_size)},
+      {"--icp", n(options.matcher.icp_iterations)},
+      {"--refinements", n(options.matcher.refinements)},
+      {"--presearch", n(options.matcher.rotation_presearch_steps)},
+      {"--sigma", d(options.matcher.sigma_m)},
+      {"--lsigma", d(options.matcher.likelihood_sigma_m)},
+      {"--dxy", d(options.matcher.proposal_delta_m)},
+      {"--dth", d(options.matcher.proposal_delta_rad)},
+  };
   for (int i = 1; i + 1 < argc; i += 2) {
-    const std::string k = argv[i];
-    const char* v = argv[i + 1];
-    if (k == "--logs")
-      logs = v;
-    else if (k == "--seeds")
-      seeds = std::atoi(v);
-    else if (k == "--particles")
-      options.particles = std::atoi(v);
-    else if (k == "--scans")
-      max_scans = std::strtoul(v, nullptr, 10);
-    else if (k == "--trans")
-      noise.translation_sigma_fraction = std::atof(v);
-    else if (k == "--rot-deg-per-m")
-      rot_deg_per_m = std::atof(v);
-    else if (k == "--rot-per-rad")
-      noise.rotation_sigma_rad_per_rad = std::atof(v);
-    else if (k == "--bias")
-      noise.scale_bias = std::atof(v);
-    else if (k == "--linear-update")
-      options.linear_update_m = std::atof(v);
-    else if (k == "--angular-update")
-      options.angular_update_rad = std::atof(v);
-    else if (k == "--min-score")
-      options.matcher.min_score = std::atof(v);
-    else if (k == "--gain")
-      options.matcher.likelihood_gain = std::atof(v);
-    else if (k == "--ogain")
-      options.observation_gain = std::atof(v);
-    else if (k == "--skip")
-      options.matcher.skip_beams = std::atoi(v);
-    else if (k == "--alpha2")
-      options.motion.alpha2 = std::atof(v);
-    else if (k == "--alpha3")
-      options.motion.alpha3 = std::atof(v);
-    else if (k == "--alpha1")
-      options.motion.alpha1 = std::atof(v);
-    else if (k == "--kernel")
-      options.matcher.kernel_size = std::atoi(v);
-    else if (k == "--icp")
-      options.matcher.icp_iterations = std::atoi(v);
-    else if (k == "--sigma")
-      options.matcher.sigma_m = std::atof(v);
-    else if (k == "--lsigma")
-      options.matcher.likelihood_sigma_m = std::atof(v);
-    else if (k == "--dxy")
-      options.matcher.proposal_delta_m = std::atof(v);
-    else if (k == "--dth")
-      options.matcher.proposal_delta_rad = std::atof(v);
-    else {
-      std::fprintf(stderr, "unknown option %s\n", k.c_str());
+    const auto it = flags.find(argv[i]);
+    if (it == flags.end()) {
+      std::fprintf(stderr, "unknown option %s\n", argv[i]);
       return 2;
     }
+    it->second(argv[i + 1]);
   }
   noise.rotation_sigma_rad_per_m = rot_deg_per_m * std::numbers::pi / 180.0;
   const char* env = std::getenv("MAPFUSE_DATA_DIR");

@@ -114,6 +114,9 @@ std::vector<TrajectoryPose> MakeNoisyOdometry(const std::vector<TrajectoryPose>&
   check(noise.translation_sigma_fraction, "translation_sigma_fraction");
   check(noise.rotation_sigma_rad_per_m, "rotation_sigma_rad_per_m");
   check(noise.rotation_sigma_rad_per_rad, "rotation_sigma_rad_per_rad");
+  if (!std::isfinite(noise.noise_length_m) || noise.noise_length_m <= 0.0) {
+    core::ThrowInvalid("invalid_odometry_noise", "noise_length_m must be finite and > 0");
+  }
   if (!std::isfinite(noise.scale_bias) || noise.scale_bias <= -1.0 || noise.scale_bias >= 1.0) {
     core::ThrowInvalid("invalid_odometry_noise", "scale_bias must be in (-1, 1)");
   }
@@ -126,9 +129,10 @@ std::vector<TrajectoryPose> MakeNoisyOdometry(const std::vector<TrajectoryPose>&
   for (size_t i = 1; i < reference.size(); ++i) {
     const Pose2 d = Between(reference[i - 1].T_map_base, reference[i].T_map_base);
     const double length = std::hypot(d.x_m, d.y_m);
-    const double sigma_t = noise.translation_sigma_fraction * length;
-    const double sigma_r = std::hypot(noise.rotation_sigma_rad_per_m * length,
-                                      noise.rotation_sigma_rad_per_rad * std::abs(d.theta_rad));
+    const double sigma_t = noise.translation_sigma_fraction * std::sqrt(length * noise.noise_length_m);
+    const double sigma_r = std::sqrt(
+        noise.rotation_sigma_rad_per_m * noise.rotation_sigma_rad_per_m * length * noise.noise_length_m +
+        noise.rotation_sigma_rad_per_rad * noise.rotation_sigma_rad_per_rad * std::abs(d.theta_rad));
     // Draw order fixed (x, y, theta) so that a seed gives the same odometry on every platform's libstdc++.
     const double nx = n01(rng), ny = n01(rng), nt = n01(rng);
     const Pose2 noisy{(1.0 + noise.scale_bias) * d.x_m + sigma_t * nx,

@@ -55,6 +55,7 @@ void Validate(const RbpfOptions& o) {
   Positive(m.sigma_m, "matcher.sigma_m");
   Positive(m.likelihood_sigma_m, "matcher.likelihood_sigma_m");
   IntRange(m.skip_beams, 0, 100, "matcher.skip_beams");
+  IntRange(m.likelihood_skip_beams, 0, 100, "matcher.likelihood_skip_beams");
   AtLeast(m.min_score, 0.0, "matcher.min_score");
   InRange(m.likelihood_gain, 1e-6, 1.0, "matcher.likelihood_gain");
   Positive(m.proposal_delta_m, "matcher.proposal_delta_m");

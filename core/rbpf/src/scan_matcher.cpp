@@ -101,7 +101,8 @@ ScanFit ScanMatcher::FitImpl(const TiledGrid& grid, const PreparedScan& scan, co
   const double score_gain = -1.0 / (2.0 * options_.sigma_m * options_.sigma_m);
   const double ll_gain = -1.0 / (2.0 * options_.likelihood_sigma_m * options_.likelihood_sigma_m);
   const double null_ll = options_.unmatched_log_likelihood;
-  const size_t stride = static_cast<size_t>(options_.skip_beams) + 1;
+  const size_t stride =
+      static_cast<size_t>(kScore ? options_.skip_beams : options_.likelihood_skip_beams) + 1;
 
   ScanFit fit;
   for (size_t i = 0; i < scan.beams.size(); i += stride) {

@@ -66,7 +66,7 @@ TEST(RelationErrorTest, RandomPairsAreSeeded) {
 
 TEST(OdometryNoiseTest, NoNoiseIsTheReference) {
   const auto ref = Line(10, 0.5);
-  const auto odom = MakeNoisyOdometry(ref, {0.0, 0.0, 0.0, 0.0, 1});
+  const auto odom = MakeNoisyOdometry(ref, {0.0, 0.0, 0.0, 0.0, 1, 1.0});
   for (size_t i = 0; i < ref.size(); ++i) {
     EXPECT_NEAR(odom[i].T_map_base.x_m, ref[i].T_map_base.x_m, 1e-12);
     EXPECT_EQ(odom[i].id, ref[i].id);
@@ -75,27 +75,50 @@ TEST(OdometryNoiseTest, NoNoiseIsTheReference) {
 
 TEST(OdometryNoiseTest, ScaleBiasStretchesThePath) {
   const auto ref = Line(101, 0.5);
-  const auto odom = MakeNoisyOdometry(ref, {0.0, 0.0, 0.0, 0.02, 1});
+  const auto odom = MakeNoisyOdometry(ref, {0.0, 0.0, 0.0, 0.02, 1, 1.0});
   EXPECT_NEAR(odom.back().T_map_base.x_m, 50.0 * 1.02, 1e-9);
 }
 
 TEST(OdometryNoiseTest, LevelsShowInTheRelationErrorAndAreSeeded) {
   const auto ref = Line(2001, 0.5);
-  const OdometryNoise noise{0.05, 0.0349, 0.02, 0.02, 5};
+  const OdometryNoise noise{0.05, 0.0349, 0.02, 0.02, 5, 1.0};
   const auto odom = MakeNoisyOdometry(ref, noise);
   const auto again = MakeNoisyOdometry(ref, noise);
   EXPECT_EQ(odom.back().T_map_base.x_m, again.back().T_map_base.x_m);
   const RelationError e = ComputeRelationError(ref, odom, MakeRelations(ref.size(), {}), Association::kById);
-  // Per 0.5 m step: 2.5 cm per axis plus a 1 cm bias -> |e| about 3.3 cm; heading 1 degree per step.
-  EXPECT_NEAR(e.translation_m.mean, 0.033, 0.005);
-  EXPECT_NEAR(e.rotation_rad.mean, 0.0349 * 0.5 * std::sqrt(2.0 / M_PI), 0.002);
+  // Per 0.5 m step: 0.05 * sqrt(0.5) = 3.5 cm per axis plus a 1 cm bias -> |e| about 4.6 cm; heading
+  // 0.0349 * sqrt(0.5) rad per step.
+  EXPECT_NEAR(e.translation_m.mean, 0.046, 0.005);
+  EXPECT_NEAR(e.rotation_rad.mean, 0.0349 * std::sqrt(0.5) * std::sqrt(2.0 / M_PI), 0.002);
+  // The drift does not depend on the sampling: the same path in 0.1 m steps ends as far off.
+  const auto dense = Line(10001, 0.1);
+  const OdometryNoise unbiased{0.05, 0.0, 0.0, 0.0, 5, 1.0};
+  double sq_sparse = 0.0, sq_dense = 0.0;
+  for (uint64_t seed = 1; seed <= 200; ++seed) {
+    OdometryNoise n = unbiased;
+    n.seed = seed;
+    const double a = MakeNoisyOdometry(ref, n).back().T_map_base.x_m - 1000.0;
+    const double b = MakeNoisyOdometry(dense, n).back().T_map_base.x_m - 1000.0;
+    sq_sparse += a * a / 200;
+    sq_dense += b * b / 200;
+  }
+  EXPECT_NEAR(std::sqrt(sq_sparse), 0.05 * std::sqrt(1000.0), 0.3);  // 1.58 m after 1 km
+  EXPECT_NEAR(std::sqrt(sq_dense), 0.05 * std::sqrt(1000.0), 0.3);
 }
 
 // Malformed input.
 TEST(OdometryNoiseTest, BadLevelsAreRefused) {
   const auto ref = Line(3, 0.5);
-  testing::ExpectReason([&] { (void)MakeNoisyOdometry(ref, {-0.1, 0, 0, 0, 1}); }, "invalid_odometry_noise");
-  testing::ExpectReason([&] { (void)MakeNoisyOdometry(ref, {0, 0, 0, 1.0, 1}); }, "invalid_odometry_noise");
+  testing::ExpectReason(
+      [&] {
+        (void)MakeNoisyOdometry(ref, {-0.1, 0, 0, 0, 1, 1.0});
+      },
+      "invalid_odometry_noise");
+  testing::ExpectReason(
+      [&] {
+        (void)MakeNoisyOdometry(ref, {0, 0, 0, 1.0, 1, 1.0});
+      },
+      "invalid_odometry_noise");
   testing::ExpectReason(
       [&] {
         (void)ComputeRelationError(ref, ref, {{0, 7}}, Association::kById);

@@ -80,7 +80,7 @@ TEST(RbpfTest, SameSeedGivesTheSameTrajectory) {
 }
 
 TEST(RbpfTest, BeatsNoisyOdometryInTheSimulatedRoom) {
-  const Replay r = RunRoom(TestOptions(), OdometryNoise{0.05, 0.0349, 0.02, 0.02, 11});
+  const Replay r = RunRoom(TestOptions(), OdometryNoise{0.05, 0.0349, 0.02, 0.02, 11, 1.0});
   ASSERT_EQ(r.estimate.size(), r.reference.size());
   for (size_t i = 0; i < r.estimate.size(); ++i) EXPECT_EQ(r.estimate[i].id, r.reference[i].id);
   const auto relations = MakeRelations(r.reference.size(), {true, 200, 30, 1});
@@ -93,6 +93,42 @@ TEST(RbpfTest, BeatsNoisyOdometryInTheSimulatedRoom) {
     EXPECT_GE(u.n_eff, 1.0 - 1e-9);
     EXPECT_LE(u.n_eff, kTestParticles + 1e-9);
   }
+}
+
+// The session's view: the poses it was told, with each reported correction applied. It must never
+// be further from the filter's best trajectory than the tolerance.
+TEST(RbpfTest, ReportedCorrectionsKeepTheSessionWithinTolerance) {
+  RbpfOptions o = TestOptions();
+  o.particles = 20;
+  const auto reference = RoomPath();
+  const auto odometry = MakeNoisyOdometry(reference, OdometryNoise{0.1, 0.07, 0.05, 0.03, 4, 1.0});
+  const auto world = testing::TestRoom();
+  Rbpf filter(o, reference.front().T_map_base);
+  std::vector<Pose2> session;
+  size_t corrections = 0;
+  for (size_t i = 0; i < reference.size(); ++i) {
+    const UpdateResult r = filter.Process(
+        {odometry[i].stamp_ns, odometry[i].T_map_base},
+        {reference[i].id, reference[i].stamp_ns, testing::SimulateScan(world, reference[i].T_map_base)});
+    EXPECT_EQ(r.scan_index, i);
+    session.push_back(r.T_map_base);
+    const std::vector<TrajectoryPose> best = filter.BestTrajectory();
+    ASSERT_EQ(best.size(), session.size());
+    if (r.trajectory_changed) {
+      ++corrections;
+      ASSERT_LT(r.first_changed_scan, i);
+      for (size_t j = r.first_changed_scan; j < session.size(); ++j) session[j] = best[j].T_map_base;
+    }
+    for (size_t j = 0; j < session.size(); ++j) {
+      EXPECT_LE(std::hypot(session[j].x_m - best[j].T_map_base.x_m, session[j].y_m - best[j].T_map_base.y_m),
+                o.correction_tolerance_m + 1e-9)
+          << "scan " << j << " after " << i;
+      EXPECT_LE(std::abs(NormalizeAngle(session[j].theta_rad - best[j].T_map_base.theta_rad)),
+                o.correction_tolerance_rad + 1e-9);
+    }
+  }
+  EXPECT_EQ(filter.BestPose().x_m, filter.BestTrajectory().back().T_map_base.x_m);
+  EXPECT_GT(corrections, 0u);  // the noise is high enough that lineages switch (13 with these seeds)
 }
 
 TEST(RbpfTest, UpdatesOnlyAfterMovingAndComposesOdometryBetween) {
@@ -216,7 +252,7 @@ TEST(RbpfCarmenTest, IntelRelationErrorWellBelowNoisyOdometry) {
   ASSERT_EQ(scans.size(), kScans);
   const std::vector<TrajectoryPose> reference = testing::CarmenReference(scans);
   const std::vector<TrajectoryPose> odometry =
-      MakeNoisyOdometry(reference, OdometryNoise{0.05, 0.0349, 0.02, 0.02, 1});
+      MakeNoisyOdometry(reference, OdometryNoise{0.05, 0.0349, 0.02, 0.02, 1, 1.0});
   RbpfOptions options;
   options.seed = 1;
   Rbpf filter(options, reference.front().T_map_base);

@@ -60,19 +60,25 @@ struct RelationError {
                                                  const std::vector<Relation>& relations,
                                                  Association association, int64_t max_stamp_gap_ns = 0);
 
-/// Wheel odometry made from a reference: each reference increment (dx, dy, dtheta) in the robot frame,
+/// Wheel odometry made from a reference. Each reference increment (dx, dy, dtheta) in the robot frame,
 /// of length d = |(dx, dy)|, becomes
-///   dx' = (1 + scale_bias) dx + N(0, (translation_sigma_fraction d)^2),  dy' likewise,
-///   dtheta' = dtheta + N(0, (rotation_sigma_rad_per_m d)^2 + (rotation_sigma_rad_per_rad |dtheta|)^2),
-/// drawn with std::mt19937_64(seed), and the odometry is the composition of the noisy increments from
-/// the reference's first pose. Noise is per increment, so its effect depends on the spacing of the
-/// reference (the CARMEN corrected logs: about 0.3-0.6 m and 0.1 rad per scan).
+///   dx' = (1 + scale_bias) dx + N(0, translation_sigma_fraction^2 * d * L),  dy' likewise,
+///   dtheta' = dtheta + N(0, rotation_sigma_rad_per_m^2 * d * L + rotation_sigma_rad_per_rad^2 * |dtheta| * 1
+///   rad),
+/// with L = noise_length_m, drawn with std::mt19937_64(seed) in the order x, y, theta per increment;
+/// the odometry is the composition of the noisy increments from the reference's first pose. The
+/// variances grow with the distance (a random walk), so the drift after a path does not depend on how
+/// densely the reference samples it: after L metres straight the translation error has a standard
+/// deviation of translation_sigma_fraction * L per axis, and an increment exactly L long gets noise of
+/// that fraction of its length (the "5 % of the distance" reading). CARMEN corrected logs: intel,
+/// aces, csail ~0.3-0.9 m between scans, freiburg-079 ~0.09 m.
 struct OdometryNoise {
   double translation_sigma_fraction = 0.05;  ///< >= 0
-  double rotation_sigma_rad_per_m = 0.0349;  ///< >= 0 (2 deg/m)
+  double rotation_sigma_rad_per_m = 0.0349;  ///< >= 0 (2 deg over noise_length_m)
   double rotation_sigma_rad_per_rad = 0.02;  ///< >= 0
   double scale_bias = 0.02;                  ///< (-1, 1): odometry reads 2 % long
   uint64_t seed = 1;
+  double noise_length_m = 1.0;  ///< L above; > 0
 };
 
 /// The noisy odometry for `reference` (same length, same ids and stamps). Throws core::Error(

@@ -35,7 +35,7 @@ struct MotionModelOptions {
 struct ScanMatcherOptions {
   double linear_step_m = 0.05;     ///< first step of the hill climbing in x and y; > 0
   double angular_step_rad = 0.05;  ///< first step in theta; > 0
-  int refinements = 5;             ///< the steps are halved this many times when no move improves; [0, 20]
+  int refinements = 2;             ///< the steps are halved this many times when no move improves; [0, 20]
   int max_iterations = 100;        ///< score evaluations of a match at most; [1, 10000]
   /// Before the climb, headings start +- i * angular_step_rad / 2 for i = 1..n are tried at the start
   /// position (a heading error otherwise sends the climb to a translation that makes up for it). [0, 10]
@@ -43,13 +43,16 @@ struct ScanMatcherOptions {
   /// After the climb, this many point-to-point alignments of the beam ends to the mean hit points the
   /// kernel search pairs them with (closed-form 2D Procrustes): the climb's score is flat below a
   /// centimetre, this gives the sub-cell pose. Kept only if the score does not drop. [0, 20]
-  int icp_iterations = 3;
+  int icp_iterations = 5;
   int kernel_size = 1;                ///< k of the (2k+1)^2 search kernel, in cells; [0, 5]
   double sigma_m = 0.158;             ///< width of the score's Gaussian; > 0
   double likelihood_sigma_m = 0.194;  ///< width of the likelihood's Gaussian per beam; > 0
   /// Log-likelihood of a beam that found no occupied cell in its kernel (GMapping: -0.5 / lsigma); < 0.
   double unmatched_log_likelihood = -6.67;
-  int skip_beams = 1;  ///< use every (skip+1)-th beam for matching and the likelihood; [0, 100]
+  int skip_beams = 1;  ///< use every (skip+1)-th beam for matching (score and ICP); [0, 100]
+  /// Every (n+1)-th beam for the likelihood (the 27 proposal points and the weights; GMapping's lskip). [0,
+  /// 100]
+  int likelihood_skip_beams = 1;
   /// Below this score (sum over used beams, in [0, used beams]) the match failed: the pose comes from the
   /// motion model and the weight from the scan likelihood there. GMapping's minimumScore.
   double min_score = 20.0;

@@ -638,7 +638,7 @@ Cloud::Ptr StatisticalOutliers(const Cloud::Ptr& cloud, const FilterOptions::Sta
 }
 
 // pcl::MLSResult::computeMLSSurface (PCL 1.13) for a polynomial of order 2, into `fit`: the same steps
-// with PCL's own centroid, covariance and eigen33, and the polynomial's weighted normal equations
+// with PCL's centroid, covariance and eigen33 arithmetic, and the polynomial's weighted normal equations
 // summed point by point in fixed-size matrices where PCL multiplies dynamic ones (P W P^T); so the
 // coefficients agree with PCL's to rounding, at a fraction of the cost (no allocation, no
 // std::function per weight).
@@ -646,10 +646,29 @@ void FitMlsSurface(const Cloud& cloud, size_t index, const pcl::Indices& neighbo
                    pcl::MLSResult& fit) {
   constexpr int kOrder = 2;
   constexpr int kCoefficients = (kOrder + 1) * (kOrder + 2) / 2;
-  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+  // pcl::compute3DCentroid and pcl::computeCovarianceMatrix (dense cloud), operation for operation,
+  // in scalars: PCL's 4-vector `pt *= pt.x()` stalls on a store-to-load forward here.
   Eigen::Vector4d centroid = Eigen::Vector4d::Zero();
-  pcl::compute3DCentroid(cloud, neighbours, centroid);
-  pcl::computeCovarianceMatrix(cloud, neighbours, centroid, covariance);
+  for (const pcl::index_t ni : neighbours) {
+    centroid[0] += cloud[ni].x;
+    centroid[1] += cloud[ni].y;
+    centroid[2] += cloud[ni].z;
+  }
+  centroid /= static_cast<double>(neighbours.size());
+  centroid[3] = 1;
+  Eigen::Matrix3d covariance = Eigen::Matrix3d::Zero();
+  for (const pcl::index_t ni : neighbours) {
+    const double x = cloud[ni].x - centroid[0], y = cloud[ni].y - centroid[1], z = cloud[ni].z - centroid[2];
+    covariance(1, 1) += y * y;
+    covariance(1, 2) += y * z;
+    covariance(2, 2) += z * z;
+    covariance(0, 0) += x * x;
+    covariance(0, 1) += y * x;
+    covariance(0, 2) += z * x;
+  }
+  covariance(1, 0) = covariance(0, 1);
+  covariance(2, 0) = covariance(0, 2);
+  covariance(2, 1) = covariance(1, 2);
   double eigen_value;
   Eigen::Vector3d eigen_vector;
   pcl::eigen33(covariance, eigen_value, eigen_vector);

@@ -366,6 +366,22 @@ int FiltersMain(int repeats) {
       "points out)\n",
       frame.size(), mapfuse::core::FusionThreads(), repeats, t_pcl, 1000.0 / t_pcl, pcl_out.size(), t_ours,
       1000.0 / t_ours, ours_out.size());
+  {  // The whole chain's output against PCL's on one thread (its OpenMP MLS order varies).
+    mapfuse::core::SetFusionThreads(1);
+    const Points3f reference = ApplyCloudFiltersWithPcl(frame, chain);
+    mapfuse::core::SetFusionThreads(0);
+    size_t identical = 0;
+    double max_diff = 0.0;
+    if (reference.size() == ours_out.size()) {
+      for (size_t i = 0; i < reference.size(); ++i) {
+        identical += reference[i] == ours_out[i];
+        max_diff = std::max(max_diff, double((reference[i] - ours_out[i]).norm()));
+      }
+    }
+    std::printf("  whole chain: %s, %zu of %zu points bit-identical to PCL's, max difference %.2g m\n",
+                reference.size() == ours_out.size() ? "same count" : "COUNTS DIFFER", identical,
+                reference.size(), max_diff);
+  }
   // The work itself, less exposed to other load than wall time: ApplyCloudFilters on one thread, the
   // process's CPU time (median).
   {

@@ -16,6 +16,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <cstring>
+#include <deque>
 #include <exception>
 #include <functional>
 #include <iterator>
@@ -553,6 +554,87 @@ double SurfaceCellSize(const Cloud& cloud, double points_per_cell) {
 // (KNN_HEAP_THRESHOLD); SOR sums their distances in the order FLANN returns them.
 constexpr int kFlannHeapThreshold = 250;
 
+// PCL's own k-d tree (SOR's: unsorted results, though FLANN keeps fewer than 250 sorted anyway) for
+// the points far from all others for the cell size, built on first need. Thread safe.
+class FarSearch {
+ public:
+  explicit FarSearch(const Cloud::Ptr& cloud) : cloud_(cloud) {}
+  void NearestSqDists(size_t i, int k, float* sq) {
+    std::call_once(once_, [&] { tree_.setInputCloud(cloud_); });
+    pcl::Indices indices(static_cast<size_t>(k));
+    std::vector<float> sq_dists(static_cast<size_t>(k));
+    tree_.nearestKSearch(static_cast<pcl::index_t>(i), k, indices, sq_dists);
+    std::copy(sq_dists.begin(), sq_dists.end(), sq);
+  }
+
+ private:
+  const Cloud::Ptr& cloud_;
+  std::once_flag once_;
+  pcl::search::KdTree<pcl::PointXYZ> tree_{false};
+};
+
+// One SOR query on a CellGrid's block walk (ForEachBlock): the k smallest FLANN squared distances
+// seen, then PCL's mean distance to the k - 1 nearest other points.
+struct SorQuery {
+  int k = 0;  // neighbours wanted, the point itself included
+  std::array<float, kFlannHeapThreshold> sq{};
+  int count = 0;
+
+  void Offer(float d) {
+    int j;
+    if (count < k) {
+      j = count++;
+    } else if (d < sq[k - 1]) {
+      j = k - 1;
+    } else {
+      return;
+    }
+    for (; j > 0 && sq[j - 1] > d; --j) sq[j] = sq[j - 1];
+    sq[j] = d;
+  }
+  bool WantsRow(double gap_sq) const {
+    // A row farther than sqrt(k-th / (1 - slack)) cannot hold a point closer than the k-th.
+    return count < k || static_cast<double>(sq[k - 1]) > gap_sq * (1.0 - CellGrid::kFloatDistanceSlack);
+  }
+  // After the block within kSorBlock of point i's cell was offered: reads further out if the k-th is
+  // not settled, and returns PCL's mean distance (j = 0 is the point itself).
+  float MeanDistance(const CellGrid& grid, FarSearch& far, size_t i) {
+    const double bound = grid.UnreadBound(i, kSorBlock);
+    if (bound != std::numeric_limits<double>::infinity() && !CellGrid::Settled(count, k, sq[k - 1], bound)) {
+      if (!grid.NearestSqDists(i, k, kSorBlock + 1, sq.data())) far.NearestSqDists(i, k, sq.data());
+    }
+    double dist_sum = 0.0;
+    for (int j = 1; j < k; ++j) dist_sum += std::sqrt(static_cast<double>(sq[j]));
+    return static_cast<float>(dist_sum / (k - 1));
+  }
+};
+
+// pcl::StatisticalOutlierRemoval's verdict from the mean distances, bit for bit: 1 = kept.
+std::vector<uint8_t> SorKept(const std::vector<float>& distances, double stddev_mul) {
+  double sum = 0, sq_sum = 0;
+  for (const float distance : distances) {
+    sum += distance;
+    sq_sum += distance * distance;  // a float product, as in PCL
+  }
+  const double valid = static_cast<double>(distances.size());
+  const double mean = sum / valid;
+  const double variance = (sq_sum - sum * sum / valid) / (valid - 1);
+  const double threshold = mean + stddev_mul * std::sqrt(variance);
+  std::vector<uint8_t> kept(distances.size());
+  for (size_t i = 0; i < distances.size(); ++i) kept[i] = !(distances[i] > threshold);
+  return kept;
+}
+
+Cloud::Ptr KeptPoints(const Cloud& cloud, const std::vector<uint8_t>& kept) {
+  auto out = std::make_shared<Cloud>();
+  out->reserve(cloud.size());
+  for (size_t i = 0; i < cloud.size(); ++i) {
+    if (kept[i]) out->push_back(cloud[i]);
+  }
+  out->is_dense = true;
+  return out;
+}
+
 // pcl::StatisticalOutlierRemoval's statistics, bit for bit, over exact k-nearest distances from a
 // CellGrid of cells `cell_m`: the same points are kept. Each point's neighbours come from the block of
 // cells within kSorBlock of its own (enough when the k-th neighbour is closer than the block's faces,
@@ -564,77 +646,24 @@ Cloud::Ptr StatisticalOutliers(const Cloud::Ptr& cloud, const FilterOptions::Sta
   if (k + 1 > kFlannHeapThreshold) return PclStatisticalOutliers(cloud, o);
   const std::optional<CellGrid> grid = CellGrid::Build(*cloud, cell_m);
   if (!grid) return PclStatisticalOutliers(cloud, o);
-  const size_t n = cloud->size();
-  std::vector<float> distances(n);
-  // Points far from all others for the cell size: PCL's own k-d tree (SOR's, unsorted results; FLANN
-  // keeps fewer than 250 sorted anyway), built once on first need.
-  std::once_flag tree_once;
-  pcl::search::KdTree<pcl::PointXYZ> tree(false);
-  auto far_search = [&](size_t i, int wanted, float* sq) {
-    std::call_once(tree_once, [&] { tree.setInputCloud(cloud); });
-    pcl::Indices indices(static_cast<size_t>(wanted));
-    std::vector<float> sq_dists(static_cast<size_t>(wanted));
-    tree.nearestKSearch(static_cast<pcl::index_t>(i), wanted, indices, sq_dists);
-    std::copy(sq_dists.begin(), sq_dists.end(), sq);
-  };
+  std::vector<float> distances(cloud->size());
+  FarSearch far(cloud);
   struct Worker {
     const CellGrid& grid;
-    const decltype(far_search)& far;
-    const int k;  // neighbours wanted, the point itself included
+    FarSearch& far;
     float* distances;
-    std::array<float, kFlannHeapThreshold> sq{};
-    int count = 0;
+    SorQuery sor;
     const pcl::PointXYZ* q = nullptr;
     void Start(const CellGrid::Entry& e) {
-      count = 0;
+      sor.count = 0;
       q = &e.p;
     }
-    bool WantsRow(double gap_sq) const {
-      // A row farther than sqrt(k-th / (1 - slack)) cannot hold a point closer than the k-th.
-      return count < k || static_cast<double>(sq[k - 1]) > gap_sq * (1.0 - CellGrid::kFloatDistanceSlack);
-    }
-    void Visit(const CellGrid::Entry& e) {
-      const float d = FlannSqDist(*q, e.p);
-      int j;
-      if (count < k) {
-        j = count++;
-      } else if (d < sq[k - 1]) {
-        j = k - 1;
-      } else {
-        return;
-      }
-      for (; j > 0 && sq[j - 1] > d; --j) sq[j] = sq[j - 1];
-      sq[j] = d;
-    }
-    void Finish(const CellGrid::Entry& e) {
-      const double bound = grid.UnreadBound(e.index, kSorBlock);
-      if (bound != std::numeric_limits<double>::infinity() &&
-          !CellGrid::Settled(count, k, sq[k - 1], bound)) {
-        if (!grid.NearestSqDists(e.index, k, kSorBlock + 1, sq.data())) far(e.index, k, sq.data());
-      }
-      double dist_sum = 0.0;
-      for (int j = 1; j < k; ++j)
-        dist_sum += std::sqrt(static_cast<double>(sq[j]));  // j = 0: the point itself
-      distances[e.index] = static_cast<float>(dist_sum / (k - 1));
-    }
+    bool WantsRow(double gap_sq) const { return sor.WantsRow(gap_sq); }
+    void Visit(const CellGrid::Entry& e) { sor.Offer(FlannSqDist(*q, e.p)); }
+    void Finish(const CellGrid::Entry& e) { distances[e.index] = sor.MeanDistance(grid, far, e.index); }
   };
-  grid->ForEachBlock(kSorBlock, [&] { return Worker{*grid, far_search, k + 1, distances.data()}; });
-  double sum = 0, sq_sum = 0;
-  for (const float distance : distances) {
-    sum += distance;
-    sq_sum += distance * distance;  // a float product, as in PCL
-  }
-  const double valid = static_cast<double>(n);
-  const double mean = sum / valid;
-  const double variance = (sq_sum - sum * sum / valid) / (valid - 1);
-  const double threshold = mean + o.stddev_mul * std::sqrt(variance);
-  auto out = std::make_shared<Cloud>();
-  out->reserve(n);
-  for (size_t i = 0; i < n; ++i) {
-    if (!(distances[i] > threshold)) out->push_back((*cloud)[i]);
-  }
-  out->is_dense = true;
-  return out;
+  grid->ForEachBlock(kSorBlock, [&] { return Worker{*grid, far, distances.data(), SorQuery{k + 1}}; });
+  return KeptPoints(*cloud, SorKept(distances, o.stddev_mul));
 }
 
 // pcl::MLSResult::computeMLSSurface (PCL 1.13) for a polynomial of order 2, into `fit`: the same steps
@@ -827,6 +856,125 @@ struct CellHash {
   }
 };
 
+// MLS's radius-search reach for search_radius_m: a point whose FLANN float distance is below
+// radius_sq is truly within it on every axis.
+double MlsReach(float radius_sq) {
+  return std::sqrt(static_cast<double>(radius_sq) * (1.0 + CellGrid::kFloatDistanceSlack)) +
+         CellGrid::kGridMarginM;
+}
+
+// The block of cells that holds a point's MLS neighbours but for a hair (the few whose reach passes
+// it get a radius search of their own: BlockHolds).
+int MlsBlock(double reach, double cell_m) {
+  return std::max(1, static_cast<int>(std::ceil(reach / cell_m - 1e-3)));
+}
+
+// Statistical outlier removal, then MLS smoothing, on one CellGrid walk of the SOR input: each
+// point's visits feed both its k nearest (SOR) and its list of neighbours within the MLS radius;
+// MLS then fits each kept point to its kept neighbours (what a radius search on SOR's output finds:
+// the points do not move). The same results as StatisticalOutliers then MovingLeastSquares (SOR's
+// kept set exactly, MLS to rounding: another order of summation) for one neighbour walk fewer.
+Cloud::Ptr StatisticalOutliersThenMls(const Cloud::Ptr& cloud, const FilterOptions::StatisticalOutlier& s,
+                                      const FilterOptions::Mls& m, double cell_m, double mls_cell_m) {
+  const int k = cloud->size() >= 3 ? ClampedMeanK(*cloud, s.mean_k) : 0;
+  std::optional<CellGrid> grid;
+  if (cloud->size() >= 3 && k + 1 <= kFlannHeapThreshold) grid = CellGrid::Build(*cloud, cell_m);
+  if (!grid) {
+    const Cloud::Ptr kept = StatisticalOutliers(cloud, s, cell_m);
+    return kept->empty() ? kept : MovingLeastSquares(kept, m, mls_cell_m);
+  }
+  const double radius = m.search_radius_m;
+  const float radius_sq = static_cast<float>(radius * radius);
+  const double reach = MlsReach(radius_sq);
+  const int block = std::max(kSorBlock, MlsBlock(reach, cell_m));
+  const size_t n = cloud->size();
+  std::vector<float> distances(n);
+  struct List {
+    const std::vector<uint32_t>* arena;  // the walking worker's
+    uint32_t begin, count;
+  };
+  std::vector<List> lists(n);
+  std::mutex arenas_mutex;
+  std::deque<std::vector<uint32_t>> arenas;  // one per worker; a deque keeps them in place
+  FarSearch far(cloud);
+  struct Worker {
+    const CellGrid& grid;
+    FarSearch& far;
+    float* distances;
+    List* lists;
+    std::vector<uint32_t>& arena;
+    const float radius_sq;
+    const double reach;
+    const int block;
+    SorQuery sor;
+    const pcl::PointXYZ* q = nullptr;
+    size_t begin = 0;
+    pcl::Indices scratch{};
+    void Start(const CellGrid::Entry& e) {
+      sor.count = 0;
+      q = &e.p;
+      begin = arena.size();
+    }
+    bool WantsRow(double gap_sq) const { return gap_sq < reach * reach || sor.WantsRow(gap_sq); }
+    void Visit(const CellGrid::Entry& e) {
+      const float d = FlannSqDist(*q, e.p);
+      sor.Offer(d);
+      if (d < radius_sq) arena.push_back(e.index);
+    }
+    void Finish(const CellGrid::Entry& e) {
+      distances[e.index] = sor.MeanDistance(grid, far, e.index);
+      if (!grid.BlockHolds(e.index, block, reach)) {
+        grid.RadiusSearch(e.index, radius_sq, scratch);
+        arena.resize(begin);
+        arena.insert(arena.end(), scratch.begin(), scratch.end());
+      }
+      lists[e.index] =
+          List{&arena, static_cast<uint32_t>(begin), static_cast<uint32_t>(arena.size() - begin)};
+    }
+  };
+  grid->ForEachBlock(block, [&] {
+    const std::lock_guard lock(arenas_mutex);
+    return Worker{*grid, far,   distances.data(), lists.data(), arenas.emplace_back(), radius_sq,
+                  reach, block, SorQuery{k + 1}};
+  });
+  const std::vector<uint8_t> kept = SorKept(distances, s.stddev_mul);
+  const Cloud::Ptr sor_out = KeptPoints(*cloud, kept);
+  std::vector<uint32_t> new_index(n, 0), old_index;
+  old_index.reserve(sor_out->size());
+  for (size_t i = 0; i < n; ++i) {
+    if (!kept[i]) continue;
+    new_index[i] = static_cast<uint32_t>(old_index.size());
+    old_index.push_back(static_cast<uint32_t>(i));
+  }
+  std::vector<pcl::PointXYZ> projected(old_index.size());
+  std::vector<uint8_t> fitted(old_index.size(), 0);
+  ParallelChunks(old_index.size(), 512, [&](size_t begin, size_t end) {
+    pcl::Indices neighbours;
+    pcl::MLSResult fit;
+    for (size_t i = begin; i < end; ++i) {
+      const List& list = lists[old_index[i]];
+      neighbours.clear();
+      for (uint32_t t = 0; t < list.count; ++t) {
+        const uint32_t j = (*list.arena)[list.begin + t];
+        if (kept[j]) neighbours.push_back(static_cast<pcl::index_t>(new_index[j]));
+      }
+      if (neighbours.size() < 3) continue;  // as PCL: no plane to fit, the point is dropped
+      FitMlsSurface(*sor_out, i, neighbours, radius, fit);
+      const Eigen::Vector3d p = fit.projectQueryPoint(pcl::MLSResult::SIMPLE, 6).point;
+      projected[i] =
+          pcl::PointXYZ(static_cast<float>(p[0]), static_cast<float>(p[1]), static_cast<float>(p[2]));
+      fitted[i] = 1;
+    }
+  });
+  auto out = std::make_shared<Cloud>();
+  out->reserve(projected.size());
+  for (size_t i = 0; i < projected.size(); ++i) {
+    if (fitted[i]) out->push_back(projected[i]);
+  }
+  out->is_dense = true;
+  return out;
+}
+
 }  // namespace
 
 void Validate(const FilterOptions& o) {
@@ -906,15 +1054,21 @@ Points3f ApplyCloudFilters(const Points3f& points, const FilterOptions& o) {
     cloud = PclVoxelGridIsSafe(*cloud, 1.0f / leaf) ? VoxelGridLikePcl(*cloud, leaf)
                                                     : ToPcl(VoxelCentroids(FromPcl(*cloud), *leaf_m));
   }
-  if (const auto& s = o.statistical_outlier; s && !cloud->empty()) {
-    const double cell_m = leaf_m ? *leaf_m : SurfaceCellSize(*cloud, kSorPointsPerCell);
-    cloud = StatisticalOutliers(cloud, *s, cell_m);
+  // MLS cells a hair over half the radius: the block of cells within 2 holds every neighbour.
+  const double mls_cell_m =
+      o.mls ? std::max(leaf_m.value_or(0.0), o.mls->search_radius_m / 2 * (1.0 + kMlsCellSlack)) : 0.0;
+  const auto& s = o.statistical_outlier;
+  const auto& m = o.mls;
+  if (s && m && leaf_m && m->upsampling_radius_m == 0.0 &&
+      MlsBlock(MlsReach(static_cast<float>(m->search_radius_m * m->search_radius_m)), *leaf_m) <=
+          kSorBlock + 1) {
+    // After a voxel grid of about half the radius: one walk of the leaf grid serves both stages.
+    if (!cloud->empty()) cloud = StatisticalOutliersThenMls(cloud, *s, *m, *leaf_m, mls_cell_m);
+    return FromPcl(*cloud);
   }
-  if (const auto& m = o.mls; m && !cloud->empty()) {
-    // Cells a hair over half the radius: the block of cells within 2 holds every neighbour.
-    const double half_radius = m->search_radius_m / 2 * (1.0 + kMlsCellSlack);
-    cloud = MovingLeastSquares(cloud, *m, leaf_m ? std::max(*leaf_m, half_radius) : half_radius);
-  }
+  if (s && !cloud->empty())
+    cloud = StatisticalOutliers(cloud, *s, leaf_m ? *leaf_m : SurfaceCellSize(*cloud, kSorPointsPerCell));
+  if (m && !cloud->empty()) cloud = MovingLeastSquares(cloud, *m, mls_cell_m);
   return FromPcl(*cloud);
 }
 

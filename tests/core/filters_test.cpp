@@ -432,6 +432,21 @@ TEST(MlsTest, UpsamplingMatchesPclWithinRounding) {
   ExpectMlsMatchesPcl(points, options, 1e-6);
 }
 
+TEST(FiltersTest, SorThenMlsInOneWalkMatchesPcl) {
+  // After a voxel grid of about half the MLS radius or more, SOR and MLS share one walk of the cells.
+  const Points3f frame = RoomFrame();
+  const std::pair<int, double> cases[] = {
+      {kThesisMeanK, 0.04}, {30, kThesisMlsRadiusM}, {kThesisMeanK, 0.09}};
+  for (const auto& [mean_k, radius_m] : cases) {
+    FilterOptions chain;
+    chain.voxel_grid = FilterOptions::VoxelGrid{kThesisLeafM};
+    chain.statistical_outlier = FilterOptions::StatisticalOutlier{mean_k, 1.0};
+    chain.mls = FilterOptions::Mls{radius_m, 0.0, 0.0};
+    SCOPED_TRACE(::testing::Message() << "mean_k " << mean_k << " radius " << radius_m);
+    ExpectMlsMatchesPcl(frame, chain, 1e-6);
+  }
+}
+
 TEST(FiltersTest, ThesisChainMatchesPclAndNotTheThreadCount) {
   const Points3f frame = RoomFrame();
   FilterOptions chain;

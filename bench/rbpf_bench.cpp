@@ -30,6 +30,8 @@ namespace {
 
 using namespace mapfuse;
 
+constexpr double kPairPathM = 25.0;  // random relation pairs span up to this much path
+
 struct Run {
   double odom_trans = 0, odom_rot = 0, ours_trans = 0, ours_trans_std = 0, ours_rot = 0;
   double odom_trans_1 = 0, ours_trans_1 = 0;
@@ -77,6 +79,7 @@ int main(int argc, char** argv) {
       {"--alpha2", d(options.motion.alpha2)},
       {"--alpha3", d(options.motion.alpha3)},
       {"--ogain", d(options.observation_gain)},
+      {"--gate", d(options.match_gate_sigma)},
       {"--gain", d(options.matcher.likelihood_gain)},
       {"--min-score", d(options.matcher.min_score)},
       {"--skip", n(options.matcher.skip_beams)},
@@ -123,10 +126,21 @@ int main(int argc, char** argv) {
     }
     const std::vector<testing::CarmenScan> scans = testing::ReadCarmenScans(path, max_scans);
     const std::vector<rbpf::TrajectoryPose> reference = testing::CarmenReference(scans);
-    std::vector<rbpf::Relation> all = rbpf::MakeRelations(reference.size(), {true, 1000, 50, 1});
+    // Random pairs up to kPairPathM of path apart, whatever the log's scan spacing.
+    double path_m = 0.0;
+    for (size_t i = 1; i < reference.size(); ++i) {
+      path_m += std::hypot(reference[i].T_map_base.x_m - reference[i - 1].T_map_base.x_m,
+                           reference[i].T_map_base.y_m - reference[i - 1].T_map_base.y_m);
+    }
+    const size_t max_sep = std::max<size_t>(
+        1,
+        static_cast<size_t>(std::lround(kPairPathM / (path_m / static_cast<double>(reference.size() - 1)))));
+    std::vector<rbpf::Relation> all = rbpf::MakeRelations(reference.size(), {true, 1000, max_sep, 1});
     std::vector<rbpf::Relation> consecutive = rbpf::MakeRelations(reference.size(), {true, 0, 1, 1});
     std::vector<core::LaserScan> lasers;
     for (const auto& s : scans) lasers.push_back(testing::CarmenLaserScan(s));
+    std::printf("%-14s path %.0f m, mean scan spacing %.2f m, random pairs up to %zu scans apart\n",
+                name.c_str(), path_m, path_m / static_cast<double>(reference.size() - 1), max_sep);
     std::vector<Run> runs;
     for (int seed = 1; seed <= seeds; ++seed) {
       rbpf::OdometryNoise n = noise;

@@ -64,6 +64,7 @@ void Validate(const RbpfOptions& o) {
   AtLeast(o.angular_update_rad, 0.0, "angular_update_rad");
   InRange(o.resample_threshold, 0.0, 1.0, "resample_threshold");
   InRange(o.observation_gain, 1.0, 1e6, "observation_gain");
+  Positive(o.match_gate_sigma, "match_gate_sigma");
   Positive(o.max_usable_range_m, "max_usable_range_m");
   Positive(o.max_range_m, "max_range_m");
   if (o.no_return != NoReturnPolicy::kSkip && o.no_return != NoReturnPolicy::kClearToUsableRange)

@@ -144,11 +144,17 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
   const double dth = mo.proposal_delta_rad;
   const double log_cell_volume = std::log(dxy * dxy * dth);
   std::normal_distribution<double> n01(0.0, 1.0);
+  const Pose2 odom_step = Between(odom_prev, odom_now);
+  const double gate_q_max = options_.match_gate_sigma * options_.match_gate_sigma;
 
   for (Particle& p : particles_) {
     const Pose2 guess = motion_.Sample(p.T_map_base, odom_prev, odom_now, rng_);
     const ScanMatch match = matcher_.Match(p.grid, scan, guess);
-    if (match.fit.score < mo.min_score) {
+    // Mahalanobis distance of the match from the odometry's prediction (where the density peaks).
+    const double gate_q =
+        2.0 * (motion_.LogDensity(Compose(p.T_map_base, odom_step), p.T_map_base, odom_prev, odom_now) -
+               motion_.LogDensity(match.T_map_base, p.T_map_base, odom_prev, odom_now));
+    if (match.fit.score < mo.min_score || gate_q > gate_q_max) {
       // Matching failed (little map, few hits): the motion model is the proposal, the likelihood the weight.
       p.log_weight += gain * matcher_.LogLikelihood(p.grid, scan, guess);
       p.T_map_base = guess;

@@ -243,7 +243,11 @@ ScanMatch ScanMatcher::Match(const TiledGrid& grid, const PreparedScan& scan,
     const Pose2 refined = Refine(grid, scan, m.T_map_base);
     const ScanFit f = Fit(grid, scan, refined);
     ++m.evaluations;
-    if (f.score >= m.fit.score * kRefineKeep) {
+    const Pose2 moved = Between(m.T_map_base, refined);
+    // Sub-cell only: in a corridor the pairs slide along the walls, where the score barely changes.
+    const bool local = std::hypot(moved.x_m, moved.y_m) <= options_.linear_step_m &&
+                       std::abs(moved.theta_rad) <= options_.angular_step_rad;
+    if (local && f.score >= m.fit.score * kRefineKeep) {
       m.T_map_base = refined;
       m.fit = f;
     }

@@ -18,7 +18,7 @@ enum class NoReturnPolicy {
 /// increment is rot1, trans, rot2, each perturbed by zero-mean Gaussian noise of variance
 ///   rot1, rot2: alpha1 * rot^2 + alpha2 * trans^2,   trans: alpha3 * trans^2 + alpha4 * (rot1^2 + rot2^2).
 struct MotionModelOptions {
-  double alpha1 = 0.05;    ///< rad^2 / rad^2: rotation noise from rotation; >= 0
+  double alpha1 = 0.005;   ///< rad^2 / rad^2: rotation noise from rotation; >= 0 (7 %)
   double alpha2 = 0.0015;  ///< rad^2 / m^2: rotation noise from translation; >= 0 (2.2 deg/m)
   double alpha3 = 0.003;   ///< m^2 / m^2: translation noise from translation; >= 0 (5.5 %)
   double alpha4 = 0.001;   ///< m^2 / rad^2: translation noise from rotation; >= 0
@@ -42,7 +42,8 @@ struct ScanMatcherOptions {
   int rotation_presearch_steps = 2;
   /// After the climb, this many point-to-point alignments of the beam ends to the mean hit points the
   /// kernel search pairs them with (closed-form 2D Procrustes): the climb's score is flat below a
-  /// centimetre, this gives the sub-cell pose. Kept only if the score does not drop. [0, 20]
+  /// centimetre, this gives the sub-cell pose. Kept only if the score drops by less than 3 % and it
+  /// moved less than linear_step_m and angular_step_rad (no sliding along corridors). [0, 20]
   int icp_iterations = 5;
   int kernel_size = 1;                ///< k of the (2k+1)^2 search kernel, in cells; [0, 5]
   double sigma_m = 0.158;             ///< width of the score's Gaussian; > 0
@@ -71,9 +72,13 @@ struct RbpfOptions {
   MotionModelOptions motion;
   ScanMatcherOptions matcher;
   /// The filter updates only after the robot moved this far or turned this much since the last update
-  /// (GMapping's linearUpdate / angularUpdate); 0 and 0 = every scan. >= 0.
+  /// (GMapping's linearUpdate / angularUpdate); either at 0 = every scan. >= 0.
   double linear_update_m = 0.5;
   double angular_update_rad = 0.25;
+  /// A match further than this many standard deviations (Mahalanobis, in the motion model's 3D
+  /// Gaussian) from the odometry's prediction is taken as failed: along a corridor the score is flat and
+  /// the climb can slide by tens of centimetres. > 0; large values turn the gate off.
+  double match_gate_sigma = 8.0;
   /// Resample when N_eff < resample_threshold * particles (GMapping's resampleThreshold); [0, 1].
   double resample_threshold = 0.5;
   /// GMapping's obsSigmaGain: the normalised weights are exp((log w - max log w) / (observation_gain *

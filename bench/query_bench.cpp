@@ -1,6 +1,7 @@
 // Batch point queries: in-process OcTree::search against POST /query/points (binary form) on a real
 // mapfused, on the real geb079.bt; and diff sizes per changed leaf against the full .bt.
 //   build/bench/query_bench [points=1000000] [repeats=5] [leaves]
+//   build/bench/query_bench write-ot LEAVES FILE   (the synthetic map as .ot, for run_latency_bench.sh)
 // With `leaves`, the map is bench/synthetic_map.h's cube of that many full-depth leaves (imported as
 // .ot) instead of geb079, and the points are uniform inside the cube.
 #include <octomap/AbstractOcTree.h>
@@ -32,6 +33,11 @@ double Seconds(std::chrono::steady_clock::time_point t0) {
 }  // namespace
 
 int main(int argc, char** argv) {
+  if (argc == 4 && std::string(argv[1]) == "write-ot") {  // for bench/run_latency_bench.sh
+    std::ofstream out(argv[3], std::ios::binary);
+    mapfuse::bench::SyntheticMap(std::stoul(argv[2]), 0.05).WriteFull(out);
+    return out ? 0 : 1;
+  }
   const size_t n = argc > 1 ? std::stoul(argv[1]) : 1000000;
   const int repeats = argc > 2 ? std::atoi(argv[2]) : 5;
   const size_t synthetic_leaves = argc > 3 ? std::stoul(argv[3]) : 0;

@@ -107,13 +107,18 @@ int main(int argc, char** argv) {
       std::filesystem::path(env != nullptr ? env : MAPFUSE_DEFAULT_DATA_DIR) / "carmen-corrected";
 
   std::printf(
-      "noise: translation %.3f of distance, rotation %.2f deg/m + %.3f rad/rad, scale bias %.3f; "
-      "%d particles, %.3f m cells, updates every %.2f m / %.2f rad\n",
-      noise.translation_sigma_fraction, rot_deg_per_m, noise.rotation_sigma_rad_per_rad, noise.scale_bias,
-      options.particles, options.resolution_m, options.linear_update_m, options.angular_update_rad);
+      "noise (rbpf::OdometryNoise, variances per %.2f m travelled): translation %.3f, rotation %.2f deg + "
+      "%.3f rad/rad, scale bias %.3f; %d particles, %.3f m cells, updates every %.2f m / %.2f rad\n",
+      noise.noise_length_m, noise.translation_sigma_fraction, rot_deg_per_m, noise.rotation_sigma_rad_per_rad,
+      noise.scale_bias, options.particles, options.resolution_m, options.linear_update_m,
+      options.angular_update_rad);
   std::printf(
-      "relations: every consecutive pair + 1000 random pairs 1..50 scans apart (seed 1); 'consec' = "
-      "consecutive only\n");
+      "relations: every consecutive pair + 1000 random pairs 1..s scans apart, s = %.0f m of path / the "
+      "log's "
+      "mean scan spacing (seed 1); odomC/oursC = consecutive pairs only; x_t = translational, x_r = "
+      "rotational "
+      "(rad) mean\n",
+      kPairPathM);
   std::printf("times: wall clock; upd/cpu_s = updates per second of this process's CPU time (one thread)\n");
   std::printf("%-14s %4s %5s %6s %8s %9s %9s %10s %9s %10s %9s %9s %7s %6s %7s\n", "log", "seed", "scans",
               "upd", "time_s", "upd/cpu_s", "odom_t_m", "ours_t_m", "odom_r", "ours_r_rad", "odomC_m",

@@ -19,6 +19,15 @@ float Apply(float old, float delta, float min, float max) {
   return v;
 }
 
+void SetOccupied(TiledGrid::Tile& tile, int lx, int ly, float log_odds) {
+  const uint64_t bit = uint64_t{1} << lx;
+  if (log_odds > 0.0f) {
+    tile.occupied[static_cast<size_t>(ly)] |= bit;
+  } else {
+    tile.occupied[static_cast<size_t>(ly)] &= ~bit;
+  }
+}
+
 }  // namespace
 
 TiledGrid::TiledGrid(double resolution_m) : resolution_m_(resolution_m) {}
@@ -76,6 +85,7 @@ void TiledGrid::Add(int cx, int cy, float delta, float min, float max) {
   Tile* tile = MutableTile(tx, ty);
   float& cell = tile->cells[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))].log_odds;
   cell = Apply(cell, delta, min, max);
+  SetOccupied(*tile, cx & (kTileSize - 1), cy & (kTileSize - 1), cell);
 }
 
 void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan, float hit, float miss,
@@ -111,6 +121,7 @@ void TiledGrid::IntegrateScan(const Pose2& T_map_laser, const PreparedScan& scan
     }
     Cell& cell = cached->cells[((cy & (kTileSize - 1)) << kTileBits) | (cx & (kTileSize - 1))];
     cell.log_odds = Apply(cell.log_odds, delta, min, max);
+    SetOccupied(*cached, cx & (kTileSize - 1), cy & (kTileSize - 1), cell.log_odds);
     return cell;
   };
   const double inv_res = 1.0 / resolution_m_;

@@ -1,5 +1,6 @@
 #include "mapfuse/rbpf/scan_matcher.h"
 
+#include <bit>
 #include <cmath>
 #include <limits>
 
@@ -23,8 +24,8 @@ constexpr double kRefineKeep = 0.97;
 // The nearest mean hit point (in cells) to the beam end (ex, ey) among the occupied cells of the
 // kernel around it whose cell one step back along the beam, (fx, fy), is not occupied (GMapping's
 // test). Returns the squared distance in cells^2, infinity when none.
-inline double NearestMean(const TiledGrid& grid, int k, double ex, double ey, double fx, double fy,
-                          double& bx, double& by) {
+[[gnu::always_inline]] inline double NearestMean(const TiledGrid& grid, int k, double ex, double ey,
+                                                 double fx, double fy, double& bx, double& by) {
   constexpr double kSub = 1.0 / 256.0;
   const int hx = FastFloor(ex), hy = FastFloor(ey);
   const int gx = FastFloor(fx), gy = FastFloor(fy);
@@ -35,14 +36,21 @@ inline double NearestMean(const TiledGrid& grid, int k, double ex, double ey, do
                     ((hy - k) & ~kMask) == ((hy + k) & ~kMask) &&
                     ((gx - k) & ~kMask) == ((gx + k) & ~kMask) && ((gy - k) & ~kMask) == ((gy + k) & ~kMask);
   if (fast) {
-    // The whole kernel around both points lies in one tile each: index the tiles directly.
+    // The whole kernel around both points lies in one tile each: one 64-bit row mask per kernel row
+    // gives the candidates (occupied here, not occupied one step back); only those cells are read.
+    const int hx0 = (hx - k) & kMask;
+    const int gx0 = (gx - k) & kMask;
+    const uint64_t window = (uint64_t{1} << (2 * k + 1)) - 1;
     for (int dy = -k; dy <= k; ++dy) {
+      const uint64_t occ_h = (ht->occupied[static_cast<size_t>((hy + dy) & kMask)] >> hx0) & window;
+      if (occ_h == 0) continue;
+      const uint64_t occ_g = (gt->occupied[static_cast<size_t>((gy + dy) & kMask)] >> gx0) & window;
+      uint64_t candidates = occ_h & ~occ_g;
       const int hrow = ((hy + dy) & kMask) << TiledGrid::kTileBits;
-      const int grow = ((gy + dy) & kMask) << TiledGrid::kTileBits;
-      for (int dx = -k; dx <= k; ++dx) {
+      while (candidates != 0) {
+        const int dx = std::countr_zero(candidates) - k;
+        candidates &= candidates - 1;
         const TiledGrid::Cell& cell = ht->cells[hrow | ((hx + dx) & kMask)];
-        if (cell.log_odds <= 0.0f) continue;
-        if (gt->cells[grow | ((gx + dx) & kMask)].log_odds > 0.0f) continue;
         const double px = (hx + dx) + (cell.mean_x + 0.5) * kSub, py = (hy + dy) + (cell.mean_y + 0.5) * kSub;
         const double d2 = (px - ex) * (px - ex) + (py - ey) * (py - ey);
         if (d2 < best) {
@@ -113,7 +121,7 @@ ScanFit ScanMatcher::FitImpl(const TiledGrid& grid, const PreparedScan& scan, co
     const double ey = (T_map_laser.y_m + s * b.x_m + c * b.y_m) * inv_res;
     const double fx = ex - (c * b.dir_x - s * b.dir_y);
     const double fy = ey - (s * b.dir_x + c * b.dir_y);
-    double bx, by;
+    double bx = 0.0, by = 0.0;
     double best = NearestMean(grid, k, ex, ey, fx, fy, bx, by);
     if (best < std::numeric_limits<double>::infinity()) {
       best *= res * res;
@@ -146,7 +154,7 @@ Pose2 ScanMatcher::Refine(const TiledGrid& grid, const PreparedScan& scan, const
       const double ey = T_map_laser.y_m + s * b.x_m + c * b.y_m;
       const double fx = ex * inv_res - (c * b.dir_x - s * b.dir_y);
       const double fy = ey * inv_res - (s * b.dir_x + c * b.dir_y);
-      double bx, by;
+      double bx = 0.0, by = 0.0;
       if (NearestMean(grid, options_.kernel_size, ex * inv_res, ey * inv_res, fx, fy, bx, by) ==
           std::numeric_limits<double>::infinity()) {
         continue;

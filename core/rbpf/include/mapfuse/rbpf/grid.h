@@ -52,6 +52,8 @@ class TiledGrid {
   };
   struct Tile {
     std::array<Cell, kTileSize * kTileSize> cells{};
+    /// Bit x of occupied[y]: cells[y * 64 + x].log_odds > 0; lets the matcher test a kernel row in one load.
+    std::array<uint64_t, kTileSize> occupied{};
   };
 
   /// An empty grid of cells `resolution_m` wide (> 0; checked by RbpfOptions' Validate).

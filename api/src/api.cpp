@@ -565,6 +565,8 @@ struct Api::Impl {
     });
     Add("GET", "/v1/maps/{id}/sessions/{sid}/trajectory", "map:read",
         [this](const Request& r, int64_t id) { return GetTrajectory(r, id); });
+    Add("GET", "/v1/maps/{id}/sessions/{sid}/grid", "map:read",
+        [this](const Request& r, int64_t id) { return SessionGrid(r, id); });
     Add("PUT", "/v1/maps/{id}/sessions/{sid}/trajectory", "map:write",
         [this](const Request& r, int64_t id) { return PutTrajectory(r, id); });
     Add("POST", "/v1/maps/{id}/sessions/{sid}/freeze", "map:write", [this](const Request& r, int64_t id) {
@@ -1111,8 +1113,16 @@ struct Api::Impl {
       grid = map.ProjectToGrid(z_min, z_max, max_cells);
       return v;
     });
+    Response response = GridResponse(grid, format, "map-" + std::to_string(id) + "-v" + std::to_string(version),
+                                     {{"version", version}});
+    response.headers.emplace_back("X-Mapfuse-Version", std::to_string(version));
+    return response;
+  }
+
+  // A grid as PGM, PNG, map_server YAML (naming `base`.pgm) or JSON (with `extra` members).
+  static Response GridResponse(const core::Grid2d& grid, const std::string& format, const std::string& base,
+                               json extra) {
     Response response;
-    const std::string base = "map-" + std::to_string(id) + "-v" + std::to_string(version);
     if (format == "pgm") {
       response.content_type = "image/x-portable-graymap";
       response.body = GridToPgm(grid);
@@ -1125,14 +1135,42 @@ struct Api::Impl {
     } else {
       json cells = json::array();
       for (int8_t c : grid.cells) cells.push_back(static_cast<int>(c));
-      return JsonResponse(200, {{"version", version},
-                                {"width", grid.width},
-                                {"height", grid.height},
-                                {"resolution_m", grid.resolution_m},
-                                {"origin", {grid.origin_m.x(), grid.origin_m.y()}},
-                                {"data", cells}});
+      extra["width"] = grid.width;
+      extra["height"] = grid.height;
+      extra["resolution_m"] = grid.resolution_m;
+      extra["origin"] = {grid.origin_m.x(), grid.origin_m.y()};
+      extra["data"] = cells;
+      return JsonResponse(200, extra);
     }
-    response.headers.emplace_back("X-Mapfuse-Version", std::to_string(version));
+    return response;
+  }
+
+  // The best particle's grid of a live RBPF session (pose_source rbpf, docs/rbpf.md).
+  Response SessionGrid(const Request& r, int64_t id) {
+    (void)service.Get(id);  // 404 for an unknown map
+    const std::string sid = SessionIdOf(r, id);
+    const std::string format = QueryParam(r, "format", "json");
+    if (format != "json" && format != "pgm" && format != "png" && format != "yaml") {
+      ThrowInvalid("invalid_parameter", "format must be json, pgm, png or yaml");
+    }
+    auto session = streams.Find(sid);
+    if (!session || session->map_id() != id) {
+      throw Error(ErrorCode::kNotFound, "session_not_found",
+                  "map " + std::to_string(id) + " has no live session '" + sid + "' (grids are kept while a session is)");
+    }
+    size_t scans = 0;
+    const auto grid = session->RbpfGrid(&scans);
+    if (!grid) {
+      throw Error(ErrorCode::kConflict, "no_grid",
+                  "session '" + sid + "' has no grid: its pose_source is not rbpf, or no scan was processed yet");
+    }
+    if (format == "json" && grid->cells.size() > options.limits.max_json_grid_cells) {
+      throw Error(ErrorCode::kPayloadTooLarge, "grid_too_large",
+                  "the grid has " + std::to_string(grid->cells.size()) + " cells, over --max-json-grid-cells; ask for png or pgm");
+    }
+    Response response = GridResponse(*grid, format, "map-" + std::to_string(id) + "-" + sid + "-grid",
+                                     {{"session", sid}, {"scans", scans}});
+    response.headers.emplace_back("X-Mapfuse-Scans", std::to_string(scans));
     return response;
   }
 

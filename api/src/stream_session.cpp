@@ -49,6 +49,18 @@ Eigen::Vector3f Vec3f(const json& v, const std::string& where) {
   return out;
 }
 
+const char* PoseSourceName(PoseSource source) {
+  switch (source) {
+    case PoseSource::kClient:
+      return "client";
+    case PoseSource::kOdometry:
+      return "odometry";
+    case PoseSource::kRbpf:
+      return "rbpf";
+  }
+  return "client";
+}
+
 std::string NewSessionId(uint64_t counter) {
   static constexpr char kHex[] = "0123456789abcdef";
   std::random_device device;
@@ -70,8 +82,8 @@ bool InBounds(const core::Points3f& points, const Eigen::Vector3f& origin, doubl
 
 SessionConfig ParseHello(const json& hello) {
   if (!hello.is_object()) BadHello("hello must be a JSON object");
-  RejectUnknownKeys(hello, {"op", "protocol", "robot", "pose_source", "T_map_odom", "sensors", "filters", "commit",
-                            "queue", "resume", "pose_timeout_s", "record"},
+  RejectUnknownKeys(hello, {"op", "protocol", "robot", "pose_source", "T_map_odom", "initial_pose", "sensors", "filters",
+                            "commit", "queue", "resume", "pose_timeout_s", "record"},
                     "hello");
   SessionConfig c;
   if (const json* p = Member(hello, "protocol"); p != nullptr && !(p->is_number_integer() && p->get<int>() == 1)) {
@@ -86,9 +98,19 @@ SessionConfig ParseHello(const json& hello) {
       c.pose_source = PoseSource::kClient;
     } else if (*ps == "odometry") {
       c.pose_source = PoseSource::kOdometry;
+    } else if (ps->is_object()) {
+      const json* kind = Member(*ps, "kind");
+      if (kind == nullptr || *kind != "rbpf") BadHello("pose_source.kind must be \"rbpf\"");
+      c.pose_source = PoseSource::kRbpf;
+      c.rbpf.emplace();
+      c.rbpf->filter = ParseRbpfOptions(*ps);
     } else {
-      BadHello("pose_source must be \"client\" or \"odometry\"");
+      BadHello("pose_source must be \"client\", \"odometry\" or {\"kind\": \"rbpf\", ...}");
     }
+  }
+  if (const json* ip = Member(hello, "initial_pose")) {
+    if (c.pose_source != PoseSource::kRbpf) BadHello("initial_pose is for pose_source rbpf (odometry sessions give T_map_odom)");
+    c.rbpf->T_map_base_initial = PoseJson(*ip, "initial_pose");
   }
   if (const json* t = Member(hello, "T_map_odom")) c.T_map_odom = PoseJson(*t, "T_map_odom");
   c.pose_timeout_s = Number(hello, "pose_timeout_s", c.pose_timeout_s, "hello");
@@ -149,6 +171,16 @@ SessionConfig ParseHello(const json& hello) {
       BadHello(where + ": ranges must be >= 0 and max_range_m > min_range_m");
     }
     if (!c.sensors.emplace(sensor.id, sensor).second) BadHello(where + ".id is used twice");
+  }
+  if (c.pose_source == PoseSource::kRbpf) {
+    size_t lasers = 0;
+    for (const auto& [id, sensor] : c.sensors) {
+      if (sensor.type == SensorType::kLaser) {
+        ++lasers;
+        c.rbpf_laser = id;
+      }
+    }
+    if (lasers != 1) BadHello("pose_source rbpf needs exactly one laser sensor (it has " + std::to_string(lasers) + ")");
   }
   if (const json* f = Member(hello, "filters")) {
     if (!f->is_object()) BadHello("filters must be an object");
@@ -549,6 +581,9 @@ void Session::Start() {
   started_ms_ = std::chrono::duration_cast<std::chrono::milliseconds>(
                     std::chrono::system_clock::now().time_since_epoch())
                     .count();
+  if (config_.rbpf) {
+    rbpf_ = std::make_unique<RbpfPoseSource>(*config_.rbpf, config_.sensors.at(config_.rbpf_laser).T_base_sensor);
+  }
   hub_.service().store().SaveSession(map_id_, StoredRecord(std::nullopt));
   worker_ = std::thread([this] { Run(); });
 }
@@ -557,7 +592,7 @@ storage::SessionRecord Session::StoredRecord(std::optional<int64_t> ended_ms) co
   storage::SessionRecord r;
   r.id = id_;
   r.robot = config_.robot;
-  r.pose_source = config_.pose_source == PoseSource::kClient ? "client" : "odometry";
+  r.pose_source = PoseSourceName(config_.pose_source);
   r.started_ms = started_ms_;
   r.ended_ms = ended_ms;
   return r;
@@ -836,6 +871,7 @@ void Session::Run() {
   for (auto& w : waiting_) SendError(w.item.seq, "no_pose", "the session ended before odometry at this stamp arrived");
   waiting_.clear();
   if (!batch_.empty()) Commit();
+  if (rbpf_) TakeRbpfGrid(true);
   std::lock_guard lock(mutex_);
   finished_ = true;
 }
@@ -896,7 +932,7 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
   ready.arrived = item.arrived;
   const std::string_view payload = Payload(header, item.bytes);
   if (header.type == FrameType::kOdometry) {
-    if (config_.pose_source != PoseSource::kOdometry) {
+    if (config_.pose_source == PoseSource::kClient) {
       // Accepted and acknowledged; a client-pose session has no use for it.
       (void)DecodeOdometry(payload);
     } else {
@@ -931,6 +967,7 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
 
   // The pose of the base at the frame's stamp.
   core::Pose3 T_map_base;
+  std::optional<core::LaserScan> rbpf_laser_scan;  // decoded once when the filter reads it
   if (config_.pose_source == PoseSource::kClient) {
     const auto pose = ReadPose(header, item.bytes);
     if (!pose) ThrowInvalid("missing_pose", "pose_source client: every sensor frame needs a pose block");
@@ -947,7 +984,21 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
         wait_for = header.stamp_ns;
         return false;
     }
-    T_map_base = config_.T_map_odom * T_odom_base;
+    if (config_.pose_source == PoseSource::kRbpf) {
+      if (header.type == FrameType::kLaser && sensor.id == config_.rbpf_laser) {
+        // The filter's pose for this scan (it throws, unchanged, for a scan it refuses).
+        rbpf_laser_scan = DecodeLaser(payload);
+        RbpfScanOutcome outcome;
+        T_map_base = rbpf_->OnScan(item.seq, header.stamp_ns, T_odom_base, *rbpf_laser_scan, outcome);
+        if (outcome.updated) ready.n_eff = outcome.n_eff;  // no weighting between updates: no N_eff
+        if (outcome.trajectory_changed) rbpf_correction_due_ = true;
+        if (outcome.updated) TakeRbpfGrid(false);
+      } else {
+        T_map_base = rbpf_->OnFrame(item.seq, header.stamp_ns, T_odom_base);
+      }
+    } else {
+      T_map_base = config_.T_map_odom * T_odom_base;
+    }
   }
   {
     std::lock_guard pose_lock(pose_mutex_);
@@ -965,7 +1016,8 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
     points_sensor = core::BackProject(depth.pixels.data(), depth.width, depth.height, sensor.intrinsics,
                                       depth.depth_scale, options);
   } else if (header.type == FrameType::kLaser) {
-    core::ScanPoints scan = core::LaserToPoints(DecodeLaser(payload), sensor.max_range_m);
+    core::ScanPoints scan =
+        core::LaserToPoints(rbpf_laser_scan ? *rbpf_laser_scan : DecodeLaser(payload), sensor.max_range_m);
     points_sensor = std::move(scan.points_sensor);
     max_range = scan.max_range_m;
   } else {
@@ -1100,12 +1152,20 @@ void Session::Commit() {
     return std::any_of(refused.begin(), refused.end(), [&](const auto& f) { return f.first == seq; });
   };
   PublishPose();
-  std::lock_guard lock(mutex_);
-  version_ = std::max(version_, version);
-  for (const auto& r : batch) {
-    if (was_refused(r.seq)) continue;
-    fused_ += r.fuses;
-    SendAck(r.seq, version, r.arrived);
+  {
+    std::lock_guard lock(mutex_);
+    version_ = std::max(version_, version);
+    for (const auto& r : batch) {
+      if (was_refused(r.seq)) continue;
+      fused_ += r.fuses;
+      SendAck(r, version);
+    }
+  }
+  if (rbpf_) {
+    for (const auto& r : batch) {
+      if (r.fuses && !was_refused(r.seq)) rbpf_->MarkCommitted(r.seq);
+    }
+    MaybeSendRbpfCorrection();
   }
 }
 
@@ -1160,7 +1220,7 @@ json Session::Describe(bool with_trajectory) {
     j = {{"id", id_},
          {"robot", config_.robot},
          {"map_id", map_id_},
-         {"pose_source", config_.pose_source == PoseSource::kClient ? "client" : "odometry"},
+         {"pose_source", PoseSourceName(config_.pose_source)},
          {"connected", sink_ != nullptr},
          {"finished", finished_},
          {"frames_received", received_},
@@ -1176,15 +1236,74 @@ json Session::Describe(bool with_trajectory) {
   return j;
 }
 
-void Session::SendAck(uint64_t seq, uint64_t version, Clock::time_point arrived) {
+void Session::SendAck(const Ready& r, uint64_t version) {
   // mutex_ held
   ++acked_;
-  in_flight_.erase(seq);
-  recent_acks_.emplace_back(seq, version);
+  in_flight_.erase(r.seq);
+  recent_acks_.emplace_back(r.seq, version);
   if (recent_acks_.size() > 8192) recent_acks_.pop_front();
-  latencies_ms_.push_back(std::chrono::duration<double, std::milli>(Clock::now() - arrived).count());
+  latencies_ms_.push_back(std::chrono::duration<double, std::milli>(Clock::now() - r.arrived).count());
   if (latencies_ms_.size() > 1000) latencies_ms_.pop_front();
-  Send(json{{"op", "ack"}, {"seq", seq}, {"version", version}}.dump());
+  json ack = {{"op", "ack"}, {"seq", r.seq}, {"version", version}};
+  if (config_.pose_source == PoseSource::kRbpf && r.fuses) {
+    // Where the server fused the frame (docs/protocol.md#rbpf); a later correction may move it.
+    const auto a = core::PoseToArray(r.T_map_base);
+    ack["T_map_base"] = json(std::vector<double>(a.begin(), a.end()));
+    if (r.n_eff) ack["n_eff"] = *r.n_eff;
+  }
+  Send(ack.dump());
+}
+
+void Session::TakeRbpfGrid(bool force) {
+  const auto now = Clock::now();
+  if (!force && std::chrono::duration<double>(now - rbpf_grid_taken_).count() < config_.rbpf->grid_period_s) return;
+  rbpf_grid_taken_ = now;
+  auto grid = std::make_shared<const core::Grid2d>(rbpf_->Grid());
+  std::lock_guard lock(grid_mutex_);
+  rbpf_grid_ = std::move(grid);
+  rbpf_grid_scans_ = rbpf_->scans();
+}
+
+std::shared_ptr<const core::Grid2d> Session::RbpfGrid(size_t* scans) {
+  std::lock_guard lock(grid_mutex_);
+  if (scans != nullptr) *scans = rbpf_grid_scans_;
+  return rbpf_grid_;
+}
+
+void Session::MaybeSendRbpfCorrection() {
+  if (!rbpf_ || !rbpf_correction_due_ || rbpf_correction_in_flight_.load() || hub_.refusion() == nullptr) return;
+  std::vector<storage::NodePose> poses = rbpf_->CorrectedPoses(id_);
+  rbpf_correction_due_ = false;
+  if (poses.empty()) return;
+  rbpf_correction_in_flight_ = true;
+  const std::string correction_id = "rbpf-" + std::to_string(++rbpf_corrections_);
+  std::weak_ptr<Session> weak = weak_from_this();
+  try {
+    hub_.refusion()->Submit(map_id_, std::move(poses), [weak, correction_id](const CorrectionOutcome& outcome) {
+      auto self = weak.lock();
+      if (!self) return;
+      self->rbpf_correction_in_flight_ = false;
+      std::lock_guard lock(self->mutex_);
+      if (outcome.error) {
+        ++self->errors_;
+        self->Send(json{{"op", "error"},
+                        {"code", outcome.error->reason()},
+                        {"message", outcome.error->what()},
+                        {"correction", correction_id}}
+                       .dump());
+        return;
+      }
+      json answer = OutcomeJson(outcome);
+      answer["op"] = "correction_applied";
+      answer["id"] = correction_id;
+      self->Send(answer.dump());
+    });
+  } catch (const core::Error& e) {
+    // Refused before queueing (a re-fusion busy with too much, shutting down): tried again after
+    // the next scan that moves the trajectory.
+    rbpf_correction_in_flight_ = false;
+    SendError(std::nullopt, e.reason(), std::string("rbpf correction not sent: ") + e.what());
+  }
 }
 
 void Session::SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message) {

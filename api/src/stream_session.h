@@ -24,12 +24,13 @@
 #include "mapfuse/core/pose.h"
 #include "mapfuse/core/sensor.h"
 #include "map_service.h"
+#include "rbpf_pose_source.h"
 #include "stream_codec.h"
 #include "trajectory.h"
 
 namespace mapfuse::api {
 
-enum class PoseSource { kClient, kOdometry };
+enum class PoseSource { kClient, kOdometry, kRbpf };
 enum class SensorType { kDepth, kLaser, kCloud, kColor };
 
 struct SensorConfig {
@@ -47,6 +48,8 @@ struct SessionConfig {
   std::string robot;
   PoseSource pose_source = PoseSource::kClient;
   core::Pose3 T_map_odom = core::Pose3::Identity();
+  std::optional<RbpfSourceConfig> rbpf;  ///< pose_source rbpf: the filter's options and initial_pose
+  uint16_t rbpf_laser = 0;               ///< pose_source rbpf: the laser sensor the filter reads
   std::map<uint16_t, SensorConfig> sensors;
   core::FilterOptions filters;
   bool pass_through_in_map = true;
@@ -153,6 +156,10 @@ class Session : public std::enable_shared_from_this<Session> {
   nlohmann::json Describe(bool with_trajectory);
   /// Any thread: the counters the metrics report.
   SessionSample Sample();
+  /// Any thread: the RBPF's best grid as last taken (at most every grid_period_s, and at the end),
+  /// with the scans the filter had processed then; null for a session whose pose source is not rbpf
+  /// or before its first scan.
+  std::shared_ptr<const core::Grid2d> RbpfGrid(size_t* scans = nullptr);
 
  private:
   /// Attach without the announcement (mutex_ taken inside).
@@ -174,6 +181,7 @@ class Session : public std::enable_shared_from_this<Session> {
     int64_t stamp_ns = 0;
     core::Pose3 T_map_base = core::Pose3::Identity();
     std::shared_ptr<const core::RelativeScan> relative;  ///< what the log stores (points_map derive from it)
+    std::optional<double> n_eff;  ///< pose_source rbpf, a scan the filter updated on: N_eff after it
   };
   struct Waiting {  // a frame waiting for odometry at its stamp
     Item item;
@@ -187,7 +195,10 @@ class Session : public std::enable_shared_from_this<Session> {
   bool Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wait_for_stamp);
   void RetryWaiting(bool timeout_only);
   void Commit();
-  void SendAck(uint64_t seq, uint64_t version, std::chrono::steady_clock::time_point arrived);
+  void SendAck(const Ready& ready, uint64_t version);  // mutex_ held
+  // Worker thread, after a commit: sends the RBPF's corrected trajectory when it moved (one at a time).
+  void MaybeSendRbpfCorrection();
+  void TakeRbpfGrid(bool force);  // worker thread
   void SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message);
   void SendFrameError(uint64_t seq, const std::string& code, const std::string& message);  // mutex_ held
   void Send(std::string text);
@@ -231,6 +242,16 @@ class Session : public std::enable_shared_from_this<Session> {
   size_t pose_sent_points_ = 0;
 
   // worker thread only
+  std::unique_ptr<RbpfPoseSource> rbpf_;
+  bool rbpf_correction_due_ = false;
+  size_t rbpf_first_changed_scan_ = SIZE_MAX;
+  uint64_t rbpf_corrections_ = 0;
+  std::chrono::steady_clock::time_point rbpf_grid_taken_;
+  std::atomic<bool> rbpf_correction_in_flight_{false};
+  std::mutex grid_mutex_;  // guards the two below
+  std::shared_ptr<const core::Grid2d> rbpf_grid_;
+  size_t rbpf_grid_scans_ = 0;
+
   std::vector<Ready> batch_;
   std::deque<Waiting> waiting_;
   std::chrono::steady_clock::time_point batch_started_;

@@ -2057,6 +2057,59 @@ paths:
         "404":
           $ref: "#/components/responses/RouteNotFound"
 
+  /v1/maps/{id}/sessions/{sid}/grid:
+    parameters:
+      - $ref: "#/components/parameters/MapId"
+      - name: sid
+        in: path
+        required: true
+        description: A session id (`s-` and 12 hex digits).
+        schema: {type: string, maxLength: 64}
+    get:
+      tags: [streaming]
+      operationId: getSessionGrid
+      summary: The RBPF's best-particle 2D grid of a session (pose_source rbpf)
+      description: |
+        The occupancy grid of the best particle of a `pose_source: {"kind": "rbpf"}` session
+        (docs/rbpf.md), as last taken by the session: at most every 0.5 s while the filter updates,
+        and when the session ends. Served while the server keeps the session (live, or within the
+        resume grace after it ended). Formats as `GET /v1/maps/{id}/grid`: `json` (cells 0..100 =
+        occupancy percent, -1 unknown; `scans`: scans processed when taken), `pgm` and `png`
+        (map_server trinary: 0 occupied at >= 50 %, 254 free, 205 unknown), `yaml` (map_server
+        metadata naming `map-{id}-{sid}-grid.pgm`). 404 `session_not_found` for a session the
+        server does not hold for this map; 409 `no_grid` when its pose source is not rbpf or no
+        scan was processed yet; 413 `grid_too_large` for JSON over `--max-json-grid-cells`.
+      parameters:
+        - name: format
+          in: query
+          required: false
+          schema: {type: string, enum: [json, pgm, png, yaml], default: json}
+      responses:
+        "200":
+          description: The grid; header `X-Mapfuse-Scans` gives the scans processed when it was taken.
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [session, scans, width, height, resolution_m, origin, data]
+                properties:
+                  session: {type: string}
+                  scans: {type: integer}
+                  width: {type: integer}
+                  height: {type: integer}
+                  resolution_m: {type: number}
+                  origin: {type: array, items: {type: number}, minItems: 2, maxItems: 2}
+                  data: {type: array, items: {type: integer, minimum: -1, maximum: 100}}
+            image/x-portable-graymap: {}
+            image/png: {}
+            application/yaml: {}
+        "404":
+          description: "`session_not_found` (or `map_not_found`)"
+          content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}
+        "409":
+          description: "`no_grid`: the session's pose source is not rbpf, or it processed no scan yet"
+          content: {application/json: {schema: {$ref: "#/components/schemas/Error"}}}
+        "413": {$ref: "#/components/responses/PayloadTooLarge"}
   /v1/maps/{id}/sessions/{sid}/trajectory:
     parameters:
       - $ref: "#/components/parameters/MapId"

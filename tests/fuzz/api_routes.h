@@ -45,6 +45,7 @@ constexpr Route kRoutes[] = {
     {"GET", "/v1/maps/{map}/compare", ""},
     {"GET", "/v1/maps/{map}/sessions", ""},
     {"POST", "/v1/maps/{map}/query/points", ""},
+    {"GET", "/v1/maps/{map}/sessions/s-000000000000/grid", ""},
 };
 constexpr size_t kRouteCount = sizeof(kRoutes) / sizeof(kRoutes[0]);
 

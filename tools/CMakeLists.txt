@@ -15,11 +15,14 @@ add_library(mapfuse_tools STATIC
   src/breezy.cpp
   src/tum.cpp
   src/render.cpp
+  src/eval.cpp
 )
 target_include_directories(mapfuse_tools PUBLIC include PRIVATE src)
 target_include_directories(mapfuse_tools SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+# mapfuse_rbpf: the odometry noise model and relation error of `replay carmen --pose-source rbpf`
+# and `eval relations` (pure functions; the CLI still talks to the server over HTTP only).
 target_link_libraries(mapfuse_tools
-  PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json ${OpenCV_LIBS} ZLIB::ZLIB Threads::Threads)
+  PRIVATE mapfuse_rbpf Eigen3::Eigen nlohmann_json::nlohmann_json ${OpenCV_LIBS} ZLIB::ZLIB Threads::Threads)
 
 add_executable(mapfuse main.cpp src/client.cpp)
 target_include_directories(mapfuse PRIVATE src)

@@ -2,7 +2,9 @@
 // (docs/api/openapi.yaml), and log replays over the streaming protocol (docs/protocol.md).
 #include <unistd.h>
 
+#include <array>
 #include <charconv>
+#include <cmath>
 #include <cstdlib>
 #include <cstdio>
 #include <filesystem>
@@ -20,6 +22,7 @@
 
 #include "client.h"
 #include "mapfuse/tools/breezy.h"
+#include "mapfuse/tools/eval.h"
 #include "mapfuse/tools/carmen.h"
 #include "mapfuse/tools/hello.h"
 #include "mapfuse/tools/replay.h"
@@ -63,13 +66,20 @@ constexpr const char* kUsage =
 
   replay tum DIR --map ID [--fx F --fy F --cx C --cy C] [--depth-scale 5000] [--stride K]
          [--max-frames N] [--color] [--min-range M] [--max-range M] [--max-pose-gap S]
-  replay carmen LOG --map ID [--pose-source client|odometry] [--max-range 30] [--laser-height 0.3]
+  replay carmen LOG --map ID [--pose-source client|odometry|rbpf] [--max-range 30] [--laser-height 0.3]
          [--misses free|no-return]
+         [--odometry-noise T,R,B (rbpf: fraction of distance, deg per m, scale bias; 0.05,2,0.02)]
+         [--seed S (rbpf: noise and filter)] [--particles 30]
          [--timestamps auto|log|synthetic] [--max-frames N]
   replay breezy FILE --map ID [--max-frames N] [--laser-height 0] [--zeros miss|no-return]
          [--detection-margin 70]
   every replay: [--fast | --realtime] [--robot NAME] [--voxel-grid LEAF] [--commit-every N]
          [--commit-every-s S] [--queue N (default 64 for tum, 1024 for laser logs)] [--window N] [--quiet]
+
+  eval relations REFERENCE [ESTIMATE] [--odometry-noise T,R,B --seed S] [--random-pairs 500]
+         [--max-separation 50] [--max-stamp-gap 0.01] [--max-frames N]
+         (files: CARMEN .log/.log.gz (FLASER poses, at the stamps replay sends) or TUM; with
+         --odometry-noise, also the noisy odometry replay --pose-source rbpf sends for REFERENCE)
 
 Exit status: 0 done, 1 failed (server error, connection lost, a frame never answered), 2 bad usage.
 )";
@@ -530,15 +540,37 @@ int ReplayTum(const ServerAddress& server, const Args& args) {
                     TumFrameSource(std::move(frames), options, intrinsics, std::cerr), kSmallQueue);
 }
 
+// --odometry-noise T,R,B and --seed into the CARMEN options (replay carmen --pose-source rbpf, eval).
+void ReadNoiseOptions(const Args& args, CarmenReplayOptions& options) {
+  if (const auto noise = args.Value("odometry-noise")) {
+    const std::array<double, 3> v = ParseVec3(*noise, "--odometry-noise (fraction,deg_per_m,scale_bias)");
+    if (v[0] < 0 || v[1] < 0 || !(v[2] > -1 && v[2] < 1)) {
+      throw UsageError("--odometry-noise: the fraction and deg/m must be >= 0, the scale bias in (-1, 1)");
+    }
+    options.noise_translation_fraction = v[0];
+    options.noise_rotation_deg_per_m = v[1];
+    options.noise_scale_bias = v[2];
+  }
+  if (args.Value("seed")) {
+    options.seed = static_cast<uint64_t>(args.Integer("seed", 0, std::numeric_limits<int64_t>::max()).value_or(1));
+  }
+}
+
 int ReplayCarmen(const ServerAddress& server, const Args& args) {
   args.ExpectPositional(1, "a log: mapfuse replay carmen LOG --map ID");
   (void)args.MapId();
   CarmenReplayOptions options;
   if (const auto source = args.Value("pose-source")) {
     const std::optional<PoseSource> parsed = ParsePoseSource(*source);
-    if (!parsed) throw UsageError("--pose-source must be client or odometry");
+    if (!parsed) throw UsageError("--pose-source must be client, odometry or rbpf");
     options.pose_source = *parsed;
   }
+  ReadNoiseOptions(args, options);
+  if ((args.Value("odometry-noise") || args.Value("seed") || args.Value("particles")) &&
+      options.pose_source != PoseSource::kRbpf) {
+    throw UsageError("--odometry-noise, --seed and --particles are for --pose-source rbpf");
+  }
+  options.particles = static_cast<int>(args.Integer("particles", 1, 10000).value_or(options.particles));
   options.max_range_m = args.Number("max-range", options.max_range_m);
   if (options.max_range_m <= 0) throw UsageError("--max-range must be > 0");
   options.laser_height_m = args.Number("laser-height", options.laser_height_m);
@@ -567,9 +599,50 @@ int ReplayCarmen(const ServerAddress& server, const Args& args) {
     std::cerr << " and " << frames.odometry << " odometry (" << frames.dropped_odometry
               << " ODOM dropped: stamp missing or going back)";
   }
+  if (options.pose_source == PoseSource::kRbpf) {
+    std::cerr << " with noisy odometry (" << options.noise_translation_fraction << " of the distance, "
+              << options.noise_rotation_deg_per_m << " deg/m, scale bias " << options.noise_scale_bias << ", seed "
+              << options.seed << ") for the server's RBPF (" << options.particles << " particles)";
+  }
   std::cerr << "\n";
-  return RunSession(server, args, CarmenSession(options), VectorSource(std::move(frames.frames)),
-                    kLargeQueue);
+  SessionConfig config = CarmenSession(options);
+  if (options.pose_source == PoseSource::kRbpf) {
+    // The filter starts at the log's first pose: its trajectory is then comparable to the log's.
+    const std::vector<CarmenScanPose> poses = CarmenScanPoses(log, options);
+    if (!poses.empty()) config.initial_pose = PlanarPose7(poses[0].x_m, poses[0].y_m, poses[0].theta_rad);
+  }
+  return RunSession(server, args, config, VectorSource(std::move(frames.frames)), kLargeQueue);
+}
+
+int EvalRelations(const Args& args) {
+  if (args.positional().empty() || args.positional().size() > 2) {
+    throw UsageError("eval relations takes REFERENCE and an optional ESTIMATE");
+  }
+  CarmenReplayOptions carmen;
+  carmen.max_scans = MaxFrames(args);
+  ReadNoiseOptions(args, carmen);
+  RelationOptions options;
+  options.random_pairs = static_cast<size_t>(args.Integer("random-pairs", 0, 10'000'000).value_or(500));
+  options.max_separation = static_cast<size_t>(args.Integer("max-separation", 1, 1'000'000).value_or(50));
+  options.max_stamp_gap_s = args.Number("max-stamp-gap", options.max_stamp_gap_s);
+  if (!(options.max_stamp_gap_s >= 0)) throw UsageError("--max-stamp-gap must be >= 0");
+  const std::vector<StampedPlanar> reference = ReadTrajectory(args.positional()[0], carmen);
+  auto print = [&](const char* what, const RelationReport& r) {
+    std::printf("%-9s translation %.4f +- %.4f m, rotation %.4f +- %.4f deg over %zu relations (%zu unmatched)\n",
+                what, r.translation_mean_m, r.translation_std_m, r.rotation_mean_rad * 180 / M_PI,
+                r.rotation_std_rad * 180 / M_PI, r.relations, r.unmatched);
+  };
+  if (args.Value("odometry-noise") || args.Value("seed")) {
+    std::vector<CarmenScanPose> ref_poses;
+    for (const auto& p : reference) ref_poses.push_back({p.stamp_ns, p.x_m, p.y_m, p.theta_rad});
+    std::vector<StampedPlanar> odometry;
+    for (const auto& p : NoisyOdometry(ref_poses, carmen)) odometry.push_back({p.stamp_ns, p.x_m, p.y_m, p.theta_rad});
+    print("odometry", RelationError(reference, odometry, options));
+  }
+  if (args.positional().size() == 2) {
+    print("estimate", RelationError(reference, ReadTrajectory(args.positional()[1], carmen), options));
+  }
+  return kExitOk;
 }
 
 int ReplayBreezy(const ServerAddress& server, const Args& args) {
@@ -844,9 +917,14 @@ int Main(std::vector<std::string> tokens) {
   }
   if (group == "replay" && command == "carmen") {
     const Args args =
-        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses"}),
+        parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses",
+                                   "odometry-noise", "seed", "particles"}),
               kReplayFlags);
     return ReplayCarmen(address(), args);
+  }
+  if (group == "eval" && command == "relations") {
+    const Args args = parse({"odometry-noise", "seed", "random-pairs", "max-separation", "max-stamp-gap", "max-frames"}, {});
+    return EvalRelations(args);
   }
   if (group == "replay" && command == "breezy") {
     const Args args = parse(With(kReplayValues, {"laser-height", "detection-margin", "zeros"}), kReplayFlags);

@@ -147,6 +147,50 @@ TEST_F(CliTest, ReplayCarmenWithOdometryPoses) {
   EXPECT_GT(Map(id)["version"].get<int64_t>(), 0);
 }
 
+// The server's RBPF from noisy odometry, scored with `eval relations` against the log's poses.
+TEST_F(CliTest, ReplayCarmenWithRbpfAndEvalRelations) {
+  const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kIntelLog);
+  const int64_t id = CreateMap("intel-rbpf");
+  const std::string noise = " --odometry-noise 0.05,2,0.02 --seed 3";
+  const CliRun run = Cli(server_url_ + " replay carmen " + log.string() + " --map " + std::to_string(id) +
+                         " --pose-source rbpf --max-frames 300 --fast --quiet" + noise);
+  ASSERT_EQ(run.status, 0) << run.output;
+  // Odometry and a scan each (300 scans: the one intel scan stamped before its predecessor is skipped).
+  EXPECT_NE(run.output.find("sending 300 scans"), std::string::npos) << run.output;
+  EXPECT_NE(run.output.find("acked 600, errors 0"), std::string::npos) << run.output;
+  const json sessions = json::parse(server_.Client().Get("/v1/maps/" + std::to_string(id) + "/sessions").body);
+  const std::string sid = sessions["sessions"][0]["id"];
+  const testing::HttpResponse tum =
+      server_.Client().Get("/v1/maps/" + std::to_string(id) + "/sessions/" + sid + "/trajectory?format=tum");
+  ASSERT_EQ(tum.status, 200);
+  const std::filesystem::path estimate = std::filesystem::temp_directory_path() / ("rbpf-" + sid + ".tum");
+  std::ofstream(estimate) << tum.body;
+  const CliRun eval = Cli("eval relations " + log.string() + " " + estimate.string() + " --max-frames 300" + noise,
+                          /*stdout_only=*/true);
+  std::filesystem::remove(estimate);
+  ASSERT_EQ(eval.status, 0) << eval.output;
+  // "odometry  translation 0.2507 +- ..." then "estimate  translation 0.0699 +- ...".
+  double odometry = 0, ours = 0;
+  size_t odometry_relations = 0, ours_relations = 0;
+  ASSERT_EQ(std::sscanf(eval.output.c_str(), "odometry translation %lf +- %*f m, rotation %*f +- %*f deg over %zu",
+                        &odometry, &odometry_relations),
+            2)
+      << eval.output;
+  const size_t second = eval.output.find("estimate");
+  ASSERT_NE(second, std::string::npos) << eval.output;
+  ASSERT_EQ(std::sscanf(eval.output.c_str() + second, "estimate translation %lf +- %*f m, rotation %*f +- %*f deg over %zu",
+                        &ours, &ours_relations),
+            2)
+      << eval.output;
+  EXPECT_EQ(odometry_relations, ours_relations);
+  EXPECT_GT(ours_relations, 299u);
+  EXPECT_LT(ours, 0.5 * odometry) << eval.output;
+  EXPECT_NE(eval.output.find("(0 unmatched)"), std::string::npos) << eval.output;
+  // Usage errors: noise options belong to rbpf replays.
+  EXPECT_EQ(Cli(server_url_ + " replay carmen " + log.string() + " --map 1 --seed 3").status, 2);
+  EXPECT_EQ(Cli("eval relations").status, 2);
+}
+
 TEST_F(CliTest, ReplayBreezyWithWheelOdometry) {
   const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kBreezyExp1);
   const int64_t id = CreateMap("mines");

@@ -4,6 +4,7 @@
 #include <numbers>
 
 #include "line_reader.h"
+#include "mapfuse/rbpf/evaluation.h"
 #include "mapfuse/tools/text.h"
 
 namespace mapfuse::tools {
@@ -135,8 +136,80 @@ bool LogStampsUsable(const CarmenLog& log) {
   return pairs == 0 ? previous.has_value() : increasing * 100 >= pairs * 95;
 }
 
-CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& options) {
+namespace {
+CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& options, bool with_poses);
+}  // namespace
+
+std::vector<CarmenScanPose> CarmenScanPoses(const CarmenLog& log, const CarmenReplayOptions& options) {
+  // The same stamps as BuildCarmenFrames' client mode: ODOM lines are not sent, so they do not
+  // advance the synthetic clock.
+  CarmenReplayOptions client = options;
+  client.pose_source = PoseSource::kClient;
+  const bool log_stamps =
+      client.stamps == StampMode::kLog || (client.stamps == StampMode::kAuto && LogStampsUsable(log));
+  const auto period_ns = static_cast<int64_t>(std::llround(client.synthetic_period_s * 1e9));
+  std::vector<CarmenScanPose> out;
+  int64_t synthetic_ns = 0;
+  for (const CarmenMessage& m : log.messages) {
+    if (m.kind != CarmenMessage::Kind::kLaser) continue;
+    if (options.max_scans != 0 && out.size() >= options.max_scans) break;
+    const std::optional<int64_t> stamp = log_stamps ? m.stamp_ns() : std::optional<int64_t>(synthetic_ns);
+    synthetic_ns += period_ns;
+    // A pose source that reads odometry needs stamps that only grow: a scan stamped at or before
+    // the previous one is left out (intel has one).
+    if (!stamp || (!out.empty() && *stamp <= out.back().stamp_ns)) continue;
+    out.push_back({*stamp, m.laser.x_m, m.laser.y_m, m.laser.theta_rad});
+  }
+  return out;
+}
+
+std::vector<CarmenScanPose> NoisyOdometry(const std::vector<CarmenScanPose>& poses, const CarmenReplayOptions& options) {
+  std::vector<rbpf::TrajectoryPose> reference;
+  reference.reserve(poses.size());
+  for (size_t i = 0; i < poses.size(); ++i) {
+    reference.push_back({static_cast<int64_t>(i), poses[i].stamp_ns, {poses[i].x_m, poses[i].y_m, poses[i].theta_rad}});
+  }
+  rbpf::OdometryNoise noise;
+  noise.translation_sigma_fraction = options.noise_translation_fraction;
+  noise.rotation_sigma_rad_per_m = options.noise_rotation_deg_per_m * std::numbers::pi / 180.0;
+  noise.scale_bias = options.noise_scale_bias;
+  noise.seed = options.seed;
+  std::vector<CarmenScanPose> out;
+  out.reserve(poses.size());
+  for (const rbpf::TrajectoryPose& p : rbpf::MakeNoisyOdometry(reference, noise)) {
+    out.push_back({p.stamp_ns, p.T_map_base.x_m, p.T_map_base.y_m, p.T_map_base.theta_rad});
+  }
+  return out;
+}
+
+namespace {
+// with_poses: laser frames carry the log's pose (client mode).
+CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& options, bool with_poses) {
   CarmenFrames out;
+  if (options.pose_source == PoseSource::kRbpf) {
+    // Scans with the noisy wheel odometry at their stamps: the filter must find the poses.
+    const std::vector<CarmenScanPose> poses = CarmenScanPoses(log, options);
+    const std::vector<CarmenScanPose> odometry = NoisyOdometry(poses, options);
+    CarmenReplayOptions scan_options = options;
+    scan_options.pose_source = PoseSource::kClient;
+    scan_options.max_scans = 0;  // the poses are already cut to max_scans (after leaving scans out)
+    CarmenFrames scans = BuildCarmenFrames(log, scan_options, /*with_poses=*/false);
+    out.log_stamps = scans.log_stamps;
+    size_t k = 0;
+    for (OutgoingFrame& f : scans.frames) {
+      if (k >= odometry.size()) break;
+      if (f.stamp_ns != odometry[k].stamp_ns) continue;  // a scan CarmenScanPoses left out
+      FrameMeta meta;
+      meta.stamp_ns = odometry[k].stamp_ns;
+      out.frames.push_back({FrameType::kOdometry, meta.stamp_ns,
+                            EncodeOdometry(meta, PlanarPose{odometry[k].x_m, odometry[k].y_m, odometry[k].theta_rad})});
+      ++out.odometry;
+      out.frames.push_back(std::move(f));
+      ++out.scans;
+      ++k;
+    }
+    return out;
+  }
   out.log_stamps =
       options.stamps == StampMode::kLog || (options.stamps == StampMode::kAuto && LogStampsUsable(log));
   const auto period_ns = static_cast<int64_t>(std::llround(options.synthetic_period_s * 1e9));
@@ -185,7 +258,7 @@ CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& 
     FrameMeta meta;
     meta.sensor_id = 0;
     meta.stamp_ns = *stamp;
-    if (!odometry) meta.T_map_base = PlanarPose7(l.x_m, l.y_m, l.theta_rad);
+    if (with_poses) meta.T_map_base = PlanarPose7(l.x_m, l.y_m, l.theta_rad);
     out.frames.push_back({FrameType::kLaserScan, *stamp, EncodeLaserScan(meta, scan)});
     ++out.scans;
     synthetic_ns += period_ns;
@@ -193,10 +266,18 @@ CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& 
   return out;
 }
 
+}  // namespace
+
+CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& options) {
+  return BuildCarmenFrames(log, options, options.pose_source == PoseSource::kClient);
+}
+
 SessionConfig CarmenSession(const CarmenReplayOptions& options) {
   SessionConfig config;
   config.robot = "carmen";
   config.pose_source = options.pose_source;
+  config.rbpf_particles = options.particles;
+  config.rbpf_seed = options.seed;
   SensorConfig laser;
   laser.id = 0;
   laser.type = SensorType::kLaser;

@@ -28,12 +28,21 @@ const char* SensorTypeName(SensorType type) {
 }  // namespace
 
 const char* PoseSourceName(PoseSource source) {
-  return source == PoseSource::kClient ? "client" : "odometry";
+  switch (source) {
+    case PoseSource::kClient:
+      return "client";
+    case PoseSource::kOdometry:
+      return "odometry";
+    case PoseSource::kRbpf:
+      return "rbpf";
+  }
+  return "client";
 }
 
 std::optional<PoseSource> ParsePoseSource(std::string_view name) {
   if (name == "client") return PoseSource::kClient;
   if (name == "odometry") return PoseSource::kOdometry;
+  if (name == "rbpf") return PoseSource::kRbpf;
   return std::nullopt;
 }
 
@@ -43,6 +52,10 @@ std::string BuildHello(const SessionConfig& config) {
                 {"robot", config.robot},
                 {"pose_source", PoseSourceName(config.pose_source)}};
   if (config.pose_source == PoseSource::kOdometry) hello["T_map_odom"] = PoseJson(config.T_map_odom);
+  if (config.pose_source == PoseSource::kRbpf) {
+    hello["pose_source"] = {{"kind", "rbpf"}, {"particles", config.rbpf_particles}, {"seed", config.rbpf_seed}};
+    hello["initial_pose"] = PoseJson(config.initial_pose);
+  }
   json sensors = json::array();
   for (const SensorConfig& s : config.sensors) {
     json sensor = {{"id", s.id}, {"type", SensorTypeName(s.type)}};

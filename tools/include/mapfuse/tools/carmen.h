@@ -100,7 +100,29 @@ struct CarmenReplayOptions {
   StampMode stamps = StampMode::kAuto;
   double synthetic_period_s = 0.1;
   size_t max_scans = 0;  ///< 0 = all
+  /// PoseSource::kRbpf: the wheel odometry sent is made from the FLASER poses (the corrected logs'
+  /// ODOM lines are the corrected poses) with this noise (rbpf::MakeNoisyOdometry, docs/rbpf.md).
+  double noise_translation_fraction = 0.05;
+  double noise_rotation_deg_per_m = 2.0;
+  double noise_scale_bias = 0.02;
+  uint64_t seed = 1;  ///< the odometry noise's and the filter's seed
+  int particles = 30;
 };
+
+/// A FLASER line's pose (the log's T_map_base) at the stamp a replay sends the scan with.
+struct CarmenScanPose {
+  int64_t stamp_ns = 0;
+  double x_m = 0, y_m = 0, theta_rad = 0;
+};
+
+/// The stamped FLASER poses, with the stamps BuildCarmenFrames uses (options.stamps,
+/// synthetic_period_s, max_scans); scans stamped at or before the previous one are left out (a
+/// pose source reading odometry refuses them). Thread safe.
+[[nodiscard]] std::vector<CarmenScanPose> CarmenScanPoses(const CarmenLog& log, const CarmenReplayOptions& options);
+
+/// The wheel odometry of a PoseSource::kRbpf replay: `poses` with the options' noise and seed.
+[[nodiscard]] std::vector<CarmenScanPose> NoisyOdometry(const std::vector<CarmenScanPose>& poses,
+                                                        const CarmenReplayOptions& options);
 
 /// The frames of a CARMEN replay, in order, plus what was decided on the way.
 struct CarmenFrames {
@@ -114,7 +136,9 @@ struct CarmenFrames {
 /// Builds the frames. kClient: one laser frame per FLASER with T_map_base from its x, y, theta.
 /// kOdometry: planar odometry frames from the ODOM lines (stamps never going back), plus one from a
 /// FLASER's own odom_x/y/theta when the scan is newer than every odometry sent so far (so every scan
-/// has odometry at or after its stamp); laser frames without a pose. Sensor id 0. Thread safe.
+/// has odometry at or after its stamp); laser frames without a pose. kRbpf: before each scan, an
+/// odometry frame at its stamp from NoisyOdometry of the FLASER poses; laser frames without a pose.
+/// Sensor id 0. Thread safe.
 [[nodiscard]] CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& options);
 
 /// The hello of a CARMEN replay: one laser (id 0) at (0, 0, laser_height_m), max_range_m.

@@ -14,6 +14,7 @@ namespace mapfuse::tools {
 enum class PoseSource {
   kClient,    ///< each sensor frame carries T_map_base in its pose block
   kOdometry,  ///< the server interpolates the session's odometry messages (T_odom_base)
+  kRbpf,      ///< the server's particle filter (laser + odometry), docs/rbpf.md
 };
 
 /// `hello.sensors[].type`.
@@ -35,6 +36,9 @@ struct SessionConfig {
   std::string robot = "mapfuse-cli";
   PoseSource pose_source = PoseSource::kClient;
   Pose7 T_map_odom = kIdentityPose7;  ///< sent with PoseSource::kOdometry only
+  int rbpf_particles = 30;             ///< PoseSource::kRbpf: pose_source.particles
+  uint64_t rbpf_seed = 1;              ///< PoseSource::kRbpf: pose_source.seed
+  Pose7 initial_pose = kIdentityPose7;  ///< PoseSource::kRbpf: where the robot starts in the map
   std::vector<SensorConfig> sensors;
   std::optional<double> voxel_grid_leaf_m;
   std::optional<int> commit_every_frames;
@@ -45,7 +49,7 @@ struct SessionConfig {
 /// The `hello` JSON text. Thread safe.
 [[nodiscard]] std::string BuildHello(const SessionConfig& config);
 
-/// "client" / "odometry"; and back (nullopt for an unknown name).
+/// "client" / "odometry" / "rbpf"; and back (nullopt for an unknown name).
 [[nodiscard]] const char* PoseSourceName(PoseSource source);
 [[nodiscard]] std::optional<PoseSource> ParsePoseSource(std::string_view name);
 

@@ -357,6 +357,93 @@ test('the 2D grid view shows the server\'s projection at the version held', asyn
   assert.ok(await page.isVisible('#viewport'));
 });
 
+test('the 2D view shows a live RBPF session\'s own grid', async () => {
+  // A laser robot in a 6 x 4 m box with odometry, pose_source rbpf (docs/rbpf.md), from another page.
+  const robotPage = await browser.context.newPage();
+  await robotPage.goto(server.base + '/healthz');
+  const session = await robotPage.evaluate(async ({ base, mapId }) => {
+    const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
+    ws.binaryType = 'arraybuffer';
+    const messages = [];
+    let wake = null;
+    ws.onmessage = (e) => { messages.push(JSON.parse(e.data)); if (wake) wake(); };
+    await new Promise((resolve, reject) => { ws.onopen = resolve; ws.onerror = reject; });
+    const next = async (op) => {
+      for (;;) {
+        const i = messages.findIndex((m) => m.op === op || m.op === 'error');
+        if (i >= 0) {
+          const [m] = messages.splice(i, 1);
+          if (m.op === 'error') throw new Error(JSON.stringify(m));
+          return m;
+        }
+        await new Promise((resolve) => { wake = resolve; });
+      }
+    };
+    ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot: 'rbpf-bot', pose_source: { kind: 'rbpf', particles: 5, seed: 1 },
+      initial_pose: [-1, 0, 0, 0, 0, 0, 1], sensors: [{ id: 1, type: 'laser', T_base_sensor: [0, 0, 0.3, 0, 0, 0, 1] }],
+      commit: { every_frames: 4 } }));
+    const { session } = await next('welcome');
+    const frame = (type, seq, stamp, sensor, payload) => {
+      const f = new DataView(new ArrayBuffer(32 + payload.byteLength));
+      [0x4d, 0x46, 0x53, 0x31].forEach((b, k) => f.setUint8(k, b));
+      f.setUint8(4, type);
+      f.setUint16(6, sensor, true);
+      f.setBigUint64(8, BigInt(seq), true);
+      f.setBigInt64(16, BigInt(stamp), true);
+      f.setUint32(24, payload.byteLength, true);
+      new Uint8Array(f.buffer, 32).set(new Uint8Array(payload.buffer));
+      return f.buffer;
+    };
+    let seq = 0;
+    const kScans = 12;
+    for (let i = 0; i < kScans; ++i) {
+      const x = -1 + 0.1 * i;
+      const stamp = i * 1e8;
+      const odom = new DataView(new ArrayBuffer(32));
+      odom.setFloat64(8, x - -1, true); // odometry starts at 0: the initial pose is its origin in the map
+      ws.send(frame(4, ++seq, stamp, 0, odom));
+      const beams = 181;
+      const laser = new DataView(new ArrayBuffer(20 + 4 * beams));
+      laser.setFloat32(0, -Math.PI / 2, true);
+      laser.setFloat32(4, Math.PI / 180, true);
+      laser.setFloat32(8, 0.05, true);
+      laser.setFloat32(12, 20, true);
+      laser.setUint32(16, beams, true);
+      for (let b = 0; b < beams; ++b) {
+        const a = -Math.PI / 2 + b * Math.PI / 180;
+        const c = Math.cos(a), s = Math.sin(a);
+        let t = 1e9;
+        if (c > 1e-9) t = Math.min(t, (3 - x) / c);
+        if (c < -1e-9) t = Math.min(t, (-3 - x) / c);
+        if (s > 1e-9) t = Math.min(t, 2 / s);
+        if (s < -1e-9) t = Math.min(t, -2 / s);
+        laser.setFloat32(20 + 4 * b, t, true);
+      }
+      ws.send(frame(3, ++seq, stamp, 1, laser));
+    }
+    for (let i = 0; i < 2 * kScans; ++i) await next('ack');
+    window.__rbpf = ws;
+    return session;
+  }, { base: server.base, mapId: map.id });
+  await waitFor(`[...s.sessions.values()].some((x) => x.robot === 'rbpf-bot')`);
+  await page.waitForSelector(`#grid-source option[value="${session}"]`, { state: 'attached' });
+  await page.click('#view-grid');
+  await page.selectOption('#grid-source', session);
+  await page.waitForFunction((sid) => {
+    const img = document.querySelector('#grid-image');
+    return img.src.includes(`/sessions/${sid}/grid`) && img.complete && img.naturalWidth > 1;
+  }, session);
+  const grid = (await api(server.base, 'GET', `/v1/maps/${map.id}/sessions/${session}/grid?format=json`)).body;
+  assert.ok(grid.data.filter((c) => c >= 65).length > 100, 'the box walls are in the session grid');
+  const size = await page.$eval('#grid-image', (img) => [img.naturalWidth, img.naturalHeight]);
+  assert.deepEqual(size, [grid.width, grid.height]);
+  await page.selectOption('#grid-source', '');
+  await page.waitForFunction(() => document.querySelector('#grid-image').src.includes('/grid?format=png&version='));
+  await page.click('#view-3d');
+  await robotPage.evaluate(() => window.__rbpf.close());
+  await robotPage.close();
+});
+
 test('deleting the open map tells the page through the event stream', async () => {
   assert.equal((await api(server.base, 'DELETE', `/v1/maps/${map.id}`)).status, 204);
   await waitFor('s.deleted');

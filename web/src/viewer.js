@@ -321,9 +321,22 @@ async function loadSessions() {
     // Pose events that arrived while this was fetched may already have taken a session further.
     const newer = held.get(s.id);
     const trajectory = newer && newer.trajectory.length > (s.trajectory || []).length ? newer.trajectory : s.trajectory || [];
-    state.sessions.set(s.id, { robot: s.robot, live: true, finished: s.finished, pose: newer && newer.pose ? newer.pose : s.pose, trajectory });
+    state.sessions.set(s.id, { robot: s.robot, live: true, finished: s.finished, pose: newer && newer.pose ? newer.pose : s.pose, trajectory,
+      poseSource: s.pose_source });
   }
   drawTrajectories();
+  updateGridSources();
+}
+
+/** The grid selector offers the map and every live RBPF session (each has a grid of its own). */
+function updateGridSources() {
+  const select = $('grid-source');
+  const chosen = select.value;
+  const rbpf = [...state.sessions].filter(([, s]) => s.live && s.poseSource === 'rbpf');
+  select.replaceChildren(new Option('the map (z band)', ''),
+    ...rbpf.map(([id, s]) => new Option(`RBPF grid of ${s.robot || id}`, id)));
+  select.value = rbpf.some(([id]) => id === chosen) ? chosen : '';
+  if (select.value !== chosen) refreshGrid();
 }
 
 /**
@@ -1054,8 +1067,22 @@ function drawSegment(from, to) {
 
 // ---------------------------------------------------------------- 2D grid
 
+// The grid shown: the map's projection over the z band, or the best particle's grid of a live
+// pose_source rbpf session (GET .../sessions/{sid}/grid, docs/rbpf.md), refreshed every second.
+let sessionGridTimer = null;
+
 function refreshGrid() {
+  if (sessionGridTimer !== null) {
+    clearTimeout(sessionGridTimer);
+    sessionGridTimer = null;
+  }
   if ($('grid-view').hidden || !state.map) return;
+  const source = $('grid-source').value;
+  if (source) {
+    $('grid-image').src = `/v1/maps/${state.map.id}/sessions/${encodeURIComponent(source)}/grid?format=png&t=${Date.now()}`;
+    sessionGridTimer = setTimeout(refreshGrid, 1000);
+    return;
+  }
   let url = `/v1/maps/${state.map.id}/grid?format=png&version=${state.held}`;
   // The projection marks a cell occupied if any voxel in the z band is: leave out floor and ceiling.
   for (const key of ['z_min', 'z_max']) {
@@ -1145,6 +1172,7 @@ function setupControls() {
   $('view-grid').addEventListener('click', () => view(true));
   $('grid-z-min').addEventListener('change', refreshGrid);
   $('grid-z-max').addEventListener('change', refreshGrid);
+  $('grid-source').addEventListener('change', refreshGrid);
 }
 
 setupControls();

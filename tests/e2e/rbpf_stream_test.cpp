@@ -6,7 +6,9 @@
 
 #include <nlohmann/json.hpp>
 
+#include <array>
 #include <cmath>
+#include <memory>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -164,6 +166,84 @@ TEST_F(MapfusedTest, RbpfSessionMapsARealLogFromNoisyOdometry) {
   // The map holds the scans: the occupied voxels of the laser's slab.
   auto map = http().Get(MapPath(id));
   EXPECT_GE(json::parse(map.body)["version"].get<int>(), 1);
+}
+
+// Ranges of a 181-beam laser at (x, y, theta) in the box [-4, 4] x [-3, 3] (m).
+std::vector<float> BoxRanges(double x, double y, double theta) {
+  std::vector<float> ranges;
+  for (int b = 0; b < 181; ++b) {
+    const double a = theta - M_PI / 2 + b * M_PI / 180;
+    const double c = std::cos(a), s = std::sin(a);
+    double t = 1e9;
+    if (c > 1e-9) t = std::min(t, (4 - x) / c);
+    if (c < -1e-9) t = std::min(t, (-4 - x) / c);
+    if (s > 1e-9) t = std::min(t, (3 - y) / s);
+    if (s < -1e-9) t = std::min(t, (-3 - y) / s);
+    ranges.push_back(static_cast<float>(t));
+  }
+  return ranges;
+}
+
+TEST_F(MapfusedTest, TwoRbpfRobotsStartFromTheirInitialPosesInOneMap) {
+  const int64_t id = CreateMap("two-rbpf", 0.05);
+  struct Robot {
+    double x0, y0, theta;
+    std::unique_ptr<testing::WsClient> ws;
+    std::string sid;
+  };
+  std::vector<Robot> robots;
+  robots.push_back({-2.0, -1.0, 0.0, nullptr, ""});
+  robots.push_back({2.0, 1.0, M_PI, nullptr, ""});
+  constexpr int kSteps = 15;
+  for (Robot& r : robots) {
+    r.ws = std::make_unique<testing::WsClient>(server().port(), StreamPath(id));
+    r.ws->SendText(RbpfHello({{"kind", "rbpf"}, {"particles", 10}},
+                             {{"initial_pose", {r.x0, r.y0, 0, 0, 0, std::sin(r.theta / 2), std::cos(r.theta / 2)}},
+                              {"commit", {{"every_frames", 5}}}}));
+    r.sid = ReceiveOp(*r.ws, "welcome")["session"];
+  }
+  // Both drive 0.1 m a scan along their heading; odometry starts at 0 in each robot's own frame.
+  for (int i = 0; i < kSteps; ++i) {
+    for (Robot& r : robots) {
+      const double d = 0.1 * i;
+      const int64_t stamp = i * kScanPeriodNs;
+      r.ws->SendBinary(Frame(kOdometry, 2 * i + 1, stamp, 0, PlanarOdometry(d, 0, 0)));
+      const auto ranges = BoxRanges(r.x0 + d * std::cos(r.theta), r.y0 + d * std::sin(r.theta), r.theta);
+      r.ws->SendBinary(Frame(kLaser, 2 * i + 2, stamp, 1, LaserPayload(-1.5708f, 0.0174533f, 0.05f, 30.0f, ranges)));
+    }
+  }
+  for (Robot& r : robots) {
+    r.ws->SendText(R"({"op":"bye"})");
+    ReceiveOp(*r.ws, "bye");
+  }
+  for (const Robot& r : robots) {
+    const auto stored = http().Get(MapPath(id, "/sessions/" + r.sid + "/trajectory"));
+    ASSERT_EQ(stored.status, 200) << stored.body;
+    const json trajectory = json::parse(stored.body)["trajectory"];
+    ASSERT_EQ(trajectory.size(), static_cast<size_t>(kSteps));
+    const auto first = trajectory.front()["T_map_base"].get<std::vector<double>>();
+    const auto last = trajectory.back()["T_map_base"].get<std::vector<double>>();
+    EXPECT_NEAR(first[0], r.x0, 0.05);
+    EXPECT_NEAR(first[1], r.y0, 0.05);
+    const double d = 0.1 * (kSteps - 1);
+    EXPECT_NEAR(last[0], r.x0 + d * std::cos(r.theta), 0.1);
+    EXPECT_NEAR(last[1], r.y0 + d * std::sin(r.theta), 0.1);
+  }
+  // Both robots' walls in the one OctoMap at the laser's height: each side of the box is occupied
+  // in one of the three voxels across it (the hits lie on the boundary between two).
+  const std::vector<std::array<double, 3>> walls = {{-4.0, -1.0, 0.0}, {4.0, 1.0, 0.0}, {0.0, 3.0, 1.0}, {0.0, -3.0, 1.0}};
+  for (const auto& [wx, wy, along_y] : walls) {
+    json points = json::array();
+    for (double o : {-0.03, 0.0, 0.03}) {
+      points.push_back(along_y > 0 ? json{wx, wy + o, 0.32} : json{wx + o, wy, 0.32});
+    }
+    auto q = http().Post(MapPath(id, "/query/points"), json{{"points", points}}.dump());
+    ASSERT_EQ(q.status, 200) << q.body;
+    bool occupied = false;
+    const json answer = json::parse(q.body);
+    for (const auto& result : answer["results"]) occupied = occupied || result["state"] == "occupied";
+    EXPECT_TRUE(occupied) << "wall at " << wx << ", " << wy << ": " << q.body;
+  }
 }
 
 TEST_F(MapfusedTest, RbpfHelloErrorsNameTheField) {

@@ -35,7 +35,7 @@ struct UpdateResult {
   /// The best particle's pose at this scan; between updates the last best pose composed with the
   /// odometry increment since.
   Pose2 T_map_base;
-  double n_eff = 0.0;  ///< effective number of particles after this update's weighting
+  double n_eff = 0.0;  ///< effective number of particles after this update's weighting; NaN when not updated
   bool resampled = false;
   int matched_particles = 0;  ///< particles whose scan match succeeded (the rest used the motion model)
   /// The best trajectory moved by more than correction_tolerance_m/_rad at some scan already reported
@@ -67,7 +67,9 @@ class Rbpf {
 
   /// The best particle's pose at every processed scan, in processing order.
   [[nodiscard]] std::vector<TrajectoryPose> BestTrajectory() const;
-  /// The best particle's grid (empty before the first scan).
+  /// The best particle's grid (empty before the first scan). The reference is valid until the next
+  /// Process(); a reader on another thread (the grid endpoint) needs the owner to Export() it, e.g.
+  /// under the session's lock or on its worker thread.
   [[nodiscard]] const TiledGrid& BestGrid() const;
   /// The best particle's pose at the last processed scan (the initial pose before any).
   [[nodiscard]] Pose2 BestPose() const;
@@ -90,8 +92,6 @@ class Rbpf {
 
   void Initialise(const PreparedScan& scan);
   void Update(const PreparedScan& scan, UpdateResult& result);
-  void Resample();
-  [[nodiscard]] size_t BestIndex() const;
   [[nodiscard]] Pose2 PoseAt(const Node& node, size_t scan_index) const;
   void CheckCorrection(UpdateResult& result);
 

@@ -12,6 +12,16 @@
 #include "mapfuse/core/error.h"
 #include "mapfuse/server/config.h"
 #include "mapfuse/server/server.h"
+
+// jemalloc's options (server/CMakeLists.txt links it; read at its start, MALLOC_CONF overrides).
+// By default allocations of 8 MiB and more get an arena that returns their pages at once, so every
+// big request body or answer (a 12 MB batch query, a diff) took fresh page faults: batch queries ran
+// 1.5-2.4x slower than with glibc. Without that arena they reuse pages like everything else, which
+// decay back to the system after 10 s (docs/performance.md, query_bench).
+extern "C" {
+// NOLINTNEXTLINE: the name jemalloc looks for.
+const char* malloc_conf = "oversize_threshold:67108864";
+}
 #include "mapfuse/storage/store.h"
 #include "backup_command.h"
 #include "token_command.h"

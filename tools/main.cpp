@@ -606,10 +606,9 @@ int ReplayCarmen(const ServerAddress& server, const Args& args) {
   }
   std::cerr << "\n";
   SessionConfig config = CarmenSession(options);
-  if (options.pose_source == PoseSource::kRbpf) {
+  if (frames.first_pose) {
     // The filter starts at the log's first pose: its trajectory is then comparable to the log's.
-    const std::vector<CarmenScanPose> poses = CarmenScanPoses(log, options);
-    if (!poses.empty()) config.initial_pose = PlanarPose7(poses[0].x_m, poses[0].y_m, poses[0].theta_rad);
+    config.initial_pose = PlanarPose7(frames.first_pose->x_m, frames.first_pose->y_m, frames.first_pose->theta_rad);
   }
   return RunSession(server, args, config, VectorSource(std::move(frames.frames)), kLargeQueue);
 }

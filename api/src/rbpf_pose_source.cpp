@@ -17,17 +17,9 @@ using nlohmann::json;
 [[noreturn]] void Bad(const std::string& message) { core::ThrowInvalid("invalid_hello", message); }
 
 // The planar part of a pose: x, y and the heading (yaw) of its x axis.
-void Planar(const core::Pose3& T, double& x, double& y, double& theta) {
-  x = T.translation().x();
-  y = T.translation().y();
-  const Eigen::Vector3d axis = T.linear().col(0);
-  theta = std::atan2(axis.y(), axis.x());
-}
-
 rbpf::Pose2 Planar(const core::Pose3& T) {
-  rbpf::Pose2 p;
-  Planar(T, p.x_m, p.y_m, p.theta_rad);
-  return p;
+  const Eigen::Vector3d axis = T.linear().col(0);
+  return {T.translation().x(), T.translation().y(), std::atan2(axis.y(), axis.x())};
 }
 
 void Set(const json& object, const char* key, const std::string& where, double& value) {
@@ -129,78 +121,60 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   return o;
 }
 
-RbpfPoseSource::RbpfPoseSource(const RbpfSourceConfig& config, const core::Pose3& T_base_laser) : config_(config) {
+RbpfPoseSource::RbpfPoseSource(const RbpfSourceConfig& config, const core::Pose3& T_base_laser)
+    : config_(config), initial_(Planar(config.T_map_base_initial)) {
   config_.filter.T_base_laser = Planar(T_base_laser);
   rbpf::Validate(config_.filter);
 }
 
 RbpfPoseSource::~RbpfPoseSource() = default;
 
-core::Pose3 RbpfPoseSource::ToPose3(double x, double y, double theta) const {
+core::Pose3 RbpfPoseSource::ToPose3(const rbpf::Pose2& p) const {
   // The filter's plane is the map's x-y plane; height, roll and pitch stay the initial pose's.
   const core::Pose3& initial = config_.T_map_base_initial;
-  double ix, iy, itheta;
-  Planar(initial, ix, iy, itheta);
   core::Pose3 T = core::Pose3::Identity();
-  T.linear() = (Eigen::AngleAxisd(theta - itheta, Eigen::Vector3d::UnitZ()) * initial.linear());
-  T.translation() = Eigen::Vector3d(x, y, initial.translation().z());
+  T.linear() = Eigen::AngleAxisd(p.theta_rad - initial_.theta_rad, Eigen::Vector3d::UnitZ()) * initial.linear();
+  T.translation() = Eigen::Vector3d(p.x_m, p.y_m, initial.translation().z());
   return T;
 }
 
 core::Pose3 RbpfPoseSource::OnScan(uint64_t seq, int64_t stamp_ns, const core::Pose3& T_odom_base,
                                    const core::LaserScan& scan, RbpfScanOutcome& outcome) {
   const rbpf::Pose2 odom = Planar(T_odom_base);
-  if (!filter_) {
+  std::unique_ptr<rbpf::Rbpf> fresh;  // the first scan's filter, kept only if it takes the scan
+  rbpf::Rbpf* filter = filter_.get();
+  if (filter == nullptr) {
     // The filter starts where the initial pose, moved by the odometry since the first one seen, says.
-    rbpf::Pose2 start = Planar(config_.T_map_base_initial);
-    if (have_anchor_) start = rbpf::Compose(start, rbpf::Between({anchor_x_, anchor_y_, anchor_theta_}, odom));
-    auto filter = std::make_unique<rbpf::Rbpf>(config_.filter, start);
-    rbpf::LaserScan2 s{static_cast<int64_t>(seq), stamp_ns, scan};
-    const rbpf::UpdateResult r = filter->Process({stamp_ns, odom}, s);  // throws before anything is kept
-    filter_ = std::move(filter);
-    outcome = {r.n_eff, r.updated, r.resampled, r.trajectory_changed};
-    if (!have_anchor_) {
-      have_anchor_ = true;
-      anchor_x_ = odom.x_m, anchor_y_ = odom.y_m, anchor_theta_ = odom.theta_rad;
-    }
-    last_odom_x_ = odom.x_m, last_odom_y_ = odom.y_m, last_odom_theta_ = odom.theta_rad;
-    frames_.push_back({seq, stamp_ns, static_cast<int64_t>(scans_), 0, 0, 0, true, false, r.T_map_base.x_m,
-                       r.T_map_base.y_m, r.T_map_base.theta_rad});
-    ++scans_;
-    return ToPose3(r.T_map_base.x_m, r.T_map_base.y_m, r.T_map_base.theta_rad);
+    const rbpf::Pose2 start = anchor_ ? rbpf::Compose(initial_, rbpf::Between(*anchor_, odom)) : initial_;
+    fresh = std::make_unique<rbpf::Rbpf>(config_.filter, start);
+    filter = fresh.get();
   }
-  const rbpf::UpdateResult r = filter_->Process({stamp_ns, odom}, rbpf::LaserScan2{static_cast<int64_t>(seq), stamp_ns, scan});
+  // Throws, with nothing kept, for a scan the filter refuses.
+  const rbpf::UpdateResult r = filter->Process({stamp_ns, odom}, {static_cast<int64_t>(seq), stamp_ns, scan});
+  if (fresh) filter_ = std::move(fresh);
+  if (!anchor_) anchor_ = odom;
   outcome = {r.n_eff, r.updated, r.resampled, r.trajectory_changed};
-  last_odom_x_ = odom.x_m, last_odom_y_ = odom.y_m, last_odom_theta_ = odom.theta_rad;
-  frames_.push_back({seq, stamp_ns, static_cast<int64_t>(scans_), 0, 0, 0, true, false, r.T_map_base.x_m,
-                     r.T_map_base.y_m, r.T_map_base.theta_rad});
-  ++scans_;
-  return ToPose3(r.T_map_base.x_m, r.T_map_base.y_m, r.T_map_base.theta_rad);
+  last_odom_ = odom;
+  frames_.push_back({seq, stamp_ns, static_cast<int64_t>(r.scan_index), {}, true, false, r.T_map_base});
+  return ToPose3(r.T_map_base);
 }
 
 core::Pose3 RbpfPoseSource::OnFrame(uint64_t seq, int64_t stamp_ns, const core::Pose3& T_odom_base) {
   const rbpf::Pose2 odom = Planar(T_odom_base);
-  if (!have_anchor_) {
-    have_anchor_ = true;
-    anchor_x_ = odom.x_m, anchor_y_ = odom.y_m, anchor_theta_ = odom.theta_rad;
-  }
+  if (!anchor_) anchor_ = odom;
   FrameRecord f;
   f.seq = seq;
   f.stamp_ns = stamp_ns;
-  rbpf::Pose2 base;
   if (filter_) {
-    f.scan_index = static_cast<int64_t>(scans_) - 1;
-    const rbpf::Pose2 d = rbpf::Between({last_odom_x_, last_odom_y_, last_odom_theta_}, odom);
-    f.dx = d.x_m, f.dy = d.y_m, f.dtheta = d.theta_rad;
-    base = rbpf::Compose(filter_->BestPose(), d);
+    f.scan_index = static_cast<int64_t>(filter_->ScanCount()) - 1;
+    f.increment = rbpf::Between(last_odom_, odom);
+    f.pose = rbpf::Compose(filter_->BestPose(), f.increment);
   } else {
-    const rbpf::Pose2 d = rbpf::Between({anchor_x_, anchor_y_, anchor_theta_}, odom);
-    f.dx = d.x_m, f.dy = d.y_m, f.dtheta = d.theta_rad;
-    base = rbpf::Compose(Planar(config_.T_map_base_initial), d);
+    f.increment = rbpf::Between(*anchor_, odom);
+    f.pose = rbpf::Compose(initial_, f.increment);
   }
-  f.x = base.x_m, f.y = base.y_m, f.theta = base.theta_rad;
   frames_.push_back(f);
-  return ToPose3(base.x_m, base.y_m, base.theta_rad);
+  return ToPose3(f.pose);
 }
 
 void RbpfPoseSource::MarkCommitted(uint64_t seq) {
@@ -218,25 +192,20 @@ std::vector<storage::NodePose> RbpfPoseSource::CorrectedPoses(const std::string&
   std::vector<storage::NodePose> out;
   if (!filter_) return out;
   const std::vector<rbpf::TrajectoryPose> best = filter_->BestTrajectory();
-  const rbpf::Pose2 initial = Planar(config_.T_map_base_initial);
   const double tolerance_m = config_.filter.correction_tolerance_m;
   const double tolerance_rad = config_.filter.correction_tolerance_rad;
   for (FrameRecord& f : frames_) {
     if (!f.committed) continue;
-    rbpf::Pose2 p;
-    if (f.is_scan) {
-      if (f.scan_index < 0 || static_cast<size_t>(f.scan_index) >= best.size()) continue;
-      p = best[static_cast<size_t>(f.scan_index)].T_map_base;
-    } else if (f.scan_index >= 0 && static_cast<size_t>(f.scan_index) < best.size()) {
-      p = rbpf::Compose(best[static_cast<size_t>(f.scan_index)].T_map_base, {f.dx, f.dy, f.dtheta});
-    } else {
-      p = rbpf::Compose(initial, {f.dx, f.dy, f.dtheta});
-    }
-    const bool moved = std::hypot(p.x_m - f.x, p.y_m - f.y) > tolerance_m ||
-                       std::abs(rbpf::NormalizeAngle(p.theta_rad - f.theta)) > tolerance_rad;
+    const bool on_scan = f.scan_index >= 0 && static_cast<size_t>(f.scan_index) < best.size();
+    if (f.is_scan && !on_scan) continue;
+    const rbpf::Pose2 p = !on_scan   ? rbpf::Compose(initial_, f.increment)
+                          : f.is_scan ? best[static_cast<size_t>(f.scan_index)].T_map_base
+                                      : rbpf::Compose(best[static_cast<size_t>(f.scan_index)].T_map_base, f.increment);
+    const bool moved = std::hypot(p.x_m - f.pose.x_m, p.y_m - f.pose.y_m) > tolerance_m ||
+                       std::abs(rbpf::NormalizeAngle(p.theta_rad - f.pose.theta_rad)) > tolerance_rad;
     if (!moved) continue;
-    f.x = p.x_m, f.y = p.y_m, f.theta = p.theta_rad;
-    out.push_back({session, f.seq, f.stamp_ns, ToPose3(p.x_m, p.y_m, p.theta_rad)});
+    f.pose = p;
+    out.push_back({session, f.seq, f.stamp_ns, ToPose3(p)});
   }
   return out;
 }
@@ -253,7 +222,7 @@ core::Grid2d RbpfPoseSource::Grid() const {
   return grid;
 }
 
-size_t RbpfPoseSource::scans() const { return scans_; }
+size_t RbpfPoseSource::scans() const { return filter_ ? filter_->ScanCount() : 0; }
 size_t RbpfPoseSource::updates() const { return filter_ ? filter_->UpdateCount() : 0; }
 double RbpfPoseSource::MemoryPerParticleBytes() const { return filter_ ? filter_->MemoryPerParticleBytes() : 0.0; }
 

@@ -12,12 +12,14 @@
 #include <cstdint>
 #include <string>
 #include <memory>
+#include <optional>
 #include <vector>
 
 #include "mapfuse/core/occupancy_map.h"
 #include "mapfuse/core/pose.h"
 #include "mapfuse/core/sensor.h"
 #include "mapfuse/rbpf/options.h"
+#include "mapfuse/rbpf/pose2.h"
 #include "mapfuse/storage/store.h"
 
 namespace mapfuse::rbpf {
@@ -80,21 +82,20 @@ class RbpfPoseSource {
   struct FrameRecord {
     uint64_t seq = 0;
     int64_t stamp_ns = 0;
-    int64_t scan_index = -1;  ///< the scan the frame hangs from; -1: before the first scan
-    double dx = 0, dy = 0, dtheta = 0;  ///< planar odometry increment from that scan (or the anchor)
+    int64_t scan_index = -1;  ///< the scan the frame hangs from (its own for a scan); -1: before the first
+    rbpf::Pose2 increment;    ///< planar odometry from that scan (or from the first odometry) to the frame
     bool is_scan = false;
     bool committed = false;
-    double x = 0, y = 0, theta = 0;  ///< the planar pose it was fused at, or last corrected to
+    rbpf::Pose2 pose;  ///< the planar pose it was fused at, or last corrected to
   };
-  [[nodiscard]] core::Pose3 ToPose3(double x, double y, double theta) const;
+  [[nodiscard]] core::Pose3 ToPose3(const rbpf::Pose2& p) const;
 
   RbpfSourceConfig config_;
-  std::unique_ptr<rbpf::Rbpf> filter_;  ///< made at the first scan
-  bool have_anchor_ = false;
-  double anchor_x_ = 0, anchor_y_ = 0, anchor_theta_ = 0;  ///< first odometry seen (planar)
-  double last_odom_x_ = 0, last_odom_y_ = 0, last_odom_theta_ = 0;  ///< at the last scan
+  rbpf::Pose2 initial_;                 ///< config_.T_map_base_initial in the plane
+  std::unique_ptr<rbpf::Rbpf> filter_;  ///< made at the first scan the filter takes
+  std::optional<rbpf::Pose2> anchor_;   ///< the first odometry seen
+  rbpf::Pose2 last_odom_;               ///< at the last scan
   std::vector<FrameRecord> frames_;
-  size_t scans_ = 0;
 };
 
 /// Parses pose_source {"kind":"rbpf", ...} (docs/protocol.md): every RbpfOptions field by its name,

@@ -794,24 +794,26 @@ void Session::OnPoseCorrection(const json& message) {
     hub_.refusion()->Submit(map_id_, std::move(by_node), [weak, correction_id](const CorrectionOutcome& outcome) {
       auto self = weak.lock();
       if (!self) return;
-      std::lock_guard lock(self->mutex_);
-      if (outcome.error) {
-        ++self->errors_;
-        self->Send(json{{"op", "error"},
-                        {"code", outcome.error->reason()},
-                        {"message", outcome.error->what()},
-                        {"correction", correction_id}}
-                       .dump());
-        return;
-      }
-      json answer = OutcomeJson(outcome);
-      answer["op"] = "correction_applied";
-      answer["id"] = correction_id;
-      self->Send(answer.dump());
+      self->AnswerCorrection(correction_id, outcome);
     });
   } catch (const core::Error& e) {
     fail(e);
   }
+}
+
+void Session::AnswerCorrection(const std::string& correction_id, const CorrectionOutcome& outcome) {
+  std::lock_guard lock(mutex_);
+  if (outcome.error) {
+    ++errors_;
+    Send(json{{"op", "error"}, {"code", outcome.error->reason()}, {"message", outcome.error->what()},
+              {"correction", correction_id}}
+             .dump());
+    return;
+  }
+  json answer = OutcomeJson(outcome);
+  answer["op"] = "correction_applied";
+  answer["id"] = correction_id;
+  Send(answer.dump());
 }
 
 std::string Session::StatsJson() {
@@ -1283,20 +1285,7 @@ void Session::MaybeSendRbpfCorrection() {
       auto self = weak.lock();
       if (!self) return;
       self->rbpf_correction_in_flight_ = false;
-      std::lock_guard lock(self->mutex_);
-      if (outcome.error) {
-        ++self->errors_;
-        self->Send(json{{"op", "error"},
-                        {"code", outcome.error->reason()},
-                        {"message", outcome.error->what()},
-                        {"correction", correction_id}}
-                       .dump());
-        return;
-      }
-      json answer = OutcomeJson(outcome);
-      answer["op"] = "correction_applied";
-      answer["id"] = correction_id;
-      self->Send(answer.dump());
+      self->AnswerCorrection(correction_id, outcome);
     });
   } catch (const core::Error& e) {
     // Refused before queueing (a re-fusion busy with too much, shutting down): tried again after

@@ -30,6 +30,8 @@
 
 namespace mapfuse::api {
 
+struct CorrectionOutcome;  // refusion.h
+
 enum class PoseSource { kClient, kOdometry, kRbpf };
 enum class SensorType { kDepth, kLaser, kCloud, kColor };
 
@@ -196,6 +198,9 @@ class Session : public std::enable_shared_from_this<Session> {
   void RetryWaiting(bool timeout_only);
   void Commit();
   void SendAck(const Ready& ready, uint64_t version);  // mutex_ held
+  // Re-fusion thread: tells the client how correction `correction_id` ended (correction_applied or
+  // an error naming it).
+  void AnswerCorrection(const std::string& correction_id, const CorrectionOutcome& outcome);
   // Worker thread, after a commit: sends the RBPF's corrected trajectory when it moved (one at a time).
   void MaybeSendRbpfCorrection();
   void TakeRbpfGrid(bool force);  // worker thread

@@ -118,6 +118,21 @@ inline float FlannSqDist(const pcl::PointXYZ& a, const pcl::PointXYZ& b) {
   return d;
 }
 
+// Keeps sq[0..count) as the k smallest distances offered so far, ascending (count grows up to k):
+// what a k-nearest search keeps, with FLANN's order for equal distances (a new one goes after them).
+inline void OfferNearest(float d, int k, float* sq, int& count) {
+  int j;
+  if (count < k) {
+    j = count++;
+  } else if (d < sq[k - 1]) {
+    j = k - 1;
+  } else {
+    return;
+  }
+  for (; j > 0 && sq[j - 1] > d; --j) sq[j] = sq[j - 1];
+  sq[j] = d;
+}
+
 // A cloud's points binned in cubes of edge cell_m (index floor(coordinate / cell_m) in double), sorted
 // by cell z, y, x, with a dense table of where each (y, z) row of cells starts: exact k-nearest and
 // radius queries that read only the cells that can matter, instead of a k-d tree. Built once per
@@ -296,19 +311,7 @@ class CellGrid {
     const pcl::PointXYZ& p = (*cloud_)[i];
     const std::array<int32_t, 3>& c = cell_of_[i];
     int count = 0;
-    auto visit = [&](const Entry& e) {
-      const float d = FlannSqDist(p, e.p);
-      int j;
-      if (count < k) {
-        j = count++;
-      } else if (d < sq[k - 1]) {
-        j = k - 1;
-      } else {
-        return;
-      }
-      for (; j > 0 && sq[j - 1] > d; --j) sq[j] = sq[j - 1];
-      sq[j] = d;
-    };
+    auto visit = [&](const Entry& e) { OfferNearest(FlannSqDist(p, e.p), k, sq, count); };
     for (int r = first_ring;; ++r) {
       const int32_t zlo = std::max(c[2] - r, 0), zhi = std::min(c[2] + r, dim_[2] - 1);
       const int32_t ylo = std::max(c[1] - r, 0), yhi = std::min(c[1] + r, dim_[1] - 1);
@@ -580,18 +583,7 @@ struct SorQuery {
   std::array<float, kFlannHeapThreshold> sq{};
   int count = 0;
 
-  void Offer(float d) {
-    int j;
-    if (count < k) {
-      j = count++;
-    } else if (d < sq[k - 1]) {
-      j = k - 1;
-    } else {
-      return;
-    }
-    for (; j > 0 && sq[j - 1] > d; --j) sq[j] = sq[j - 1];
-    sq[j] = d;
-  }
+  void Offer(float d) { OfferNearest(d, k, sq.data(), count); }
   bool WantsRow(double gap_sq) const {
     // A row farther than sqrt(k-th / (1 - slack)) cannot hold a point closer than the k-th.
     return count < k || static_cast<double>(sq[k - 1]) > gap_sq * (1.0 - CellGrid::kFloatDistanceSlack);

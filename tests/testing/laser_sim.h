@@ -15,11 +15,11 @@ struct Segment {
   double x0, y0, x1, y1;
 };
 
-/// A 10 x 6 m room with an inner wall stub, two boxes and a pillar: enough structure in x, y and theta.
+/// A 10 x 6 m room with a short inner wall, two boxes and a pillar: enough structure in x, y and theta.
 inline std::vector<Segment> TestRoom() {
   std::vector<Segment> w = {
       {0, 0, 10, 0},        {10, 0, 10, 6},       {10, 6, 0, 6},        {0, 6, 0, 0},
-      {4, 6, 4, 3.5},                                                                    // wall stub
+      {4, 6, 4, 3.5},                                                                    // short inner wall
       {2, 1, 3, 1},         {3, 1, 3, 1.6},       {3, 1.6, 2, 1.6},     {2, 1.6, 2, 1},  // box
       {7, 3, 7.8, 2.2},     {7.8, 2.2, 8.4, 2.8}, {8.4, 2.8, 7.6, 3.6}, {7.6, 3.6, 7, 3},
       {5.5, 1.5, 5.8, 1.5}, {5.8, 1.5, 5.8, 1.8}, {5.8, 1.8, 5.5, 1.8}, {5.5, 1.8, 5.5, 1.5}};

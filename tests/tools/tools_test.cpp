@@ -22,6 +22,7 @@
 
 #include "mapfuse/tools/breezy.h"
 #include "mapfuse/tools/carmen.h"
+#include "mapfuse/tools/eval.h"
 #include "mapfuse/tools/hello.h"
 #include "mapfuse/tools/protocol.h"
 #include "mapfuse/tools/replay.h"
@@ -859,7 +860,79 @@ TEST(ReplayTest, ALostConnectionFails) {
   EXPECT_TRUE(r.failed);
 }
 
+// ---- replay carmen --pose-source rbpf, eval relations ---------------------------------------------
+
+TEST(CarmenTest, RbpfFramesAreNoisyOdometryThenAScanWithoutAPose) {
+  const std::filesystem::path intel = MAPFUSE_REQUIRE_DATA(kIntelLog);
+  CarmenReplayOptions options;
+  options.pose_source = PoseSource::kRbpf;
+  options.max_scans = 20;
+  const CarmenLog log = ReadCarmenLog(intel);
+  const CarmenFrames frames = BuildCarmenFrames(log, options);
+  const std::vector<CarmenScanPose> poses = CarmenScanPoses(log, options);
+  ASSERT_EQ(poses.size(), 20u);
+  ASSERT_EQ(frames.frames.size(), 40u);
+  EXPECT_EQ(frames.scans, 20u);
+  EXPECT_EQ(frames.odometry, 20u);
+  ASSERT_TRUE(frames.first_pose);
+  EXPECT_EQ(frames.first_pose->x_m, poses[0].x_m);
+  const std::vector<CarmenScanPose> odometry = NoisyOdometry(poses, options);
+  double moved = 0;
+  for (size_t i = 0; i < poses.size(); ++i) {
+    const OutgoingFrame& odom = frames.frames[2 * i];
+    const OutgoingFrame& scan = frames.frames[2 * i + 1];
+    EXPECT_EQ(odom.type, FrameType::kOdometry);
+    EXPECT_EQ(scan.type, FrameType::kLaserScan);
+    EXPECT_EQ(odom.stamp_ns, poses[i].stamp_ns);
+    EXPECT_EQ(scan.stamp_ns, poses[i].stamp_ns);
+    EXPECT_EQ(static_cast<uint8_t>(scan.bytes[5]) & 1u, 0u) << "no pose block: the server must find the pose";
+    moved = std::max(moved, std::hypot(odometry[i].x_m - poses[i].x_m, odometry[i].y_m - poses[i].y_m));
+  }
+  EXPECT_GT(moved, 0.0) << "the odometry sent is not the log's poses";
+  // The same seed gives the same odometry; another seed another.
+  EXPECT_EQ(NoisyOdometry(poses, options).back().x_m, odometry.back().x_m);
+  options.seed = 2;
+  EXPECT_NE(NoisyOdometry(poses, options).back().x_m, odometry.back().x_m);
+}
+
+TEST(EvalTest, TumTrajectoryGivesPlanarPosesAndScoresItselfZero) {
+  TempDir dir;
+  // A quarter turn about z: qz = qw = sqrt(1/2).
+  const auto tum = dir.Write("t.tum", "# timestamp tx ty tz qx qy qz qw\n"
+                                      "1.0 0 0 0 0 0 0 1\n"
+                                      "1.5 1 0 0.3 0 0 0.70710678 0.70710678\n"
+                                      "2.25 1 1 0.3 0 0 1 0\n");
+  const std::vector<StampedPlanar> poses = ReadTumPlanar(tum.string());
+  ASSERT_EQ(poses.size(), 3u);
+  EXPECT_EQ(poses[1].stamp_ns, 1'500'000'000);
+  EXPECT_NEAR(poses[1].theta_rad, std::numbers::pi / 2, 1e-6);
+  EXPECT_NEAR(std::abs(poses[2].theta_rad), std::numbers::pi, 1e-6);
+  const RelationReport self = RelationError(poses, poses, {});
+  EXPECT_EQ(self.unmatched, 0u);
+  EXPECT_GT(self.relations, 2u);
+  EXPECT_LT(self.translation_mean_m, 1e-12);  // rounding of composed increments
+  // One pose moved by 10 cm: the relations through it see it.
+  std::vector<StampedPlanar> moved = poses;
+  moved[1].x_m += 0.1;
+  EXPECT_GT(RelationError(poses, moved, {}).translation_mean_m, 0.01);
+}
+
 // ---- malformed input --------------------------------------------------------------------------------
+
+TEST(MalformedInputTest, TumTrajectoryLinesNameTheLine) {
+  TempDir dir;
+  const auto short_line = dir.Write("short.tum", "1.0 0 0 0 0 0 0 1\n2.0 0 0 0\n");
+  std::string error = ErrorOf([&] { (void)ReadTumPlanar(short_line.string()); });
+  EXPECT_NE(error.find("short.tum:2"), std::string::npos) << error;
+  EXPECT_NE(error.find("8 fields"), std::string::npos) << error;
+  const auto nan = dir.Write("nan.tum", "1.0 nan 0 0 0 0 0 1\n");
+  error = ErrorOf([&] { (void)ReadTumPlanar(nan.string()); });
+  EXPECT_NE(error.find("nan.tum:1: field 2 is not a finite number"), std::string::npos) << error;
+  const auto stamp = dir.Write("stamp.tum", "x 0 0 0 0 0 0 1\n");
+  error = ErrorOf([&] { (void)ReadTumPlanar(stamp.string()); });
+  EXPECT_NE(error.find("timestamp"), std::string::npos) << error;
+  EXPECT_NE(ErrorOf([&] { (void)ReadTumPlanar((dir.path() / "missing.tum").string()); }), "");
+}
 
 TEST(MalformedInputTest, FlaserWithAWrongCountNamesTheLine) {
   TempDir dir;

@@ -198,30 +198,39 @@ test('large maps are drawn with the point/box shader, and clicks still pick voxe
   await waitFor("s.renderMode === 'boxes'");
 });
 
+/**
+ * Opens a mapfuse.v1 stream to map `mapId` in `robotPage` as window.__robot = {ws, next}: next(op)
+ * resolves to the next message with that op and throws on an error message.
+ */
+const openRobotSocket = (robotPage, mapId) => robotPage.evaluate(async ({ base, mapId }) => {
+  const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
+  ws.binaryType = 'arraybuffer';
+  const messages = [];
+  let wake = null;
+  ws.onmessage = (e) => { messages.push(JSON.parse(e.data)); if (wake) wake(); };
+  await new Promise((resolve, reject) => { ws.onopen = resolve; ws.onerror = reject; });
+  const next = async (op) => {
+    for (;;) {
+      const i = messages.findIndex((m) => m.op === op || m.op === 'error');
+      if (i >= 0) {
+        const [m] = messages.splice(i, 1);
+        if (m.op === 'error') throw new Error(JSON.stringify(m));
+        return m;
+      }
+      await new Promise((resolve) => { wake = resolve; });
+    }
+  };
+  window.__robot = { ws, next };
+}, { base: server.base, mapId });
+
 // A robot streaming over the WebSocket protocol (docs/protocol.md), run in a second page: cloud
 // frames with client poses along a line (x from -1 by 0.3 m, at `y`), committed every two frames
 // (an even number of them: a last odd frame would wait for its commit).
 // The connection stays open (window.__robot in that page) until the page closes or sayBye().
 async function streamRobot(robotPage, mapId, frames, { robot = 'browser-bot', y = 0.5 } = {}) {
-  return robotPage.evaluate(async ({ base, mapId, frames, robot, y }) => {
-    const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
-    ws.binaryType = 'arraybuffer';
-    const messages = [];
-    let wake = null;
-    ws.onmessage = (e) => { messages.push(JSON.parse(e.data)); if (wake) wake(); };
-    await new Promise((resolve, reject) => { ws.onopen = resolve; ws.onerror = reject; });
-    const next = async (op) => {
-      for (;;) {
-        const i = messages.findIndex((m) => m.op === op || m.op === 'error');
-        if (i >= 0) {
-          const [m] = messages.splice(i, 1);
-          if (m.op === 'error') throw new Error(JSON.stringify(m));
-          return m;
-        }
-        await new Promise((resolve) => { wake = resolve; });
-      }
-    };
-    window.__robot = { ws, next };
+  await openRobotSocket(robotPage, mapId);
+  return robotPage.evaluate(async ({ frames, robot, y }) => {
+    const { ws, next } = window.__robot;
     ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot, pose_source: 'client',
       sensors: [{ id: 0, type: 'cloud', T_base_sensor: [0, 0, 0, 0, 0, 0, 1] }], commit: { every_frames: 2, every_s: 3600 } }));
     const { session } = await next('welcome');
@@ -249,7 +258,7 @@ async function streamRobot(robotPage, mapId, frames, { robot = 'browser-bot', y 
     let version = 0;
     for (let i = 0; i < frames; ++i) version = Math.max(version, (await next('ack')).version);
     return { poses, version, session, ws: true };
-  }, { base: server.base, mapId, frames, robot, y });
+  }, { frames, robot, y });
 }
 
 /** Ends the session streamRobot started in `robotPage` with bye; resolves to the bye's version. */
@@ -361,24 +370,9 @@ test('the 2D view shows a live RBPF session\'s own grid', async () => {
   // A laser robot in a 6 x 4 m box with odometry, pose_source rbpf (docs/rbpf.md), from another page.
   const robotPage = await browser.context.newPage();
   await robotPage.goto(server.base + '/healthz');
-  const session = await robotPage.evaluate(async ({ base, mapId }) => {
-    const ws = new WebSocket(`${base.replace('http', 'ws')}/v1/maps/${mapId}/stream`, 'mapfuse.v1');
-    ws.binaryType = 'arraybuffer';
-    const messages = [];
-    let wake = null;
-    ws.onmessage = (e) => { messages.push(JSON.parse(e.data)); if (wake) wake(); };
-    await new Promise((resolve, reject) => { ws.onopen = resolve; ws.onerror = reject; });
-    const next = async (op) => {
-      for (;;) {
-        const i = messages.findIndex((m) => m.op === op || m.op === 'error');
-        if (i >= 0) {
-          const [m] = messages.splice(i, 1);
-          if (m.op === 'error') throw new Error(JSON.stringify(m));
-          return m;
-        }
-        await new Promise((resolve) => { wake = resolve; });
-      }
-    };
+  await openRobotSocket(robotPage, map.id);
+  const session = await robotPage.evaluate(async () => {
+    const { ws, next } = window.__robot;
     ws.send(JSON.stringify({ op: 'hello', protocol: 1, robot: 'rbpf-bot', pose_source: { kind: 'rbpf', particles: 5, seed: 1 },
       initial_pose: [-1, 0, 0, 0, 0, 0, 1], sensors: [{ id: 1, type: 'laser', T_base_sensor: [0, 0, 0.3, 0, 0, 0, 1] }],
       commit: { every_frames: 4 } }));
@@ -422,9 +416,8 @@ test('the 2D view shows a live RBPF session\'s own grid', async () => {
       ws.send(frame(3, ++seq, stamp, 1, laser));
     }
     for (let i = 0; i < 2 * kScans; ++i) await next('ack');
-    window.__rbpf = ws;
     return session;
-  }, { base: server.base, mapId: map.id });
+  });
   await waitFor(`[...s.sessions.values()].some((x) => x.robot === 'rbpf-bot')`);
   await page.waitForSelector(`#grid-source option[value="${session}"]`, { state: 'attached' });
   await page.click('#view-grid');
@@ -440,7 +433,7 @@ test('the 2D view shows a live RBPF session\'s own grid', async () => {
   await page.selectOption('#grid-source', '');
   await page.waitForFunction(() => document.querySelector('#grid-image').src.includes('/grid?format=png&version='));
   await page.click('#view-3d');
-  await robotPage.evaluate(() => window.__rbpf.close());
+  await robotPage.evaluate(() => window.__robot.ws.close());
   await robotPage.close();
 });
 

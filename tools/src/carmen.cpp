@@ -190,6 +190,7 @@ CarmenFrames BuildCarmenFrames(const CarmenLog& log, const CarmenReplayOptions& 
     // Scans with the noisy wheel odometry at their stamps: the filter must find the poses.
     const std::vector<CarmenScanPose> poses = CarmenScanPoses(log, options);
     const std::vector<CarmenScanPose> odometry = NoisyOdometry(poses, options);
+    if (!poses.empty()) out.first_pose = poses.front();
     CarmenReplayOptions scan_options = options;
     scan_options.pose_source = PoseSource::kClient;
     scan_options.max_scans = 0;  // the poses are already cut to max_scans (after leaving scans out)

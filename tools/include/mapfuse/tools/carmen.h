@@ -131,6 +131,7 @@ struct CarmenFrames {
   size_t scans = 0;
   size_t odometry = 0;
   size_t dropped_odometry = 0;  ///< ODOM lines whose stamp was missing or went back (odometry mode)
+  std::optional<CarmenScanPose> first_pose;  ///< kRbpf: the log's pose of the first scan sent
 };
 
 /// Builds the frames. kClient: one laser frame per FLASER with T_map_base from its x, y, theta.

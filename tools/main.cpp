@@ -570,7 +570,7 @@ int ReplayCarmen(const ServerAddress& server, const Args& args) {
       options.pose_source != PoseSource::kRbpf) {
     throw UsageError("--odometry-noise, --seed and --particles are for --pose-source rbpf");
   }
-  options.particles = static_cast<int>(args.Integer("particles", 1, 10000).value_or(options.particles));
+  options.particles = static_cast<int>(args.Integer("particles", 1, 100).value_or(options.particles));
   options.max_range_m = args.Number("max-range", options.max_range_m);
   if (options.max_range_m <= 0) throw UsageError("--max-range must be > 0");
   options.laser_height_m = args.Number("laser-height", options.laser_height_m);

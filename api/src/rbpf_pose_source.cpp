@@ -14,6 +14,10 @@ namespace {
 
 using nlohmann::json;
 
+constexpr int kMaxSessionParticles = 100;
+constexpr double kMinSessionResolutionM = 0.02;
+constexpr double kMaxSessionUsableRangeM = 40.0;
+
 [[noreturn]] void Bad(const std::string& message) { core::ThrowInvalid("invalid_hello", message); }
 
 // The planar part of a pose: x, y and the heading (yaw) of its x axis.
@@ -117,6 +121,16 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
     rbpf::Validate(o);
   } catch (const core::Error& e) {
     Bad(std::string("pose_source: ") + e.what());
+  }
+  // The server's bounds on one session's filter, tighter than the filter's own: an update may copy,
+  // for every particle, each grid tile (64 x 64 cells) a scan touches, so memory grows with
+  // particles x (usable range / resolution)^2 (docs/rbpf.md).
+  if (o.particles > kMaxSessionParticles) {
+    Bad(where + ".particles must be at most " + std::to_string(kMaxSessionParticles) + " in a session");
+  }
+  if (o.resolution_m < kMinSessionResolutionM) Bad(where + ".resolution_m must be at least 0.02 in a session");
+  if (o.max_usable_range_m > kMaxSessionUsableRangeM) {
+    Bad(where + ".max_usable_range_m must be at most 40 in a session");
   }
   return o;
 }

@@ -254,6 +254,14 @@ TEST_F(MapfusedTest, RbpfHelloErrorsNameTheField) {
   EXPECT_NE(e["message"].get<std::string>().find("particles"), std::string::npos) << e.dump();
   e = HelloError(port, id, RbpfHello({{"kind", "rbpf"}, {"matcher", {{"kernel_size", 99}}}}));
   EXPECT_NE(e["message"].get<std::string>().find("kernel_size"), std::string::npos) << e.dump();
+  // The server's bounds on a session's filter (memory), tighter than the filter's own.
+  for (const json& over : {json{{"particles", 101}}, json{{"resolution_m", 0.01}}, json{{"max_usable_range_m", 60}}}) {
+    json ps = {{"kind", "rbpf"}};
+    ps.update(over);
+    e = HelloError(port, id, RbpfHello(ps));
+    EXPECT_EQ(e["code"], "invalid_hello") << over.dump();
+    EXPECT_NE(e["message"].get<std::string>().find("in a session"), std::string::npos) << e.dump();
+  }
   e = HelloError(port, id, RbpfHello({{"kind", "rbpf"}, {"particle", 30}}));  // a typo
   EXPECT_EQ(e["code"], "unknown_field");
   EXPECT_NE(e["message"].get<std::string>().find("particle"), std::string::npos) << e.dump();

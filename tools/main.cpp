@@ -69,10 +69,11 @@ constexpr const char* kUsage =
   replay carmen LOG --map ID [--pose-source client|odometry|rbpf] [--max-range 30] [--laser-height 0.3]
          [--misses free|no-return]
          [--odometry-noise T,R,B (rbpf: fraction of distance, deg per m, scale bias; 0.05,2,0.02)]
-         [--seed S (rbpf: noise and filter)] [--particles 30]
+         [--seed S (rbpf: noise and filter)] [--particles 30] [--rbpf-options JSON]
          [--timestamps auto|log|synthetic] [--max-frames N]
   replay breezy FILE --map ID [--max-frames N] [--laser-height 0] [--zeros miss|no-return]
-         [--detection-margin 70]
+         [--detection-margin 70] [--beam-order ccw|cw] [--pose-source odometry|rbpf] [--seed S]
+         [--particles 30] [--rbpf-options JSON (more pose_source fields, docs/rbpf.md)]
   every replay: [--fast | --realtime] [--robot NAME] [--voxel-grid LEAF] [--commit-every N]
          [--commit-every-s S] [--queue N (default 64 for tum, 1024 for laser logs)] [--window N] [--quiet]
 
@@ -80,6 +81,9 @@ constexpr const char* kUsage =
          [--max-separation 50] [--max-stamp-gap 0.01] [--max-frames N]
          (files: CARMEN .log/.log.gz (FLASER poses, at the stamps replay sends) or TUM; with
          --odometry-noise, also the noisy odometry replay --pose-source rbpf sends for REFERENCE)
+  eval entropy FILE.json | --map ID [--session SID | --z-min Z --z-max Z --version V]
+         (mean occupancy entropy of a 2D grid's known cells, bits; lower = crisper: a grid JSON
+         file, a map's slab grid with values=percent, or an RBPF session's grid)
 
 Exit status: 0 done, 1 failed (server error, connection lost, a frame never answered), 2 bad usage.
 )";
@@ -556,6 +560,17 @@ void ReadNoiseOptions(const Args& args, CarmenReplayOptions& options) {
   }
 }
 
+// --rbpf-options JSON (replay carmen|breezy --pose-source rbpf): RbpfOptions fields by name.
+std::string RbpfOptionsJson(const Args& args, PoseSource source) {
+  const auto text = args.Value("rbpf-options");
+  if (!text) return {};
+  if (source != PoseSource::kRbpf) throw UsageError("--rbpf-options is for --pose-source rbpf");
+  const json extra = json::parse(*text, nullptr, false);
+  if (!extra.is_object()) throw UsageError("--rbpf-options must be a JSON object, e.g. '{\"match_gate_sigma\": 20}'");
+  if (extra.contains("kind")) throw UsageError("--rbpf-options must not set kind");
+  return extra.dump();
+}
+
 int ReplayCarmen(const ServerAddress& server, const Args& args) {
   args.ExpectPositional(1, "a log: mapfuse replay carmen LOG --map ID");
   (void)args.MapId();
@@ -606,6 +621,7 @@ int ReplayCarmen(const ServerAddress& server, const Args& args) {
   }
   std::cerr << "\n";
   SessionConfig config = CarmenSession(options);
+  config.rbpf_options_json = RbpfOptionsJson(args, options.pose_source);
   if (frames.first_pose) {
     // The filter starts at the log's first pose: its trajectory is then comparable to the log's.
     config.initial_pose = PlanarPose7(frames.first_pose->x_m, frames.first_pose->y_m, frames.first_pose->theta_rad);
@@ -644,6 +660,49 @@ int EvalRelations(const Args& args) {
   return kExitOk;
 }
 
+std::string UrlValue(const std::string& text);
+
+int EvalEntropy(const ServerAddress& server, const Args& args) {
+  std::string text;
+  std::string where;
+  if (!args.positional().empty()) {
+    args.ExpectPositional(1, "one grid JSON file, or --map ID");
+    if (args.Value("map") || args.Value("session") || args.Value("z-min") || args.Value("z-max") || args.Value("version")) {
+      throw UsageError("eval entropy takes a FILE or --map ID [--session SID | --z-min Z --z-max Z --version V], not both");
+    }
+    where = args.positional()[0];
+    std::ifstream in(where, std::ios::binary);
+    if (!in) throw InputError("cannot read " + where);
+    text.assign(std::istreambuf_iterator<char>(in), {});
+  } else {
+    const std::string base = "/v1/maps/" + std::to_string(args.MapId());
+    std::string target;
+    if (const auto sid = args.Value("session")) {
+      if (args.Value("z-min") || args.Value("z-max") || args.Value("version")) {
+        throw UsageError("--z-min, --z-max and --version are for the map's grid, not a session's");
+      }
+      target = base + "/sessions/" + UrlValue(*sid) + "/grid?format=json";
+    } else {
+      target = base + "/grid?format=json&values=percent";
+      if (const auto z = args.Number("z-min")) target += "&z_min=" + QueryNumber(*z);
+      if (const auto z = args.Number("z-max")) target += "&z_max=" + QueryNumber(*z);
+      target += VersionQuery(args, '&');
+    }
+    const HttpAnswer answer = HttpRequest(server, "GET", target);
+    if (!Ok(answer)) return ReportHttpError(answer);
+    text = answer.body;
+    where = target;
+  }
+  const GridEntropy e = ComputeGridEntropy(ReadGridJson(text, where));
+  std::printf("entropy %.4f bits per known cell (%.0f bits over %zu known cells, %zu occupied)\n", e.mean_bits,
+              e.sum_bits, e.known_cells, e.occupied_cells);
+  if (e.trinary && e.known_cells > 0) {
+    std::cerr << "note: every known cell is 0 or 100 (a trinary grid): its entropy is 0 whatever the map; "
+                 "a map's grid needs values=percent\n";
+  }
+  return kExitOk;
+}
+
 int ReplayBreezy(const ServerAddress& server, const Args& args) {
   args.ExpectPositional(1, "a log: mapfuse replay breezy FILE --map ID");
   (void)args.MapId();
@@ -654,11 +713,28 @@ int ReplayBreezy(const ServerAddress& server, const Args& args) {
     if (*zeros != "miss" && *zeros != "no-return") throw UsageError("--zeros must be miss or no-return");
     model.zero_is_miss = *zeros == "miss";
   }
+  if (const auto order = args.Value("beam-order")) {
+    if (*order != "ccw" && *order != "cw") throw UsageError("--beam-order must be ccw or cw");
+    model.clockwise = *order == "cw";
+  }
+  SessionConfig config = BreezySession(model);
+  if (const auto source = args.Value("pose-source")) {
+    const std::optional<PoseSource> parsed = ParsePoseSource(*source);
+    if (!parsed || *parsed == PoseSource::kClient) throw UsageError("--pose-source must be odometry or rbpf (the log has no poses)");
+    config.pose_source = *parsed;
+  }
+  if ((args.Value("seed") || args.Value("particles")) && config.pose_source != PoseSource::kRbpf) {
+    throw UsageError("--seed and --particles are for --pose-source rbpf");
+  }
+  config.rbpf_particles = static_cast<int>(args.Integer("particles", 1, 100).value_or(config.rbpf_particles));
+  config.rbpf_seed = static_cast<uint64_t>(args.Integer("seed", 0, std::numeric_limits<int64_t>::max()).value_or(1));
+  config.rbpf_options_json = RbpfOptionsJson(args, config.pose_source);
   const std::vector<BreezyRecord> records = ReadBreezyLog(args.positional()[0], model);
   std::vector<OutgoingFrame> frames = BuildBreezyFrames(records, model, MaxFrames(args));
   std::cerr << "breezy: " << records.size() << " scans of " << model.ranges << " ranges; sending "
-            << frames.size() / 2 << " scans with wheel odometry\n";
-  return RunSession(server, args, BreezySession(model), VectorSource(std::move(frames)), kLargeQueue);
+            << frames.size() / 2 << " scans with wheel odometry"
+            << (config.pose_source == PoseSource::kRbpf ? " for the server's RBPF" : "") << "\n";
+  return RunSession(server, args, config, VectorSource(std::move(frames)), kLargeQueue);
 }
 
 // ---- initial guesses, merging, comparison (docs/merging.md) ---------------------------------------
@@ -917,7 +993,7 @@ int Main(std::vector<std::string> tokens) {
   if (group == "replay" && command == "carmen") {
     const Args args =
         parse(With(kReplayValues, {"pose-source", "max-range", "laser-height", "timestamps", "misses",
-                                   "odometry-noise", "seed", "particles"}),
+                                   "odometry-noise", "seed", "particles", "rbpf-options"}),
               kReplayFlags);
     return ReplayCarmen(address(), args);
   }
@@ -925,8 +1001,14 @@ int Main(std::vector<std::string> tokens) {
     const Args args = parse({"odometry-noise", "seed", "random-pairs", "max-separation", "max-stamp-gap", "max-frames"}, {});
     return EvalRelations(args);
   }
+  if (group == "eval" && command == "entropy") {
+    const Args args = parse({"map", "session", "z-min", "z-max", "version"}, {});
+    return EvalEntropy(address(), args);
+  }
   if (group == "replay" && command == "breezy") {
-    const Args args = parse(With(kReplayValues, {"laser-height", "detection-margin", "zeros"}), kReplayFlags);
+    const Args args = parse(
+        With(kReplayValues, {"laser-height", "detection-margin", "zeros", "beam-order", "pose-source", "seed", "particles",
+                                      "rbpf-options"}), kReplayFlags);
     return ReplayBreezy(address(), args);
   }
   throw UsageError("unknown command '" + group + " " + command + "'");

@@ -1105,12 +1105,17 @@ struct Api::Impl {
     if (format != "json" && format != "pgm" && format != "png" && format != "yaml") {
       ThrowInvalid("invalid_parameter", "format must be json, pgm, png or yaml");
     }
+    const std::string values = QueryParam(r, "values", "trinary");
+    if (values != "trinary" && values != "percent") ThrowInvalid("invalid_parameter", "values must be trinary or percent");
+    if (values == "percent" && format != "json") {
+      ThrowInvalid("invalid_parameter", "values=percent is for format=json (images are map_server trinary)");
+    }
     core::Grid2d grid;
     // JSON costs far more per cell than an image (core counts the cells exactly before allocating).
     const uint64_t max_cells = format == "json" ? std::min(options.limits.max_json_grid_cells, options.limits.max_grid_cells)
                                                 : options.limits.max_grid_cells;
     const uint64_t version = service.Read(id, RequestedVersion(r), [&](const core::OccupancyMap& map, uint64_t v) {
-      grid = map.ProjectToGrid(z_min, z_max, max_cells);
+      grid = map.ProjectToGrid(z_min, z_max, max_cells, values == "percent");
       return v;
     });
     Response response = GridResponse(grid, format, "map-" + std::to_string(id) + "-v" + std::to_string(version),

@@ -48,7 +48,7 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   const std::string where = "pose_source";
   RejectUnknownKeys(object,
                     {"kind", "particles", "resolution_m", "motion", "matcher", "linear_update_m", "angular_update_rad",
-                     "resample_threshold", "observation_gain", "max_usable_range_m", "max_range_m", "no_return",
+                     "match_gate_sigma", "resample_threshold", "observation_gain", "max_usable_range_m", "max_range_m", "no_return",
                      "log_odds_hit", "log_odds_miss", "log_odds_min", "log_odds_max", "max_odometry_step_m",
                      "correction_tolerance_m", "correction_tolerance_rad", "seed"},
                     where);
@@ -57,6 +57,7 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   Set(object, "resolution_m", where, o.resolution_m);
   Set(object, "linear_update_m", where, o.linear_update_m);
   Set(object, "angular_update_rad", where, o.angular_update_rad);
+  Set(object, "match_gate_sigma", where, o.match_gate_sigma);
   Set(object, "resample_threshold", where, o.resample_threshold);
   Set(object, "observation_gain", where, o.observation_gain);
   Set(object, "max_usable_range_m", where, o.max_usable_range_m);
@@ -98,7 +99,7 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
     RejectUnknownKeys(*m,
                       {"linear_step_m", "angular_step_rad", "refinements", "max_iterations", "rotation_presearch_steps",
                        "icp_iterations", "kernel_size", "sigma_m", "likelihood_sigma_m", "unmatched_log_likelihood",
-                       "skip_beams", "min_score", "likelihood_gain", "proposal_delta_m", "proposal_delta_rad"},
+                       "skip_beams", "likelihood_skip_beams", "min_score", "likelihood_gain", "proposal_delta_m", "proposal_delta_rad"},
                       w);
     auto& s = o.matcher;
     Set(*m, "linear_step_m", w, s.linear_step_m);
@@ -112,6 +113,7 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
     Set(*m, "likelihood_sigma_m", w, s.likelihood_sigma_m);
     Set(*m, "unmatched_log_likelihood", w, s.unmatched_log_likelihood);
     SetInt(*m, "skip_beams", w, s.skip_beams);
+    SetInt(*m, "likelihood_skip_beams", w, s.likelihood_skip_beams);
     Set(*m, "min_score", w, s.min_score);
     Set(*m, "likelihood_gain", w, s.likelihood_gain);
     Set(*m, "proposal_delta_m", w, s.proposal_delta_m);

@@ -242,7 +242,7 @@ bool OccupancyMap::LeavesInBox(const Box3d& box, std::optional<VoxelState> state
   return true;
 }
 
-Grid2d OccupancyMap::ProjectToGrid(double z_min, double z_max, uint64_t max_cells) const {
+Grid2d OccupancyMap::ProjectToGrid(double z_min, double z_max, uint64_t max_cells, bool percent) const {
   Grid2d grid;
   const octomap::OcTree& tree = *tree_;
   grid.resolution_m = tree.getResolution();
@@ -273,7 +273,9 @@ Grid2d OccupancyMap::ProjectToGrid(double z_min, double z_max, uint64_t max_cell
     const double size = it.getSize();
     const double cz = it.getZ();
     if (cz + size / 2 <= z_min || cz - size / 2 > z_max) continue;
-    const int8_t value = tree.isNodeOccupied(*it) ? 100 : 0;
+    // The column's maximum either way: occupied wins, as the most occupied leaf's probability does.
+    const int8_t value = percent ? static_cast<int8_t>(std::lround(100.0 * it->getOccupancy()))
+                                 : (tree.isNodeOccupied(*it) ? 100 : 0);
     // A pruned leaf covers 2^(16-depth) cells per axis: visit only those inside the grid.
     const long span = 1L << (tree.getTreeDepth() - it.getDepth());
     const octomap::OcTreeKey key = it.getIndexKey();  // lowest corner key of the leaf

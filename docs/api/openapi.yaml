@@ -1039,6 +1039,19 @@ paths:
             type: string
             enum: [json, pgm, png, yaml]
             default: json
+        - name: values
+          in: query
+          required: false
+          description: |
+            `json` only. `trinary` (default): `0` / `100` as above. `percent`: each known cell
+            holds the occupancy probability of its column's most occupied leaf in the slab, in
+            percent rounded (`0`–`100`; occupied where above the map's occupancy threshold) — the
+            `nav_msgs/OccupancyGrid` meaning of `data`, and what `mapfuse eval entropy` scores.
+            Another format with `percent` is `400 invalid_parameter`.
+          schema:
+            type: string
+            enum: [trinary, percent]
+            default: trinary
         - $ref: "#/components/parameters/Version"
       responses:
         "200":

@@ -211,6 +211,23 @@ TEST_F(MapfusedTest, GridInMapServerConventions) {
   EXPECT_EQ(be32(20), h);
   ExpectError(http().Get(MapPath(id, "/grid?format=gif")), 400, "invalid_parameter");
   ExpectError(http().Get(MapPath(id, "/grid?z_min=1&z_max=0")), 400, "invalid_parameter");
+
+  // values=percent: the column's most occupied leaf's probability. One scan: hits at prob_hit 0.7,
+  // the cells its rays crossed at prob_miss 0.4; the same cells known as in the trinary grid.
+  json p = Json(http().Get(MapPath(id, "/grid?z_min=-0.2&z_max=0.2&format=json&values=percent")));
+  ASSERT_EQ(p["width"], w);
+  ASSERT_EQ(p["height"], h);
+  const json trinary = g["data"];
+  g = p;
+  EXPECT_EQ(cell(2.05, 0.05), 70);
+  EXPECT_EQ(cell(1.05, 0.05), 40);
+  for (size_t i = 0; i < trinary.size(); ++i) {
+    const int t = trinary[i], v = p["data"][i];
+    ASSERT_EQ(t == -1, v == -1) << i;
+    if (t != -1) ASSERT_EQ(t == 100, v > 50) << i;
+  }
+  ExpectError(http().Get(MapPath(id, "/grid?format=png&values=percent")), 400, "invalid_parameter");
+  ExpectError(http().Get(MapPath(id, "/grid?values=odds")), 400, "invalid_parameter");
 }
 
 // ---- malformed input ----

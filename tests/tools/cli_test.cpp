@@ -204,6 +204,63 @@ TEST_F(CliTest, ReplayBreezyWithWheelOdometry) {
       << run.output;
 }
 
+// The mines rover through the server's RBPF against its wheel odometry alone (docs/rbpf.md, "BreezySLAM
+// mines"): the filter's map is crisper, in mean and in total occupancy entropy of the 5 cm grid.
+TEST_F(CliTest, ReplayBreezyWithRbpfGivesACrisperGridThanOdometry) {
+  const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kBreezyExp1);
+  struct Entropy {
+    double mean = 0, sum = 0;
+    size_t known = 0, occupied = 0;
+  };
+  auto replay = [&](const std::string& source, const std::string& extra) {
+    const int64_t id = CreateMap("mines-" + source);
+    const CliRun run = Cli(server_url_ + " replay breezy " + log.string() + " --map " + std::to_string(id) +
+                           " --zeros no-return --fast --quiet --pose-source " + source + extra);
+    EXPECT_EQ(run.status, 0) << run.output;
+    EXPECT_NE(run.output.find("acked " + std::to_string(kBreezyFrames) + ", errors 0"), std::string::npos) << run.output;
+    const CliRun eval = Cli(server_url_ + " eval entropy --map " + std::to_string(id), /*stdout_only=*/true);
+    EXPECT_EQ(eval.status, 0) << eval.output;
+    Entropy e;
+    EXPECT_EQ(std::sscanf(eval.output.c_str(), "entropy %lf bits per known cell (%lf bits over %zu known cells, %zu occupied)",
+                          &e.mean, &e.sum, &e.known, &e.occupied),
+              4)
+        << eval.output;
+    return e;
+  };
+  const Entropy odometry = replay("odometry", "");
+  const Entropy rbpf = replay("rbpf", " --rbpf-options '{\"match_gate_sigma\": 1000}'");
+  EXPECT_GT(odometry.known, 50'000u);
+  EXPECT_GT(odometry.mean, 0.3);  // probabilities, not a trinary grid's 0
+  EXPECT_LT(rbpf.mean, odometry.mean);
+  EXPECT_LT(rbpf.sum, 0.97 * odometry.sum);
+  EXPECT_LT(rbpf.occupied, odometry.occupied);  // doubled walls in the odometry's map
+
+  // Options the server does not know are its invalid_hello/unknown_field, not a crash; options are
+  // for rbpf; entropy of a file, of nothing.
+  const int64_t id = CreateMap("mines-bad");
+  const CliRun unknown = Cli(server_url_ + " replay breezy " + log.string() + " --map " + std::to_string(id) +
+                             " --quiet --pose-source rbpf --rbpf-options '{\"gate\": 1}'");
+  EXPECT_EQ(unknown.status, 1) << unknown.output;
+  EXPECT_NE(unknown.output.find("unknown_field"), std::string::npos) << unknown.output;
+  EXPECT_EQ(Cli(server_url_ + " replay breezy " + log.string() + " --map 1 --rbpf-options '{}'").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " replay breezy " + log.string() + " --map 1 --pose-source rbpf --rbpf-options '[1]'").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " replay breezy " + log.string() + " --map 1 --pose-source client").status, 2);
+  const std::filesystem::path file = std::filesystem::temp_directory_path() / "mapfuse-cli-grid.json";
+  std::ofstream(file) << R"({"width":3,"height":1,"data":[0,100,-1]})";
+  const CliRun trinary = Cli("eval entropy " + file.string());
+  EXPECT_EQ(trinary.status, 0) << trinary.output;
+  EXPECT_NE(trinary.output.find("entropy 0.0000 bits per known cell (0 bits over 2 known cells, 1 occupied)"),
+            std::string::npos)
+      << trinary.output;
+  EXPECT_NE(trinary.output.find("trinary grid"), std::string::npos) << trinary.output;
+  std::ofstream(file) << "not json";
+  EXPECT_EQ(Cli("eval entropy " + file.string()).status, 1);
+  std::filesystem::remove(file);
+  const CliRun no_session = Cli(server_url_ + " eval entropy --map " + std::to_string(id) + " --session s-none");
+  EXPECT_EQ(no_session.status, 1);
+  EXPECT_NE(no_session.output.find("HTTP 404 session_not_found"), std::string::npos) << no_session.output;
+}
+
 TEST_F(CliTest, ReplayTumSendsDepthImagesWithGroundTruthPoses) {
   const std::filesystem::path depth0 = MAPFUSE_REQUIRE_DATA(kTumDepth);
   const std::filesystem::path depth1 = MAPFUSE_REQUIRE_DATA(kPairDepth1);

@@ -286,6 +286,14 @@ TEST(HelloTest, CarriesSensorsFiltersCommitAndQueue) {
   EXPECT_EQ(hello["commit"]["every_frames"], 5);
   EXPECT_EQ(hello["queue"]["max_frames"], 32);
 
+  SessionConfig rbpf = BreezySession();
+  rbpf.pose_source = PoseSource::kRbpf;
+  rbpf.rbpf_particles = 12;
+  rbpf.rbpf_options_json = R"({"match_gate_sigma": 20, "motion": {"alpha1": 0.05}})";
+  const json with_options = json::parse(BuildHello(rbpf));
+  EXPECT_EQ(with_options["pose_source"],
+            json::parse(R"({"kind":"rbpf","particles":12,"seed":1,"match_gate_sigma":20,"motion":{"alpha1":0.05}})"));
+
   const json odometry = json::parse(BuildHello(BreezySession()));
   EXPECT_EQ(odometry["pose_source"], "odometry");
   EXPECT_EQ(odometry["T_map_odom"], json::parse("[0,0,0,0,0,0,1]"));
@@ -518,6 +526,49 @@ TEST(BreezyTest, ScanAnglesMissesAndMargins) {
   BreezyModel no_return;
   no_return.zero_is_miss = false;
   EXPECT_LT(BreezyScan(r, no_return).ranges_m[100], scan.range_min_m);
+
+  // --beam-order cw: range 0 at +120°, the same ranges walking clockwise.
+  BreezyModel clockwise;
+  clockwise.clockwise = true;
+  const LaserScan cw = BreezyScan(r, clockwise);
+  EXPECT_FLOAT_EQ(cw.angle_min_rad, -scan.angle_min_rad);
+  EXPECT_FLOAT_EQ(cw.angle_increment_rad, -scan.angle_increment_rad);
+  EXPECT_EQ(cw.ranges_m, scan.ranges_m);
+}
+
+// ---- grid entropy -----------------------------------------------------------------------------------
+
+TEST(GridEntropyTest, BitsPerKnownCell) {
+  // p = 0.5: 1 bit; 0 and 1: 0 bits; 0.7: 0.881291 bits; unknown cells do not count.
+  const GridEntropy e = ComputeGridEntropy({-1, 50, 0, 100, 70, -1});
+  EXPECT_EQ(e.known_cells, 4u);
+  EXPECT_EQ(e.occupied_cells, 2u);
+  EXPECT_NEAR(e.sum_bits, 1.0 + 0.8812908992306927, 1e-12);
+  EXPECT_NEAR(e.mean_bits, (1.0 + 0.8812908992306927) / 4, 1e-12);
+  EXPECT_FALSE(e.trinary);
+  const GridEntropy t = ComputeGridEntropy({0, 100, -1});
+  EXPECT_TRUE(t.trinary);
+  EXPECT_EQ(t.sum_bits, 0.0);
+  EXPECT_EQ(ComputeGridEntropy({-1, -1}).mean_bits, 0.0);
+  EXPECT_NE(ErrorOf([] { (void)ComputeGridEntropy({101}); }).find("outside -1..100"), std::string::npos);
+}
+
+TEST(GridEntropyTest, ReadsTheServersGridJsonAndRefusesOthers) {
+  EXPECT_EQ(ReadGridJson(R"({"width":2,"height":1,"resolution_m":0.05,"data":[-1,70]})", "g"), (std::vector<int>{-1, 70}));
+  EXPECT_EQ(ReadGridJson(R"({"width":0,"height":0,"data":[]})", "g"), std::vector<int>{});
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson("[1,2]", "g.json"); }).find("g.json: not a JSON object"), std::string::npos);
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson("{", "g"); }).find("not a JSON object"), std::string::npos);
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson(R"({"width":2,"data":[1,2]})", "g"); }).find("not a grid"), std::string::npos);
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson(R"({"width":1,"height":1,"data":[1,2]})", "g"); }).find("not width x height"),
+            std::string::npos);
+  // width x height overflowing 64 bits must not pass as a match.
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson(R"({"width":4294967296,"height":4294967296,"data":[]})", "g"); })
+                .find("fewer than width x height"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson(R"({"width":1,"height":1,"data":[1.5]})", "g"); }).find("not an integer"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf([] { (void)ReadGridJson(R"({"width":1,"height":1,"data":[-2]})", "g"); }).find("outside -1..100"),
+            std::string::npos);
 }
 
 // ---- TUM --------------------------------------------------------------------------------------------

@@ -84,6 +84,10 @@ LaserScan BreezyScan(const BreezyRecord& record, const BreezyModel& model) {
   scan.range_min_m = static_cast<float>(model.min_range_m);
   scan.range_max_m = static_cast<float>(model.max_range_m);
   scan.ranges_m.resize(record.ranges_mm.size());
+  if (model.clockwise) {
+    scan.angle_min_rad = -scan.angle_min_rad;
+    scan.angle_increment_rad = -scan.angle_increment_rad;
+  }
   for (size_t i = 0; i < record.ranges_mm.size(); ++i) {
     const double r_m = record.ranges_mm[i] * 1e-3;
     const bool in_margin =

@@ -2,6 +2,8 @@
 
 #include <cmath>
 
+#include <nlohmann/json.hpp>
+
 #include "line_reader.h"
 #include "mapfuse/rbpf/evaluation.h"
 #include "mapfuse/tools/text.h"
@@ -80,6 +82,51 @@ RelationReport RelationError(const std::vector<StampedPlanar>& reference, const 
   out.rotation_std_rad = error.rotation_rad.std;
   out.relations = error.relations;
   out.unmatched = error.unmatched;
+  return out;
+}
+
+GridEntropy ComputeGridEntropy(const std::vector<int>& data) {
+  GridEntropy out;
+  for (const int v : data) {
+    if (v < -1 || v > 100) throw InputError("grid value " + std::to_string(v) + " is outside -1..100");
+    if (v == -1) continue;
+    ++out.known_cells;
+    if (v > 50) ++out.occupied_cells;
+    if (v != 0 && v != 100) out.trinary = false;
+    const double p = v / 100.0;
+    double h = 0;
+    if (p > 0 && p < 1) h = -p * std::log2(p) - (1 - p) * std::log2(1 - p);
+    out.sum_bits += h;
+  }
+  if (out.known_cells > 0) out.mean_bits = out.sum_bits / static_cast<double>(out.known_cells);
+  return out;
+}
+
+std::vector<int> ReadGridJson(const std::string& text, const std::string& where) {
+  const nlohmann::json grid = nlohmann::json::parse(text, nullptr, false);
+  if (grid.is_discarded() || !grid.is_object()) throw InputError(where + ": not a JSON object");
+  const auto width = grid.find("width");
+  const auto height = grid.find("height");
+  const auto data = grid.find("data");
+  if (width == grid.end() || height == grid.end() || data == grid.end() || !width->is_number_unsigned() ||
+      !height->is_number_unsigned() || !data->is_array()) {
+    throw InputError(where + ": not a grid (needs width, height and a data array)");
+  }
+  const uint64_t w = width->get<uint64_t>();
+  const uint64_t h = height->get<uint64_t>();
+  if (h != 0 && w > data->size() / h) throw InputError(where + ": data holds fewer than width x height cells");
+  if (w * h != data->size()) {
+    throw InputError(where + ": data holds " + std::to_string(data->size()) + " cells, not width x height = " +
+                     std::to_string(w * h));
+  }
+  std::vector<int> out;
+  out.reserve(data->size());
+  for (const nlohmann::json& v : *data) {
+    if (!v.is_number_integer()) throw InputError(where + ": a grid value is not an integer");
+    const int64_t x = v.get<int64_t>();
+    if (x < -1 || x > 100) throw InputError(where + ": grid value " + std::to_string(x) + " is outside -1..100");
+    out.push_back(static_cast<int>(x));
+  }
   return out;
 }
 

@@ -253,9 +253,11 @@ class OccupancyMap {
   /// Projects voxels with z in [z_min, z_max] onto the xy plane: occupied if any occupied voxel in the
   /// column, free if any free and none occupied. Covers the map's known extent, whose cells are
   /// counted from the keys before anything is allocated: over `max_cells`, Error(kPayloadTooLarge,
-  /// "grid_too_large") naming the limit.
+  /// "grid_too_large") naming the limit. `percent`: each known cell holds the occupancy probability
+  /// of its column's most occupied leaf in the slab, in percent (0..100, rounded; occupied where it is
+  /// above the map's occupancy threshold), instead of 0 / 100.
   [[nodiscard]] Grid2d ProjectToGrid(double z_min_m, double z_max_m,
-                                     uint64_t max_cells = kDefaultMaxGridCells) const;
+                                     uint64_t max_cells = kDefaultMaxGridCells, bool percent = false) const;
 
   [[nodiscard]] size_t NumLeaves() const;
   [[nodiscard]] size_t NumNodes() const;

@@ -42,6 +42,7 @@ struct BreezyModel {
   double min_range_m = 0.02;        ///< URG-04LX readings below 20 mm are error codes: no return
   size_t detection_margin = 70;  ///< beams this close to either end are no return (BreezySLAM's MinesLaser)
   bool zero_is_miss = true;      ///< 0 mm = nothing within max_range_m (a free ray); false: no return
+  bool clockwise = false;        ///< range 0 is at +120° (the log does not say; see docs/rbpf.md)
 };
 
 /// Parses one line. Throws InputError prefixed with `where` (too few fields, non-integer values).

@@ -47,4 +47,23 @@ struct RelationReport {
                                            const std::vector<StampedPlanar>& estimate,
                                            const RelationOptions& options);
 
+/// The occupancy entropy of a 2D grid (`mapfuse eval entropy`; lower = crisper): per known cell of
+/// occupancy probability p, H = -p log2 p - (1 - p) log2 (1 - p) bits, as in Stachniss et al. 2005 and
+/// the mean map entropy of RBPF papers. Unknown cells (-1) are not counted.
+struct GridEntropy {
+  size_t known_cells = 0;
+  size_t occupied_cells = 0;  ///< p > 0.5
+  double mean_bits = 0;       ///< mean H over the known cells
+  double sum_bits = 0;        ///< the map's total entropy over its known cells
+  bool trinary = true;        ///< every known cell is 0 or 100: the entropy says nothing
+};
+
+/// Scores `data` of a grid in `nav_msgs/OccupancyGrid` values (-1 unknown, 0..100 percent). Throws
+/// InputError for a value outside -1..100.
+[[nodiscard]] GridEntropy ComputeGridEntropy(const std::vector<int>& data);
+
+/// Reads a grid JSON as `GET .../grid?format=json` answers it (`width`, `height`, `data`). Throws
+/// InputError when it is not one (bad JSON, `data` not width x height integers).
+[[nodiscard]] std::vector<int> ReadGridJson(const std::string& text, const std::string& where);
+
 }  // namespace mapfuse::tools

@@ -39,6 +39,9 @@ struct SessionConfig {
   int rbpf_particles = 30;             ///< PoseSource::kRbpf: pose_source.particles
   uint64_t rbpf_seed = 1;              ///< PoseSource::kRbpf: pose_source.seed
   Pose7 initial_pose = kIdentityPose7;  ///< PoseSource::kRbpf: where the robot starts in the map
+  /// PoseSource::kRbpf: more pose_source fields, a JSON object (RbpfOptions by name, docs/rbpf.md),
+  /// added over particles and seed; empty = none.
+  std::string rbpf_options_json;
   std::vector<SensorConfig> sensors;
   std::optional<double> voxel_grid_leaf_m;
   std::optional<int> commit_every_frames;

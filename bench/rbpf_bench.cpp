@@ -7,6 +7,12 @@
 //   main)
 //              [--trans 0.05] [--rot-deg-per-m 2] [--rot-per-rad 0.02] [--bias 0.02]
 //              [--linear-update 0.5] [--angular-update 0.25]
+//   For a peer (bench/rbpf_mrpt_peer.sh), one log and one seed (--logs L --seed S), no filter run:
+//              --write-noisy-log PATH   PATH: the log's FLASER scans with both pose fields replaced by
+//                                       the noisy odometry this bench feeds the filter for that seed (stamp
+//                                       = index * 0.1 s); PATH.reference.tum: the reference, TUM
+//              --score-estimate TUM     scores a TUM trajectory (stamp = index * 0.1 s, planar: x, y, yaw
+//                                       from the quaternion) with the relations used for ours
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -15,6 +21,7 @@
 #include <cstring>
 #include <ctime>
 #include <filesystem>
+#include <fstream>
 #include <functional>
 #include <map>
 #include <numbers>
@@ -45,6 +52,60 @@ double Median(std::vector<double> v) {
   return v.empty() ? 0.0 : v[v.size() / 2];
 }
 
+// --write-noisy-log: the scans as CARMEN FLASER lines whose pose and odometry fields both hold `odom` (so a
+// peer cannot see the reference), stamped index * 0.1 s like CarmenReference; and the reference as TUM.
+bool WriteNoisyCarmenLog(const std::string& path, const std::vector<testing::CarmenScan>& scans,
+                         const std::vector<rbpf::TrajectoryPose>& odom,
+                         const std::vector<rbpf::TrajectoryPose>& reference) {
+  std::FILE* log = std::fopen(path.c_str(), "w");
+  std::FILE* ref = std::fopen((path + ".reference.tum").c_str(), "w");
+  if (log == nullptr || ref == nullptr) {
+    if (log != nullptr) std::fclose(log);
+    if (ref != nullptr) std::fclose(ref);
+    return false;
+  }
+  std::fprintf(
+      log, "# rbpf_bench --write-noisy-log: pose fields = the noisy odometry (rbpf::MakeNoisyOdometry)\n");
+  for (size_t i = 0; i < scans.size(); ++i) {
+    std::fprintf(log, "FLASER %zu", scans[i].ranges_m.size());
+    for (const float r : scans[i].ranges_m) std::fprintf(log, " %.9g", r);
+    const rbpf::Pose2& o = odom[i].T_map_base;
+    const double t = static_cast<double>(odom[i].stamp_ns) * 1e-9;
+    std::fprintf(log, " %.9f %.9f %.9f %.9f %.9f %.9f %.6f rbpf_bench %.6f\n", o.x_m, o.y_m, o.theta_rad,
+                 o.x_m, o.y_m, o.theta_rad, t, t);
+    const rbpf::Pose2& p = reference[i].T_map_base;
+    std::fprintf(ref, "%.6f %.9f %.9f 0 0 0 %.9f %.9f\n", static_cast<double>(reference[i].stamp_ns) * 1e-9,
+                 p.x_m, p.y_m, std::sin(p.theta_rad / 2), std::cos(p.theta_rad / 2));
+  }
+  const bool ok = std::ferror(log) == 0 && std::ferror(ref) == 0;
+  return (std::fclose(log) == 0) & (std::fclose(ref) == 0) & ok;
+}
+
+// --score-estimate: a TUM trajectory (stamp tx ty tz qx qy qz qw) as planar poses with id = stamp / 0.1 s
+// (the stamps CarmenReference and WriteNoisyCarmenLog use); false on a malformed line or an off-grid stamp.
+bool ReadTumEstimate(const std::string& path, std::vector<rbpf::TrajectoryPose>& out) {
+  std::ifstream in(path);
+  if (!in) return false;
+  size_t line_no = 0;
+  for (std::string line; std::getline(in, line);) {
+    ++line_no;
+    if (line.empty() || line[0] == '#') continue;
+    std::istringstream fields(line);
+    double t, x, y, z, qx, qy, qz, qw;
+    if (!(fields >> t >> x >> y >> z >> qx >> qy >> qz >> qw)) {
+      std::fprintf(stderr, "%s:%zu: not a TUM pose\n", path.c_str(), line_no);
+      return false;
+    }
+    const int64_t id = std::llround(t / 0.1);
+    if (std::abs(t - static_cast<double>(id) * 0.1) > 1e-3) {
+      std::fprintf(stderr, "%s:%zu: stamp %.6f is not index * 0.1 s\n", path.c_str(), line_no, t);
+      return false;
+    }
+    out.push_back({id, id * 100'000'000, {x, y, rbpf::NormalizeAngle(2.0 * std::atan2(qz, qw))}});
+  }
+  return true;
+}
+
 std::vector<std::string> Split(const std::string& s) {
   std::vector<std::string> out;
   std::stringstream in(s);
@@ -61,6 +122,8 @@ int main(int argc, char** argv) {
   rbpf::RbpfOptions options;
   rbpf::OdometryNoise noise;
   double rot_deg_per_m = 2.0;
+  int only_seed = 0;                       // --seed S: seed S alone
+  std::string write_noisy_log, score_tum;  // peer modes (see the header)
   const auto d = [](double& field) { return [&field](const char* v) { field = std::atof(v); }; };
   const auto n = [](int& field) { return [&field](const char* v) { field = std::atoi(v); }; };
   const std::map<std::string, std::function<void(const char*)>> flags = {
@@ -92,6 +155,9 @@ int main(int argc, char** argv) {
       {"--lsigma", d(options.matcher.likelihood_sigma_m)},
       {"--dxy", d(options.matcher.proposal_delta_m)},
       {"--dth", d(options.matcher.proposal_delta_rad)},
+      {"--seed", n(only_seed)},
+      {"--write-noisy-log", [&](const char* v) { write_noisy_log = v; }},
+      {"--score-estimate", [&](const char* v) { score_tum = v; }},
   };
   for (int i = 1; i + 1 < argc; i += 2) {
     const auto it = flags.find(argv[i]);
@@ -147,10 +213,44 @@ int main(int argc, char** argv) {
     std::printf("%-14s path %.0f m, mean scan spacing %.2f m, random pairs up to %zu scans apart\n",
                 name.c_str(), path_m, path_m / static_cast<double>(reference.size() - 1), max_sep);
     std::vector<Run> runs;
-    for (int seed = 1; seed <= seeds; ++seed) {
+    for (int seed = only_seed > 0 ? only_seed : 1; seed <= (only_seed > 0 ? only_seed : seeds); ++seed) {
       rbpf::OdometryNoise n = noise;
       n.seed = static_cast<uint64_t>(seed);
       const std::vector<rbpf::TrajectoryPose> odom = rbpf::MakeNoisyOdometry(reference, n);
+      if (!write_noisy_log.empty() || !score_tum.empty()) {  // peer modes: no filter run
+        if (Split(logs).size() != 1 || only_seed == 0) {
+          std::fprintf(stderr, "--write-noisy-log / --score-estimate need one log and --seed S\n");
+          return 2;
+        }
+        if (!write_noisy_log.empty()) {
+          if (!WriteNoisyCarmenLog(write_noisy_log, scans, odom, reference)) {
+            std::fprintf(stderr, "cannot write %s\n", write_noisy_log.c_str());
+            return 1;
+          }
+          std::printf("wrote %s (%zu FLASER, noisy odometry seed %d) and %s.reference.tum\n",
+                      write_noisy_log.c_str(), scans.size(), seed, write_noisy_log.c_str());
+        }
+        if (!score_tum.empty()) {
+          std::vector<rbpf::TrajectoryPose> est;
+          if (!ReadTumEstimate(score_tum, est)) {
+            std::fprintf(stderr, "cannot read %s\n", score_tum.c_str());
+            return 1;
+          }
+          const auto score = [&](const std::vector<rbpf::TrajectoryPose>& t,
+                                 const std::vector<rbpf::Relation>& r) {
+            return rbpf::ComputeRelationError(reference, t, r, rbpf::Association::kById);
+          };
+          const rbpf::RelationError eo = score(odom, all), ee = score(est, all);
+          std::printf(
+              "score %s seed %d poses %zu relations %zu unmatched %zu odom_t_m %.4f odom_t_std %.4f "
+              "odom_r_rad %.4f est_t_m %.4f est_t_std %.4f est_r_rad %.4f odomC_m %.4f estC_m %.4f\n",
+              name.c_str(), seed, est.size(), ee.relations, ee.unmatched, eo.translation_m.mean,
+              eo.translation_m.std, eo.rotation_rad.mean, ee.translation_m.mean, ee.translation_m.std,
+              ee.rotation_rad.mean, score(odom, consecutive).translation_m.mean,
+              score(est, consecutive).translation_m.mean);
+        }
+        continue;
+      }
       rbpf::RbpfOptions o = options;
       o.seed = static_cast<uint64_t>(seed);
       rbpf::Rbpf filter(o, reference.front().T_map_base);
@@ -199,6 +299,7 @@ int main(int argc, char** argv) {
       std::fflush(stdout);
       runs.push_back(run);
     }
+    if (runs.empty()) continue;  // peer modes
     const auto med = [&](double Run::*field) {
       std::vector<double> v;
       for (const Run& r : runs) v.push_back(r.*field);

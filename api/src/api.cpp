@@ -197,6 +197,7 @@ struct Api::Impl {
       return live != nullptr && !live->finished();
     });
     streams.SetFusionBudget({options.limits.max_scan_ray_voxels, options.limits.max_scan_updated_voxels});
+    streams.SetRbpfMaxBytes(static_cast<double>(options.limits.max_rbpf_session_bytes));
     AddRoutes();
   }
 

@@ -3,10 +3,12 @@
 #include <nlohmann/json.hpp>
 
 #include <cmath>
+#include <cstdio>
 #include <string>
 
 #include "json_io.h"
 #include "mapfuse/core/error.h"
+#include "mapfuse/rbpf/grid.h"
 #include "mapfuse/rbpf/rbpf.h"
 
 namespace mapfuse::api {
@@ -137,6 +139,13 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   return o;
 }
 
+double RbpfWorstUpdateBytes(const rbpf::RbpfOptions& o) {
+  const double tile_m = rbpf::TiledGrid::kTileSize * o.resolution_m;
+  const double tiles_across = std::ceil(2 * o.max_usable_range_m / tile_m) + 1;
+  return static_cast<double>(o.particles) * tiles_across * tiles_across *
+         static_cast<double>(sizeof(rbpf::TiledGrid::Tile) + 16);
+}
+
 RbpfPoseSource::RbpfPoseSource(const RbpfSourceConfig& config, const core::Pose3& T_base_laser)
     : config_(config), initial_(Planar(config.T_map_base_initial)) {
   config_.filter.T_base_laser = Planar(T_base_laser);
@@ -165,8 +174,22 @@ core::Pose3 RbpfPoseSource::OnScan(uint64_t seq, int64_t stamp_ns, const core::P
     fresh = std::make_unique<rbpf::Rbpf>(config_.filter, start);
     filter = fresh.get();
   }
+  if (over_budget_) {
+    char text[200];
+    std::snprintf(text, sizeof text,
+                  "the session's RBPF holds %.0f MiB, over its %.0f MiB budget: scans are refused (the grid and "
+                  "the map so far stay); start a new session",
+                  memory_bytes_ / (1024 * 1024), config_.max_bytes / (1024 * 1024));
+    throw core::Error(core::ErrorCode::kUnprocessable, "rbpf_memory_limit", text);
+  }
   // Throws, with nothing kept, for a scan the filter refuses.
   const rbpf::UpdateResult r = filter->Process({stamp_ns, odom}, {static_cast<int64_t>(seq), stamp_ns, scan});
+  if (r.updated) {
+    // After every update (it walks each particle's tile table, a few per cent of an update): the next
+    // one may add up to RbpfWorstUpdateBytes, which the hello bounded to half the budget.
+    memory_bytes_ = filter->MemoryPerParticleBytes() * static_cast<double>(filter->options().particles);
+    over_budget_ = memory_bytes_ + RbpfWorstUpdateBytes(filter->options()) > config_.max_bytes;
+  }
   if (fresh) filter_ = std::move(fresh);
   if (!anchor_) anchor_ = odom;
   outcome = {r.n_eff, r.updated, r.resampled, r.trajectory_changed};

@@ -28,12 +28,23 @@ class Rbpf;
 
 namespace mapfuse::api {
 
+/// A session's filter memory budget (RbpfSourceConfig::max_bytes): 2 GiB.
+inline constexpr double kRbpfSessionMaxBytes = 2.0 * 1024 * 1024 * 1024;
+
+/// The most one update can allocate: every particle clones each grid tile (64 x 64 cells) within
+/// max_usable_range_m of the laser (what a 360-degree scan in open space touches).
+[[nodiscard]] double RbpfWorstUpdateBytes(const rbpf::RbpfOptions& options);
+
 /// The options the hello gives (ParseRbpfPoseSource).
 struct RbpfSourceConfig {
   rbpf::RbpfOptions filter;
   core::Pose3 T_map_base_initial = core::Pose3::Identity();  ///< hello's initial_pose
   /// Grid snapshots for GET .../sessions/{sid}/grid are taken at most this often (worker thread).
   double grid_period_s = 0.5;
+  /// The filter's memory (every particle's grid tiles and trajectory nodes) at most; past it, scans
+  /// are refused with "rbpf_memory_limit" (docs/rbpf.md). The hello is refused when one update could
+  /// need more (ParseRbpfOptions: particles x the tiles a scan may touch).
+  double max_bytes = kRbpfSessionMaxBytes;
 };
 
 /// What the filter said about one scan.
@@ -96,6 +107,8 @@ class RbpfPoseSource {
   std::optional<rbpf::Pose2> anchor_;   ///< the first odometry seen
   rbpf::Pose2 last_odom_;               ///< at the last scan
   std::vector<FrameRecord> frames_;
+  double memory_bytes_ = 0.0;  ///< the filter's, after the last update
+  bool over_budget_ = false;   ///< the next update could pass config_.max_bytes: scans are refused
 };
 
 /// Parses pose_source {"kind":"rbpf", ...} (docs/protocol.md): every RbpfOptions field by its name,

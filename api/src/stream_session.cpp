@@ -3,6 +3,7 @@
 #include "refusion.h"
 
 #include <algorithm>
+#include <cstdio>
 #include <cmath>
 #include <random>
 
@@ -271,6 +272,8 @@ namespace {
 constexpr size_t kMaxTextBytes = 1 << 20;
 constexpr int kMaxJsonDepth = 32;
 constexpr size_t kMaxSessions = 256;
+/// How long bye waits for the RBPF's last corrections to be re-fused (SettleRbpfCorrections).
+constexpr double kByeCorrectionWaitS = 30.0;
 
 // A close reason of at most 120 bytes that does not end inside a UTF-8 character.
 std::string CloseReason(const std::string& text) {
@@ -447,6 +450,21 @@ std::shared_ptr<StreamConnection> StreamHub::Connect(int64_t map_id, std::shared
 
 std::shared_ptr<Session> StreamHub::Create(int64_t map_id, SessionConfig config, const std::string& owner) {
   (void)service_.Get(map_id);  // 404 if the map went away
+  if (config.rbpf) {
+    config.rbpf->max_bytes = rbpf_max_bytes_;
+    const double worst = RbpfWorstUpdateBytes(config.rbpf->filter);
+    if (worst > rbpf_max_bytes_ / 2) {
+      const rbpf::RbpfOptions& o = config.rbpf->filter;
+      char text[360];
+      std::snprintf(text, sizeof text,
+                    "pose_source: %d particles at resolution_m %g with max_usable_range_m %g may need %.0f MiB in "
+                    "one update, over half the session's %.0f MiB filter budget (--max-rbpf-session-bytes): fewer "
+                    "particles, a coarser grid or a shorter range",
+                    o.particles, o.resolution_m, o.max_usable_range_m, worst / (1024 * 1024),
+                    rbpf_max_bytes_ / (1024 * 1024));
+      throw core::Error(core::ErrorCode::kInvalidArgument, "invalid_hello", text);
+    }
+  }
   std::shared_ptr<Session> session;
   {
     std::lock_guard lock(mutex_);
@@ -882,6 +900,7 @@ void Session::Process(Item& item) {
   if (item.kind == Item::kFlush || item.kind == Item::kBye || item.kind == Item::kShutdown) {
     RetryWaiting(false);
     Commit();
+    if (item.kind == Item::kBye) SettleRbpfCorrections(kByeCorrectionWaitS);
     {
       std::lock_guard lock(mutex_);
       if (item.kind == Item::kShutdown) {
@@ -1270,6 +1289,21 @@ std::shared_ptr<const core::Grid2d> Session::RbpfGrid(size_t* scans) {
   std::lock_guard lock(grid_mutex_);
   if (scans != nullptr) *scans = rbpf_grid_scans_;
   return rbpf_grid_;
+}
+
+void Session::SettleRbpfCorrections(double max_wait_s) {
+  if (!rbpf_ || hub_.refusion() == nullptr) return;
+  const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(max_wait_s));
+  auto idle = [&] {
+    while (rbpf_correction_in_flight_.load() && Clock::now() < deadline) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+    return !rbpf_correction_in_flight_.load();
+  };
+  if (!idle()) return;
+  rbpf_correction_due_ = true;  // compare every committed frame with the final trajectory
+  MaybeSendRbpfCorrection();
+  (void)idle();
 }
 
 void Session::MaybeSendRbpfCorrection() {

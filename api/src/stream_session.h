@@ -84,6 +84,8 @@ class StreamHub {
   /// Bounds the fusion of each frame (api::Limits' scan budgets). Before any Connect.
   void SetFusionBudget(const core::FusionBudget& budget) { fusion_budget_ = budget; }
   const core::FusionBudget& fusion_budget() const { return fusion_budget_; }
+  /// Each RBPF session's filter memory budget (RbpfSourceConfig::max_bytes). Before any Connect.
+  void SetRbpfMaxBytes(double bytes) { rbpf_max_bytes_ = bytes; }
 
   MapService& service() { return service_; }
   /// Where pose_correction ops go (Api sets it before any Connect).
@@ -112,6 +114,7 @@ class StreamHub {
   class Refusion* refusion_ = nullptr;
   double resume_grace_s_;
   core::FusionBudget fusion_budget_;
+  double rbpf_max_bytes_ = kRbpfSessionMaxBytes;
   std::mutex mutex_;
   std::map<std::string, std::shared_ptr<Session>> sessions_;
   std::map<std::string, std::string> owners_;  // session id -> owner, for the per-client cap (mutex_)
@@ -203,6 +206,10 @@ class Session : public std::enable_shared_from_this<Session> {
   void AnswerCorrection(const std::string& correction_id, const CorrectionOutcome& outcome);
   // Worker thread, after a commit: sends the RBPF's corrected trajectory when it moved (one at a time).
   void MaybeSendRbpfCorrection();
+  /// At bye: waits (at most max_wait_s) for the correction in flight, then sends and waits for a
+  /// last one if the best trajectory still differs from what was fused, so that the map after bye
+  /// follows the filter's final trajectory.
+  void SettleRbpfCorrections(double max_wait_s);
   void TakeRbpfGrid(bool force);  // worker thread
   void SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message);
   void SendFrameError(uint64_t seq, const std::string& code, const std::string& message);  // mutex_ held

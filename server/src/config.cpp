@@ -88,6 +88,9 @@ po::options_description SettingOptions() {
        "per .bt/.ot import: nodes the file may declare; above: 422 map_too_large")
     ("max-json-body-bytes", text(std::to_string(api.limits.max_json_body_bytes), "SIZE"),
        "largest application/json body (JSON parses to ~20x its size); larger gets 413 json_too_large")
+    ("max-rbpf-session-bytes", text("2GiB", "SIZE"),
+       "per pose_source rbpf session: its filter's grids and trajectories; hellos whose one update could "
+       "need over half are invalid_hello, and past it scans get rbpf_memory_limit")
     ("max-json-grid-cells", text(std::to_string(api.limits.max_json_grid_cells), "N"),
        "per grid?format=json: cells (width x height); above: 413 grid_too_large (PGM/PNG: 64 M)")
     ("snapshot-history-ratio", text("0.5", "R"),
@@ -340,6 +343,8 @@ DaemonOptions Build(const po::variables_map& vm) {
   o.api.limits.max_import_nodes = ParseUnsigned("max-import-nodes", get("max-import-nodes"), 1, 0xFFFFFFFFull);
   o.api.limits.max_json_grid_cells = ParseUnsigned("max-json-grid-cells", get("max-json-grid-cells"), 1, 1ull << 40);
   o.api.limits.max_json_body_bytes = ParseBytes("max-json-body-bytes", get("max-json-body-bytes"), 1024, 1ull << 40);
+  o.api.limits.max_rbpf_session_bytes =
+      ParseBytes("max-rbpf-session-bytes", get("max-rbpf-session-bytes"), 1ull << 20, 1ull << 40);
 
   o.api.limits.max_body_bytes = s.max_body_bytes;
   o.api.server_version = std::string(Version());

@@ -5,9 +5,13 @@
 #include <gtest/gtest.h>
 
 #include <nlohmann/json.hpp>
+#include <octomap/OcTree.h>
 
 #include <array>
+#include <chrono>
 #include <cmath>
+#include <set>
+#include <thread>
 #include <memory>
 #include <sstream>
 #include <string>
@@ -18,6 +22,7 @@
 #include "stream_fixture.h"
 #include "testing/carmen_log.h"
 #include "testing/data_dir.h"
+#include "testing/room_sim.h"
 
 namespace mapfuse::e2e {
 namespace {
@@ -308,6 +313,60 @@ TEST_F(MapfusedTest, RbpfRefusesABadScanAndGoesOn) {
   auto sessions = http().Get(MapPath(id, "/sessions"));
   ASSERT_EQ(sessions.status, 200);
   EXPECT_NE(sessions.body.find("\"rbpf\""), std::string::npos) << sessions.body;
+}
+
+// A session's filter memory is bounded (--max-rbpf-session-bytes): a hello whose one update could need
+// over half the budget is refused up front, and a robot that keeps mapping new ground gets its scans
+// refused with rbpf_memory_limit once the filter nears the budget; the session, its grid and the map
+// stay.
+TEST_F(MapfusedTest, RbpfSessionMemoryIsBounded) {
+  Start({"--max-rbpf-session-bytes", "4MiB"});
+  const int64_t id = CreateMap("rbpf-budget", 0.05);
+  const json refused = HelloError(server().port(), id, RbpfHello({{"kind", "rbpf"}}));  // 30 particles, 30 m
+  EXPECT_EQ(refused["code"], "invalid_hello") << refused.dump();
+  EXPECT_NE(refused["message"].get<std::string>().find("--max-rbpf-session-bytes"), std::string::npos) << refused.dump();
+
+  testing::WsClient ws(server().port(), StreamPath(id));
+  ws.SendText(RbpfHello({{"kind", "rbpf"}, {"particles", 2}, {"max_usable_range_m", 3.0}, {"linear_update_m", 0.0}},
+                        {{"commit", {{"every_frames", 2}}}, {"queue", {{"max_frames", 256}}}}));
+  const std::string sid = ReceiveOp(ws, "welcome")["session"];
+  // 2 m a scan along x, 2.5 m all around: every scan maps new tiles for both particles.
+  constexpr int kScans = 60;
+  std::vector<float> ranges(181, 2.5f);
+  uint64_t seq = 0;
+  for (int i = 0; i < kScans; ++i) {
+    const int64_t stamp = i * kScanPeriodNs;
+    ws.SendBinary(Frame(kOdometry, ++seq, stamp, 0, PlanarOdometry(2.0 * i, 0, 0)));
+    ws.SendBinary(Frame(kLaser, ++seq, stamp, 1, LaserPayload(-1.5708f, 0.01745f, 0.1f, 30.0f, ranges)));
+  }
+  ws.SendText(R"({"op":"flush"})");
+  size_t acked_scans = 0, limited = 0;
+  std::string message;
+  for (size_t answered = 0; answered < seq;) {
+    auto m = ws.Receive();
+    ASSERT_TRUE(m) << "closed";
+    const json j = json::parse(m->data);
+    if (j["op"] == "ack") {
+      ++answered;
+      acked_scans += j["seq"].get<uint64_t>() % 2 == 0;
+    } else if (j["op"] == "error" && j.contains("seq")) {
+      ++answered;
+      EXPECT_EQ(j["code"], "rbpf_memory_limit") << j.dump();
+      EXPECT_EQ(j["seq"].get<uint64_t>() % 2, 0u) << "only scans are refused";
+      ++limited;
+      message = j["message"];
+    }
+  }
+  std::printf("4 MiB budget: %zu scans fused, %zu refused\n", acked_scans, limited);
+  EXPECT_GT(acked_scans, 3u);  // the first scans fit
+  EXPECT_GT(limited, 10u);     // and the rest did not
+  EXPECT_EQ(acked_scans + limited, static_cast<size_t>(kScans));
+  EXPECT_NE(message.find("budget"), std::string::npos) << message;
+  // The session, its grid and the map go on.
+  EXPECT_EQ(http().Get(MapPath(id, "/sessions/" + sid + "/grid?format=png")).status, 200);
+  ws.SendText(R"({"op":"bye"})");
+  (void)ReceiveOp(ws, "bye");
+  EXPECT_GE(json::parse(http().Get(MapPath(id)).body)["version"].get<int>(), 1);
 }
 
 }  // namespace

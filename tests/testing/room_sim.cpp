@@ -279,6 +279,29 @@ std::vector<SimulatedFrame> RenderDepth(const RoomSpec& room,
   return frames;
 }
 
+core::LaserScan RenderLaserScan(const RoomSpec& room, const Eigen::Isometry3d& T_map_laser, int beams, double fov_rad,
+                                float range_max_m, double sigma_m, uint64_t seed) {
+  const std::vector<Box3d> solids = RenderedBoxes(room);
+  Noise noise(seed);
+  core::LaserScan scan;
+  scan.angle_min = static_cast<float>(-fov_rad / 2);
+  scan.angle_increment = static_cast<float>(fov_rad / (beams - 1));
+  scan.range_min = 0.02f;
+  scan.range_max = range_max_m;
+  const Eigen::Vector3d origin = T_map_laser.translation();
+  for (int i = 0; i < beams; ++i) {
+    const double a = scan.angle_min + i * static_cast<double>(scan.angle_increment);
+    const Eigen::Vector3d dir = T_map_laser.linear() * Eigen::Vector3d(std::cos(a), std::sin(a), 0.0);
+    double range = std::numeric_limits<double>::infinity();
+    for (const Box3d& b : solids) {
+      if (const std::optional<double> t = Intersect(b, origin, dir)) range = std::min(range, *t);
+    }
+    const double n = noise.gauss(noise.rng);  // drawn for every beam: the sequence does not depend on hits
+    scan.ranges.push_back(range < range_max_m ? static_cast<float>(range + sigma_m * n) : range_max_m);
+  }
+  return scan;
+}
+
 core::OccupancyMap GroundTruth(const RoomSpec& room, const GroundTruthOptions& truth) {
   core::OccupancyMap::Options options;
   options.resolution_m = truth.resolution_m;

@@ -11,6 +11,7 @@
 #include "mapfuse/core/geometry.h"
 #include "mapfuse/core/mesh.h"
 #include "mapfuse/core/occupancy_map.h"
+#include "mapfuse/core/sensor.h"
 
 namespace mapfuse::testing {
 
@@ -104,6 +105,13 @@ struct RoomScaleSequence {
 [[nodiscard]] std::vector<SimulatedFrame> RenderDepth(const RoomSpec& room,
                                                       const std::vector<Eigen::Isometry3d>& T_map_camera,
                                                       const DepthCameraSpec& camera);
+
+/// A planar laser (a 2D lidar on a robot) at T_map_laser, scanning in its own x-y plane: `beams`
+/// beams from -fov_rad/2 counter-clockwise to +fov_rad/2 (angle_increment fov / (beams - 1)), each
+/// the range to the nearest SolidBoxes / SurroundingBoxes face plus N(0, sigma_m) noise drawn per
+/// beam from `seed`; no hit within range_max gives range_max (no return).
+[[nodiscard]] core::LaserScan RenderLaserScan(const RoomSpec& room, const Eigen::Isometry3d& T_map_laser, int beams,
+                                              double fov_rad, float range_max_m, double sigma_m, uint64_t seed);
 
 /// What the ground truth holds.
 struct GroundTruthOptions {

@@ -33,6 +33,10 @@ struct Limits {
   /// JSON grids (format=json, the default): a cell costs ~20 bytes while the body is built; 413
   /// "grid_too_large" above.
   uint64_t max_json_grid_cells = 4'000'000;
+  /// Per RBPF session (pose_source rbpf): its particles' grids and trajectories at most; a hello whose
+  /// one update could need over half of it is invalid_hello, and past it scans get
+  /// "rbpf_memory_limit" (docs/rbpf.md).
+  uint64_t max_rbpf_session_bytes = 2ull << 30;
   /// JSON bodies parse into a DOM of ~20x their size (a 128 MB points query took 13 GB): 413
   /// json_too_large above; the binary forms (float32 points) take up to max_body_bytes.
   uint64_t max_json_body_bytes = 16ull << 20;

@@ -7,6 +7,9 @@
 //   main)
 //              [--trans 0.05] [--rot-deg-per-m 2] [--rot-per-rad 0.02] [--bias 0.02]
 //              [--linear-update 0.5] [--angular-update 0.25]
+//              [--first-seed 1]  seeds first..first+seeds-1 (to add seeds to an earlier run)
+//              [--dump DIR]      DIR/LOG-SEED.txt: per scan the reference, odometry and estimate poses and
+//                                the update's n_eff, resampling, matched particles (for error analysis)
 //   For a peer (bench/rbpf_mrpt_peer.sh), one log and one seed (--logs L --seed S), no filter run:
 //              --write-noisy-log PATH   PATH: the log's FLASER scans with both pose fields replaced by
 //                                       the noisy odometry this bench feeds the filter for that seed (stamp
@@ -117,7 +120,9 @@ std::vector<std::string> Split(const std::string& s) {
 
 int main(int argc, char** argv) {
   std::string logs = "intel,aces,freiburg-079,csail";
+  std::string dump_dir;  // --dump DIR: per log and seed, DIR/LOG-SEED.txt with every scan's poses
   int seeds = 3;
+  int first_seed = 1;
   size_t max_scans = 0;
   rbpf::RbpfOptions options;
   rbpf::OdometryNoise noise;
@@ -128,7 +133,9 @@ int main(int argc, char** argv) {
   const auto n = [](int& field) { return [&field](const char* v) { field = std::atoi(v); }; };
   const std::map<std::string, std::function<void(const char*)>> flags = {
       {"--logs", [&](const char* v) { logs = v; }},
+      {"--dump", [&](const char* v) { dump_dir = v; }},
       {"--seeds", n(seeds)},
+      {"--first-seed", n(first_seed)},
       {"--scans", [&](const char* v) { max_scans = std::strtoul(v, nullptr, 10); }},
       {"--particles", n(options.particles)},
       {"--trans", d(noise.translation_sigma_fraction)},
@@ -141,6 +148,9 @@ int main(int argc, char** argv) {
       {"--alpha1", d(options.motion.alpha1)},
       {"--alpha2", d(options.motion.alpha2)},
       {"--alpha3", d(options.motion.alpha3)},
+      {"--alpha4", d(options.motion.alpha4)},
+      {"--min-sigma-trans", d(options.motion.min_sigma_trans_m)},
+      {"--min-sigma-rot", d(options.motion.min_sigma_rot_rad)},
       {"--ogain", d(options.observation_gain)},
       {"--gate", d(options.match_gate_sigma)},
       {"--gain", d(options.matcher.likelihood_gain)},
@@ -213,7 +223,9 @@ int main(int argc, char** argv) {
     std::printf("%-14s path %.0f m, mean scan spacing %.2f m, random pairs up to %zu scans apart\n",
                 name.c_str(), path_m, path_m / static_cast<double>(reference.size() - 1), max_sep);
     std::vector<Run> runs;
-    for (int seed = only_seed > 0 ? only_seed : 1; seed <= (only_seed > 0 ? only_seed : seeds); ++seed) {
+    const int seed_lo = only_seed > 0 ? only_seed : first_seed;
+    const int seed_hi = only_seed > 0 ? only_seed : first_seed + seeds - 1;
+    for (int seed = seed_lo; seed <= seed_hi; ++seed) {
       rbpf::OdometryNoise n = noise;
       n.seed = static_cast<uint64_t>(seed);
       const std::vector<rbpf::TrajectoryPose> odom = rbpf::MakeNoisyOdometry(reference, n);
@@ -256,11 +268,13 @@ int main(int argc, char** argv) {
       rbpf::Rbpf filter(o, reference.front().T_map_base);
       Run run;
       double neff_sum = 0;
+      std::vector<rbpf::UpdateResult> results(scans.size());
       const auto t0 = std::chrono::steady_clock::now();
       const std::clock_t c0 = std::clock();
       for (size_t i = 0; i < scans.size(); ++i) {
         const rbpf::UpdateResult r =
             filter.Process({odom[i].stamp_ns, odom[i].T_map_base}, {odom[i].id, odom[i].stamp_ns, lasers[i]});
+        results[i] = r;
         if (r.updated) {
           ++run.updates;
           neff_sum += r.n_eff;
@@ -276,6 +290,24 @@ int main(int argc, char** argv) {
       run.memory_mib = filter.MemoryPerParticleBytes() / (1024.0 * 1024.0);
       run.mean_neff = neff_sum / static_cast<double>(std::max<size_t>(run.updates, 1));
       const std::vector<rbpf::TrajectoryPose> est = filter.BestTrajectory();
+      if (!dump_dir.empty()) {
+        // One line per scan: index, reference, odometry, estimate (x y theta each), updated, n_eff,
+        // resampled, matched particles, trajectory changed.
+        const std::string file = dump_dir + "/" + name + "-" + std::to_string(seed) + ".txt";
+        if (std::FILE* f = std::fopen(file.c_str(), "w")) {
+          for (size_t i = 0; i < est.size(); ++i) {
+            const rbpf::Pose2& a = reference[i].T_map_base;
+            const rbpf::Pose2& b = odom[i].T_map_base;
+            const rbpf::Pose2& c = est[i].T_map_base;
+            const rbpf::UpdateResult& r = results[i];
+            std::fprintf(f, "%zu %.5f %.5f %.6f %.5f %.5f %.6f %.5f %.5f %.6f %d %.2f %d %d %d\n", i, a.x_m, a.y_m,
+                         a.theta_rad, b.x_m, b.y_m, b.theta_rad, c.x_m, c.y_m, c.theta_rad, r.updated ? 1 : 0,
+                         r.updated ? r.n_eff : 0.0, r.resampled ? 1 : 0, r.matched_particles,
+                         r.trajectory_changed ? 1 : 0);
+          }
+          std::fclose(f);
+        }
+      }
       const rbpf::RelationError eo =
           rbpf::ComputeRelationError(reference, odom, all, rbpf::Association::kById);
       const rbpf::RelationError ee =

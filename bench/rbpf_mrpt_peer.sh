@@ -87,10 +87,13 @@ run_one() {
   uptime >"$dir/ours.uptime"
   /usr/bin/time -v -o "$dir/ours.time" "$bench" --logs "$name" --seed "$seed" --particles "$PARTICLES" \
     >"$dir/ours.txt"
-  # The commit of the tree, "+wt" when the filter (core/rbpf) had uncommitted changes at run time.
-  { git -C "$repo_root" rev-parse --short HEAD | tr -d '\n'
-    [[ -z "$(git -C "$repo_root" status --porcelain -- core/rbpf)" ]] || printf '+wt'
-    echo; } >"$dir/ours.commit"
+  # The commit of the tree; "+wt" when the filter (core/rbpf) has uncommitted changes in files older than
+  # the binary (which it may then hold; files changed after the build cannot be in it).
+  local f dirty=""
+  while read -r f; do
+    [[ -n "$f" && "$repo_root/$f" -ot "$bench" ]] && dirty="+wt"
+  done < <(git -C "$repo_root" diff --name-only HEAD -- core/rbpf)
+  echo "$(git -C "$repo_root" rev-parse --short HEAD)$dirty" >"$dir/ours.commit"
 
   [[ "${OURS_ONLY:-0}" == 1 ]] && return 0
   "$peer_build/carmen2sf-build/carmen2sf" "$dir/noisy.log" "$dir/in.rawlog" "${MOTION_MODEL[@]}" 2>"$dir/carmen2sf.txt"
@@ -153,7 +156,7 @@ for spec in sys.argv[2:]:
         if not m: continue
         tok = m[0].split()  # log seed scans upd time_s upd/cpu_s odom_t ours_t+-std odom_r ours_r odomC oursC ...
         et, es = map(float, tok[7].split("+-"))
-        r = {"seed": seed, "odom": float(tok[6]), "odomC": float(tok[10]), "ours": et, "ours_std": es,
+        r = {"seed": seed, "scans": tok[2], "odom": float(tok[6]), "odomC": float(tok[10]), "ours": et, "ours_std": es,
              "ours_rot": float(tok[9]), "oursC": float(tok[11]), "ours_time": fields(f"{d}/ours.time"),
              "ours_load": load(f"{d}/ours.uptime"), "commit": open(f"{d}/ours.commit").read().strip(),
              "mrpt": None}
@@ -181,31 +184,35 @@ for spec in sys.argv[2:]:
               f"{r['ours_time'][2]:6.0f} {r['ours_load']:4.1f} {r['commit']:>8} | {mp}")
     if per: rows.append((name, per))
 print()
-print("medians over the seeds (std: of the median run; a failed MRPT run counts as the worst error); wall / CPU s / "
-      "peak RSS MiB: medians of the runs that finished; load = 1-min load averages seen")
-print("| log | seeds | noisy odometry | ours | ours wall / CPU / RSS | MRPT | MRPT wall / CPU / RSS | load |")
-print("|---|---|---|---|---|---|---|---|")
+print("medians over the seeds (± = population std over the relations of the median run; a diverged MRPT run counts "
+      "as the worst error); wall, CPU (user + sys), peak RSS: medians of the runs that finished; load = 1-min load "
+      "average before each run")
+print("| log (scans, beams) | | relation error (m) | odometry / it | wall | CPU | peak RSS | runs | load |")
+print("|---|---|---|---|---|---|---|---|---|")
 for name, per in rows:
     def mid(key):  # the median run by `key`; a run without it (failed) sorts last
         xs = sorted((r[key] if r.get(key) is not None else float("inf"), i) for i, r in enumerate(per))
         r = per[xs[(len(xs) - 1) // 2][1]]
         return r if r.get(key) is not None else None
-    o = mid("ours")
-    m = mid("mrpt") if any(r.get("mrpt") is not None or "mrpt_failed" in r for r in per) else None
     t = lambda k, i: med([r[k][i] for r in per if r.get(k)])
-    ours = f"{o['ours']:.3f} ± {o['ours_std']:.3f} m"
-    ot = f"{t('ours_time', 0):.1f} s / {t('ours_time', 1):.1f} s / {t('ours_time', 2):.0f} MiB"
-    nf = sum(1 for r in per if "mrpt_failed" in r)
-    mr = f"{m['mrpt']:.3f} ± {m['mrpt_std']:.3f} m" if m else ("failed" if nf else "–")
-    mt = (f"{t('mrpt_time', 0):.1f} s / {t('mrpt_time', 1):.1f} s / {t('mrpt_time', 2):.0f} MiB"
-          if any(r.get("mrpt") is not None for r in per) else "–")
-    loads = [r["ours_load"] for r in per] + [r["mrpt_load"] for r in per if r.get("mrpt") is not None]
+    span = lambda xs: f"{min(xs):.1f}–{max(xs):.1f}" if xs else ""
+    od, o = mid("odom"), mid("ours")
     nm = sum(1 for r in per if r.get("mrpt") is not None)
-    od = mid("odom")
+    nf = sum(1 for r in per if "mrpt_failed" in r)
+    m = mid("mrpt") if nm + nf else None
+    d0 = f"{runs}/{name}-s{per[0]['seed']}"
+    beams = open(f"{d0}/noisy.log").read().split("FLASER ", 1)[1].split()[0]
     ods = f" ± {od['odom_std']:.3f}" if "odom_std" in od else ""
-    mruns = f"{nm + nf} MRPT" + (f" ({nf} failed)" if nf else "")
-    print(f"| {name} | {len(per)} ours, {mruns} | {od['odom']:.3f}{ods} m | {ours} | {ot} | {mr} | {mt} | "
-          f"{min(loads):.1f}–{max(loads):.1f} |")
+    print(f"| {name} ({per[0]['scans']}, {beams}) | noisy odometry | {od['odom']:.3f}{ods} | | | | | {len(per)} | |")
+    print(f"| | **ours** | **{o['ours']:.3f} ± {o['ours_std']:.3f}** | {od['odom'] / o['ours']:.1f}× | "
+          f"{t('ours_time', 0):.1f} s | {t('ours_time', 1):.1f} s | {t('ours_time', 2):.0f} MiB | {len(per)} | "
+          f"{span([r['ours_load'] for r in per])} |")
+    if nm + nf:
+        err = f"{m['mrpt']:.3f} ± {m['mrpt_std']:.3f} | {od['odom'] / m['mrpt']:.1f}×" if m else "diverged |"
+        tm = (f"{t('mrpt_time', 0):.1f} s | {t('mrpt_time', 1):.1f} s | {t('mrpt_time', 2):.0f} MiB" if nm
+              else "| |")
+        print(f"| | MRPT rbpf-slam | {err} | {tm} | {nm + nf}" + (f", {nf} diverged" if nf else "") +
+              f" | {span([r['mrpt_load'] for r in per if r.get('mrpt') is not None])} |")
 EOF
 }
 

@@ -1,5 +1,5 @@
 // The filter of Grisetti, Stachniss, Burgard 2007 (see rbpf.h). The proposal of section IV: per
-// particle, the motion model's sample is the start of a scan match on the particle's own grid; the
+// particle, the odometry's prediction is the start of a scan match on the particle's own grid; the
 // likelihood times the motion density is evaluated at K = 27 points around the match (a 3x3x3 grid,
 // proposal_delta_m/_rad apart), and eq. 9-11 give the Gaussian's mean, covariance and normaliser eta,
 // which becomes the weight factor (eta also carries the sample points' cell volume so that it
@@ -148,16 +148,19 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
   const double gate_q_max = options_.match_gate_sigma * options_.match_gate_sigma;
 
   for (Particle& p : particles_) {
-    const Pose2 guess = motion_.Sample(p.T_map_base, odom_prev, odom_now, rng_);
-    const ScanMatch match = matcher_.Match(p.grid, scan, guess);
+    // The match starts at the odometry's prediction x_{t-1} + u (section IV of the paper), not at a
+    // motion-model sample: a sample starts it up to several degrees off, where the climb often stops
+    // in another local optimum of the score (docs/rbpf.md, "What limits it").
+    const Pose2 predicted = Compose(p.T_map_base, odom_step);
+    const ScanMatch match = matcher_.Match(p.grid, scan, predicted);
     // Mahalanobis distance of the match from the odometry's prediction (where the density peaks).
-    const double gate_q =
-        2.0 * (motion_.LogDensity(Compose(p.T_map_base, odom_step), p.T_map_base, odom_prev, odom_now) -
-               motion_.LogDensity(match.T_map_base, p.T_map_base, odom_prev, odom_now));
+    const double gate_q = 2.0 * (motion_.LogDensity(predicted, p.T_map_base, odom_prev, odom_now) -
+                                 motion_.LogDensity(match.T_map_base, p.T_map_base, odom_prev, odom_now));
     if (match.fit.score < mo.min_score || gate_q > gate_q_max) {
       // Matching failed (little map, few hits): the motion model is the proposal, the likelihood the weight.
-      p.log_weight += gain * matcher_.LogLikelihood(p.grid, scan, guess);
-      p.T_map_base = guess;
+      const Pose2 sampled = motion_.Sample(p.T_map_base, odom_prev, odom_now, rng_);
+      p.log_weight += gain * matcher_.LogLikelihood(p.grid, scan, sampled);
+      p.T_map_base = sampled;
       continue;
     }
     ++result.matched_particles;

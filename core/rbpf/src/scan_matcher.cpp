@@ -1,5 +1,7 @@
 #include "mapfuse/rbpf/scan_matcher.h"
 
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
 #include <bit>
 #include <cmath>
 #include <limits>
@@ -17,9 +19,18 @@ inline int FastFloor(double v) {
 }
 
 constexpr int kMask = TiledGrid::kTileSize - 1;
-// The refined pose is kept unless its score is this much below the climb's (the score is flat and a
-// little rugged near its top, so a strictly-higher rule would throw most refinements away).
-constexpr double kRefineKeep = 0.97;
+// The refinement (Refine): residuals beyond kHuberM are down-weighted (Huber); the line of a wall is fitted
+// to the mean hit points of the occupied cells within kLineWindow cells of the paired one, and taken as a
+// line when its smaller spread is at most kLineRatio of the larger; kDamping (in the normal equations'
+// units, m^2 per pair) keeps an unconstrained direction in place; it stops after a step below
+// kConvergedM / kConvergedRad or with fewer than kMinRefinePairs pairs.
+constexpr double kHuberM = 0.05;
+constexpr int kLineWindow = 2;
+constexpr double kLineRatio = 0.2;
+constexpr double kDamping = 0.01;
+constexpr double kConvergedM = 1e-4;
+constexpr double kConvergedRad = 1e-4;
+constexpr int kMinRefinePairs = 10;
 
 // The nearest mean hit point (in cells) to the beam end (ex, ey) among the occupied cells of the
 // kernel around it whose cell one step back along the beam, (fx, fy), is not occupied (GMapping's
@@ -80,6 +91,49 @@ constexpr double kRefineKeep = 0.97;
   return best;
 }
 
+// The wall near the mean hit point (mx, my) (cells) of cell (cx, cy): the principal axes of the mean hit
+// points of the occupied cells within kLineWindow cells give its unit normal and a point on it (their
+// centroid, in cells). False when they do not form a line (a corner, clutter, a lone cell).
+bool LocalLine(const TiledGrid& grid, int cx, int cy, double mx, double my, Eigen::Vector2d& normal,
+               Eigen::Vector2d& point) {
+  constexpr double kSub = 1.0 / 256.0;
+  double sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0;
+  int n = 0;
+  for (int dy = -kLineWindow; dy <= kLineWindow; ++dy) {
+    for (int dx = -kLineWindow; dx <= kLineWindow; ++dx) {
+      const TiledGrid::Cell* cell = grid.CellAt(cx + dx, cy + dy);
+      if (cell == nullptr || cell->log_odds <= 0.0f) continue;
+      // Relative to the paired point, in cells (keeps the sums small).
+      const double px = (cx + dx) + (cell->mean_x + 0.5) * kSub - mx;
+      const double py = (cy + dy) + (cell->mean_y + 0.5) * kSub - my;
+      sx += px;
+      sy += py;
+      sxx += px * px;
+      sxy += px * py;
+      syy += py * py;
+      ++n;
+    }
+  }
+  if (n < 3) return false;
+  const double ax = sx / n, ay = sy / n;
+  const double cxx = sxx / n - ax * ax, cxy = sxy / n - ax * ay, cyy = syy / n - ay * ay;
+  const double half_trace = 0.5 * (cxx + cyy);
+  const double root = std::sqrt(std::max(0.0, half_trace * half_trace - (cxx * cyy - cxy * cxy)));
+  const double small = half_trace - root, large = half_trace + root;
+  if (!(large > 0.0) || small > kLineRatio * large) return false;
+  // Eigenvector of the smaller eigenvalue.
+  double nx = cxy, ny = small - cxx;
+  if (std::abs(nx) + std::abs(ny) < 1e-12) {
+    nx = small - cyy;
+    ny = cxy;
+  }
+  const double len = std::hypot(nx, ny);
+  if (len < 1e-12) return false;
+  normal = {nx / len, ny / len};
+  point = {mx + ax, my + ay};
+  return true;
+}
+
 // exp(x) for the score's x in (-0.5, 0]: Taylor to x^5 (relative error < 3e-5), else std::exp. The
 // score is most of the filter's time and libm's exp a sixth of it.
 inline double ScoreExp(double x) {
@@ -136,17 +190,17 @@ ScanFit ScanMatcher::FitImpl(const TiledGrid& grid, const PreparedScan& scan, co
 }
 
 Pose2 ScanMatcher::Refine(const TiledGrid& grid, const PreparedScan& scan, const Pose2& T_map_base) const {
-  const Pose2 T_laser_base = Inverse(T_base_laser_);
   const double res = resolution_m_;
   const double inv_res = 1.0 / res;
   const size_t stride = static_cast<size_t>(options_.skip_beams) + 1;
   Pose2 T_map_laser = Compose(T_map_base, T_base_laser_);
-  std::vector<double> pairs;  // ex, ey, mx, my (metres)
   for (int it = 0; it < options_.icp_iterations; ++it) {
     const double c = std::cos(T_map_laser.theta_rad);
     const double s = std::sin(T_map_laser.theta_rad);
-    pairs.clear();
-    double cex = 0, cey = 0, cmx = 0, cmy = 0;
+    // Gauss-Newton normal equations in (x, y, theta) of the laser pose, Huber-weighted residuals.
+    Eigen::Matrix3d H = Eigen::Matrix3d::Zero();
+    Eigen::Vector3d g = Eigen::Vector3d::Zero();
+    int used = 0;
     for (size_t i = 0; i < scan.beams.size(); i += stride) {
       const Beam& b = scan.beams[i];
       if (!b.hit) continue;
@@ -154,38 +208,43 @@ Pose2 ScanMatcher::Refine(const TiledGrid& grid, const PreparedScan& scan, const
       const double ey = T_map_laser.y_m + s * b.x_m + c * b.y_m;
       const double fx = ex * inv_res - (c * b.dir_x - s * b.dir_y);
       const double fy = ey * inv_res - (s * b.dir_x + c * b.dir_y);
-      double bx = 0.0, by = 0.0;
-      if (NearestMean(grid, options_.kernel_size, ex * inv_res, ey * inv_res, fx, fy, bx, by) ==
+      double mx = 0.0, my = 0.0;  // the paired mean hit point, in cells
+      if (NearestMean(grid, options_.kernel_size, ex * inv_res, ey * inv_res, fx, fy, mx, my) ==
           std::numeric_limits<double>::infinity()) {
         continue;
       }
-      pairs.insert(pairs.end(), {ex, ey, bx * res, by * res});
-      cex += ex;
-      cey += ey;
-      cmx += bx * res;
-      cmy += by * res;
+      // d(end point)/d(theta) of the laser pose.
+      const double jx = -s * b.x_m - c * b.y_m;
+      const double jy = c * b.x_m - s * b.y_m;
+      Eigen::Vector2d normal, on_line;
+      if (LocalLine(grid, FastFloor(mx), FastFloor(my), mx, my, normal, on_line)) {
+        // Point to line: the residual along the wall's normal only, so a corridor does not pull the
+        // pose along itself.
+        const double r = normal.x() * (ex - on_line.x() * res) + normal.y() * (ey - on_line.y() * res);
+        const double w = std::abs(r) <= kHuberM ? 1.0 : kHuberM / std::abs(r);
+        const Eigen::Vector3d J(normal.x(), normal.y(), normal.x() * jx + normal.y() * jy);
+        H.noalias() += w * J * J.transpose();
+        g.noalias() += w * r * J;
+      } else {
+        // Corners and clutter: point to point on the mean hit point.
+        const double rx = ex - mx * res, ry = ey - my * res;
+        const double rn = std::hypot(rx, ry);
+        const double w = rn <= kHuberM ? 1.0 : kHuberM / rn;
+        const Eigen::Vector3d Jx(1.0, 0.0, jx), Jy(0.0, 1.0, jy);
+        H.noalias() += w * (Jx * Jx.transpose() + Jy * Jy.transpose());
+        g.noalias() += w * (rx * Jx + ry * Jy);
+      }
+      ++used;
     }
-    const size_t n = pairs.size() / 4;
-    if (n < 10) break;
-    cex /= n;
-    cey /= n;
-    cmx /= n;
-    cmy /= n;
-    double sxx = 0, sxy = 0;
-    for (size_t i = 0; i < n; ++i) {
-      const double ax = pairs[4 * i] - cex, ay = pairs[4 * i + 1] - cey;
-      const double bx = pairs[4 * i + 2] - cmx, by = pairs[4 * i + 3] - cmy;
-      sxx += ax * bx + ay * by;
-      sxy += ax * by - ay * bx;
-    }
-    // x -> R (x - ce) + cm, applied to the laser pose.
-    const double dt = std::atan2(sxy, sxx);
-    const double rc = std::cos(dt), rs = std::sin(dt);
-    const double tx = cmx - (rc * cex - rs * cey);
-    const double ty = cmy - (rs * cex + rc * cey);
-    T_map_laser = Compose(Pose2{tx, ty, dt}, T_map_laser);
+    if (used < kMinRefinePairs) break;
+    H.diagonal().array() += kDamping;  // a direction the scan does not constrain stays where it is
+    const Eigen::Vector3d step = -H.ldlt().solve(g);
+    if (!step.allFinite()) break;
+    T_map_laser = {T_map_laser.x_m + step.x(), T_map_laser.y_m + step.y(),
+                   NormalizeAngle(T_map_laser.theta_rad + step.z())};
+    if (step.head<2>().norm() < kConvergedM && std::abs(step.z()) < kConvergedRad) break;
   }
-  return Compose(T_map_laser, T_laser_base);
+  return Compose(T_map_laser, Inverse(T_base_laser_));
 }
 
 ScanMatch ScanMatcher::Match(const TiledGrid& grid, const PreparedScan& scan,
@@ -249,15 +308,17 @@ ScanMatch ScanMatcher::Match(const TiledGrid& grid, const PreparedScan& scan,
   }
   if (options_.icp_iterations > 0) {
     const Pose2 refined = Refine(grid, scan, m.T_map_base);
-    const ScanFit f = Fit(grid, scan, refined);
-    ++m.evaluations;
     const Pose2 moved = Between(m.T_map_base, refined);
-    // Sub-cell only: in a corridor the pairs slide along the walls, where the score barely changes.
+    // Within one climbing step of the climb's pose: the refinement polishes the match, it does not
+    // replace it (a far move means it paired beams with the wrong walls). The score is not a judge
+    // here: it is flat and rugged below a cell, and rejecting refinements that lower it was worse on
+    // the CARMEN logs (docs/rbpf.md).
     const bool local = std::hypot(moved.x_m, moved.y_m) <= options_.linear_step_m &&
                        std::abs(moved.theta_rad) <= options_.angular_step_rad;
-    if (local && f.score >= m.fit.score * kRefineKeep) {
+    if (local) {
       m.T_map_base = refined;
-      m.fit = f;
+      m.fit = Fit(grid, scan, refined);
+      ++m.evaluations;
     }
   }
   return m;

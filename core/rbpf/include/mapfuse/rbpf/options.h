@@ -40,10 +40,11 @@ struct ScanMatcherOptions {
   /// Before the climb, headings start +- i * angular_step_rad / 2 for i = 1..n are tried at the start
   /// position (a heading error otherwise sends the climb to a translation that makes up for it). [0, 10]
   int rotation_presearch_steps = 2;
-  /// After the climb, this many point-to-point alignments of the beam ends to the mean hit points the
-  /// kernel search pairs them with (closed-form 2D Procrustes): the climb's score is flat below a
-  /// centimetre, this gives the sub-cell pose. Kept only if the score drops by less than 3 % and it
-  /// moved less than linear_step_m and angular_step_rad (no sliding along corridors). [0, 20]
+  /// After the climb, at most this many Gauss-Newton steps that align the beam ends with the mean hit
+  /// points the kernel search pairs them with: along the normal of the wall the neighbouring mean hit
+  /// points form (point to line), or to the point where they form no line (corners, clutter). The
+  /// climb's score is flat below a centimetre; this gives the sub-cell pose. Kept only if it moved less
+  /// than linear_step_m and angular_step_rad from the climb's pose. [0, 20]
   int icp_iterations = 5;
   int kernel_size = 1;                ///< k of the (2k+1)^2 search kernel, in cells; [0, 5]
   double sigma_m = 0.158;             ///< width of the score's Gaussian; > 0

@@ -1,9 +1,10 @@
 // A Rao-Blackwellized particle filter for 2D laser SLAM with the improved proposal of Grisetti,
 // Stachniss, Burgard, "Improved techniques for grid mapping with Rao-Blackwellized particle filters"
-// (IEEE T-RO 2007): each particle samples the odometry motion, matches its scan against its own grid,
-// samples its pose from the Gaussian fitted to the likelihood around the match (eq. 9-11), is
-// weighted by that Gaussian's normaliser eta, and the filter resamples selectively when N_eff drops
-// under a threshold. The algorithm as built and its evaluation: docs/rbpf.md.
+// (IEEE T-RO 2007): each particle matches its scan against its own grid from the odometry's
+// prediction, samples its pose from the Gaussian fitted to the likelihood around the match (eq. 9-11;
+// from the motion model when the match fails), is weighted by that Gaussian's normaliser eta, and the
+// filter resamples selectively when N_eff drops under a threshold. The algorithm as built and its
+// evaluation: docs/rbpf.md.
 #pragma once
 
 #include <cstddef>

@@ -184,7 +184,7 @@ for spec in sys.argv[2:]:
               f"{r['ours_time'][2]:6.0f} {r['ours_load']:4.1f} {r['commit']:>8} | {mp}")
     if per: rows.append((name, per))
 print()
-print("medians over the seeds (± = population std over the relations of the median run; a diverged MRPT run counts "
+print("medians over the seeds (± = population std over the relations of the median run; a failed MRPT run counts "
       "as the worst error); wall, CPU (user + sys), peak RSS: medians of the runs that finished; load = 1-min load "
       "average before each run")
 print("| log (scans, beams) | | relation error (m) | odometry / it | wall | CPU | peak RSS | runs | load |")
@@ -208,10 +208,10 @@ for name, per in rows:
           f"{t('ours_time', 0):.1f} s | {t('ours_time', 1):.1f} s | {t('ours_time', 2):.0f} MiB | {len(per)} | "
           f"{span([r['ours_load'] for r in per])} |")
     if nm + nf:
-        err = f"{m['mrpt']:.3f} ± {m['mrpt_std']:.3f} | {od['odom'] / m['mrpt']:.1f}×" if m else "diverged |"
+        err = f"{m['mrpt']:.3f} ± {m['mrpt_std']:.3f} | {od['odom'] / m['mrpt']:.1f}×" if m else "failed |"
         tm = (f"{t('mrpt_time', 0):.1f} s | {t('mrpt_time', 1):.1f} s | {t('mrpt_time', 2):.0f} MiB" if nm
               else "| |")
-        print(f"| | MRPT rbpf-slam | {err} | {tm} | {nm + nf}" + (f", {nf} diverged" if nf else "") +
+        print(f"| | MRPT rbpf-slam | {err} | {tm} | {nm + nf}" + (f", {nf} failed" if nf else "") +
               f" | {span([r['mrpt_load'] for r in per if r.get('mrpt') is not None])} |")
 EOF
 }

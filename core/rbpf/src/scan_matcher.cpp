@@ -99,19 +99,40 @@ bool LocalLine(const TiledGrid& grid, int cx, int cy, double mx, double my, Eige
   constexpr double kSub = 1.0 / 256.0;
   double sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0;
   int n = 0;
-  for (int dy = -kLineWindow; dy <= kLineWindow; ++dy) {
-    for (int dx = -kLineWindow; dx <= kLineWindow; ++dx) {
-      const TiledGrid::Cell* cell = grid.CellAt(cx + dx, cy + dy);
-      if (cell == nullptr || cell->log_odds <= 0.0f) continue;
-      // Relative to the paired point, in cells (keeps the sums small).
-      const double px = (cx + dx) + (cell->mean_x + 0.5) * kSub - mx;
-      const double py = (cy + dy) + (cell->mean_y + 0.5) * kSub - my;
-      sx += px;
-      sy += py;
-      sxx += px * px;
-      sxy += px * py;
-      syy += py * py;
-      ++n;
+  const auto add = [&](int x, int y, const TiledGrid::Cell& cell) {
+    // Relative to the paired point, in cells (keeps the sums small).
+    const double px = x + (cell.mean_x + 0.5) * kSub - mx;
+    const double py = y + (cell.mean_y + 0.5) * kSub - my;
+    sx += px;
+    sy += py;
+    sxx += px * px;
+    sxy += px * py;
+    syy += py * py;
+    ++n;
+  };
+  constexpr int k = kLineWindow;
+  const TiledGrid::Tile* tile = grid.TileOf(cx, cy);
+  if (tile != nullptr && ((cx - k) & ~kMask) == ((cx + k) & ~kMask) &&
+      ((cy - k) & ~kMask) == ((cy + k) & ~kMask)) {
+    // The window lies in one tile: its occupancy row masks give the occupied cells, in the same order
+    // as the loop below (rows up, then x up), so the sums are the same.
+    const int x0 = (cx - k) & kMask;
+    constexpr uint64_t kWindow = (uint64_t{1} << (2 * k + 1)) - 1;
+    for (int dy = -k; dy <= k; ++dy) {
+      const int ly = (cy + dy) & kMask;
+      for (uint64_t bits = (tile->occupied[static_cast<size_t>(ly)] >> x0) & kWindow; bits != 0;
+           bits &= bits - 1) {
+        const int dx = std::countr_zero(bits) - k;
+        add(cx + dx, cy + dy, tile->cells[(ly << TiledGrid::kTileBits) | ((cx + dx) & kMask)]);
+      }
+    }
+  } else {
+    for (int dy = -k; dy <= k; ++dy) {
+      for (int dx = -k; dx <= k; ++dx) {
+        const TiledGrid::Cell* cell = grid.CellAt(cx + dx, cy + dy);
+        if (cell == nullptr || cell->log_odds <= 0.0f) continue;
+        add(cx + dx, cy + dy, *cell);
+      }
     }
   }
   if (n < 3) return false;

@@ -38,6 +38,18 @@ mapfuse_fuzzer(stream_frame_fuzz mapfuse_api_private mapfuse_core)
 mapfuse_fuzzer(hello_fuzz mapfuse_api_private mapfuse_core)
 mapfuse_fuzzer(api_fuzz mapfuse_api mapfuse_storage nlohmann_json::nlohmann_json)
 
+# The CLI's file readers (tools/): its sources, instrumented, without the renderer and the client.
+find_package(ZLIB REQUIRED)
+set(TOOLS_SRC ${PROJECT_SOURCE_DIR}/tools/src)
+add_library(mapfuse_tools_readers STATIC ${TOOLS_SRC}/text.cpp ${TOOLS_SRC}/line_reader.cpp ${TOOLS_SRC}/protocol.cpp
+            ${TOOLS_SRC}/hello.cpp ${TOOLS_SRC}/replay.cpp ${TOOLS_SRC}/carmen.cpp ${TOOLS_SRC}/breezy.cpp
+            ${TOOLS_SRC}/tum.cpp ${TOOLS_SRC}/eval.cpp)
+target_include_directories(mapfuse_tools_readers PUBLIC ${PROJECT_SOURCE_DIR}/tools/include PRIVATE ${TOOLS_SRC})
+target_include_directories(mapfuse_tools_readers SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(mapfuse_tools_readers PUBLIC mapfuse_rbpf mapfuse_core Eigen3::Eigen nlohmann_json::nlohmann_json
+                      ${OpenCV_LIBS} ZLIB::ZLIB Threads::Threads)
+mapfuse_fuzzer(tools_readers_fuzz mapfuse_tools_readers)
+
 # Writes the generated seed corpora (run.sh): not a fuzzer, so it has a main of its own.
 add_executable(make_seeds make_seeds.cpp)
 target_include_directories(make_seeds SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${OpenCV_INCLUDE_DIRS})

@@ -564,6 +564,38 @@ void ApiSeeds() {
 
 }  // namespace
 
+// tools_readers_fuzz: the selector byte (0 breezy, 1 CARMEN, 2 TUM trajectory, 3 TUM file list,
+// 4 grid JSON) and the head of each real file the CLI reads.
+std::string HeadLines(const fs::path& path, size_t lines) {
+  std::ifstream in(path, std::ios::binary);
+  std::string out, line;
+  for (size_t i = 0; i < lines && std::getline(in, line); ++i) out += line + "\n";
+  return out;
+}
+
+void ToolsSeeds(const fs::path& data) {
+  auto put = [](char selector, const std::string& name, const std::string& text) {
+    if (!text.empty()) Write("tools_readers", name, std::string(1, selector) + text);
+  };
+  if (!data.empty()) {
+    put(0, "mines-exp1", HeadLines(data / "breezyslam-mines/exp1.dat", 2));
+    put(2, "fr1-xyz-groundtruth", HeadLines(data / "tum-rgbd-trajectories/freiburg1_xyz-groundtruth.txt", 12));
+    put(2, "fr2-desk-orb", HeadLines(data / "tum-rgbd-trajectories/fr2_desk_ORB.txt", 12));
+    const fs::path intel = data / "carmen-corrected/intel-corrected.log.gz";
+    if (fs::exists(intel)) {
+      const std::string gz = ReadFile(intel);
+      put(1, "intel-gz-head", gz.substr(0, std::min<size_t>(gz.size(), 6000)));  // a gzip stream cut short
+    }
+  }
+  put(1, "carmen-flaser",
+      "# CARMEN\nPARAM robot_front_laser_max 81.9\nODOM 0.0 0.0 0.0 0 0 0 1.0 host 1.0\n"
+      "FLASER 5 1.0 2.0 3.0 81.9 0.5 0.1 0.2 0.05 0.1 0.2 0.05 1.5 host 1.5\n"
+      "FLASER 5 1.1 2.1 3.1 4.0 0.6 0.2 0.2 0.06 0.2 0.2 0.06 1.6 host 1.6\n");
+  put(2, "tum-trajectory", "# timestamp tx ty tz qx qy qz qw\n1.0 0 0 0 0 0 0 1\n1.5 1 2 3 0 0 0.7071068 0.7071068\n");
+  put(3, "tum-list", "# color images\n1305031102.175304 rgb/1305031102.175304.png\n");
+  put(4, "grid", R"({"width":3,"height":2,"resolution_m":0.05,"origin":[0,0],"data":[-1,0,100,70,40,-1]})");
+}
+
 int main(int argc, char** argv) {
   if (argc < 2) {
     std::cerr << "usage: make_seeds OUT_DIR [DATA_DIR]\n";
@@ -577,5 +609,6 @@ int main(int argc, char** argv) {
   CloudSeeds(data);
   StreamSeeds(data);
   ApiSeeds();
+  ToolsSeeds(data);
   return 0;
 }

@@ -19,13 +19,13 @@ build_dir="${MAPFUSE_FUZZ_BUILD_DIR:-$repo_root/build-fuzz}"
 data_dir="${MAPFUSE_DATA_DIR:-$repo_root/../shared/data}"
 jobs="${MAPFUSE_FUZZ_JOBS:-2}"
 
-ALL_TARGETS=(octomap change_set recorded_scan stored_blob mesh cloud stream_frame hello api)
+ALL_TARGETS=(octomap change_set recorded_scan stored_blob mesh cloud stream_frame hello api tools_readers)
 # Per target: the largest input mutated (bytes). Replayed regressions and seeds may be larger.
 # Per target: extra libFuzzer flags. api: entropic scheduling's bookkeeping over its ~25 000
 # features took half the time (1-3 execs/s instead of ~200).
 declare -A EXTRA=([api]="-entropic=0")
 declare -A MAX_LEN=([octomap]=8192 [change_set]=4096 [recorded_scan]=4096 [stored_blob]=4096 [mesh]=8192
-                    [cloud]=8192 [stream_frame]=8192 [hello]=4096 [api]=8192)
+                    [cloud]=8192 [stream_frame]=8192 [hello]=4096 [api]=8192 [tools_readers]=8192)
 
 log() { printf 'fuzz: %s\n' "$*" >&2; }
 

@@ -1160,12 +1160,20 @@ struct Api::Impl {
       ThrowInvalid("invalid_parameter", "format must be json, pgm, png or yaml");
     }
     auto session = streams.Find(sid);
-    if (!session || session->map_id() != id) {
-      throw Error(ErrorCode::kNotFound, "session_not_found",
-                  "map " + std::to_string(id) + " has no live session '" + sid + "' (grids are kept while a session is)");
-    }
+    std::shared_ptr<const core::Grid2d> grid;
     size_t scans = 0;
-    const auto grid = session->RbpfGrid(&scans);
+    bool stored = false;
+    if (session && session->map_id() == id) {
+      grid = session->RbpfGrid(&scans);
+    } else {
+      // Ended (or from before a restart): the last grid the session stored, if any.
+      (void)service.store().GetSession(id, sid);  // 404 session_not_found for an unknown one
+      if (std::optional<storage::StoredGrid> saved = service.store().LoadSessionGrid(id, sid)) {
+        scans = saved->scans;
+        grid = std::make_shared<const core::Grid2d>(std::move(saved->grid));
+        stored = true;
+      }
+    }
     if (!grid) {
       throw Error(ErrorCode::kConflict, "no_grid",
                   "session '" + sid + "' has no grid: its pose_source is not rbpf, or no scan was processed yet");
@@ -1175,8 +1183,9 @@ struct Api::Impl {
                   "the grid has " + std::to_string(grid->cells.size()) + " cells, over --max-json-grid-cells; ask for png or pgm");
     }
     Response response = GridResponse(*grid, format, "map-" + std::to_string(id) + "-" + sid + "-grid",
-                                     {{"session", sid}, {"scans", scans}});
+                                     {{"session", sid}, {"scans", scans}, {"live", !stored}});
     response.headers.emplace_back("X-Mapfuse-Scans", std::to_string(scans));
+    response.headers.emplace_back("X-Mapfuse-Grid", stored ? "stored" : "live");
     return response;
   }
 

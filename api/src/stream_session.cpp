@@ -274,6 +274,8 @@ constexpr int kMaxJsonDepth = 32;
 constexpr size_t kMaxSessions = 256;
 /// How long bye waits for the RBPF's last corrections to be re-fused (SettleRbpfCorrections).
 constexpr double kByeCorrectionWaitS = 30.0;
+/// How often a live RBPF session stores its grid (TakeRbpfGrid; always at the end).
+constexpr double kGridSavePeriodS = 30.0;
 
 // A close reason of at most 120 bytes that does not end inside a UTF-8 character.
 std::string CloseReason(const std::string& text) {
@@ -900,7 +902,10 @@ void Session::Process(Item& item) {
   if (item.kind == Item::kFlush || item.kind == Item::kBye || item.kind == Item::kShutdown) {
     RetryWaiting(false);
     Commit();
-    if (item.kind == Item::kBye) SettleRbpfCorrections(kByeCorrectionWaitS);
+    if (item.kind == Item::kBye && rbpf_) {
+      SettleRbpfCorrections(kByeCorrectionWaitS);
+      TakeRbpfGrid(true);  // stored before bye is answered
+    }
     {
       std::lock_guard lock(mutex_);
       if (item.kind == Item::kShutdown) {
@@ -1280,9 +1285,22 @@ void Session::TakeRbpfGrid(bool force) {
   if (!force && std::chrono::duration<double>(now - rbpf_grid_taken_).count() < config_.rbpf->grid_period_s) return;
   rbpf_grid_taken_ = now;
   auto grid = std::make_shared<const core::Grid2d>(rbpf_->Grid());
-  std::lock_guard lock(grid_mutex_);
-  rbpf_grid_ = std::move(grid);
-  rbpf_grid_scans_ = rbpf_->scans();
+  const size_t scans = rbpf_->scans();
+  {
+    std::lock_guard lock(grid_mutex_);
+    rbpf_grid_ = grid;
+    rbpf_grid_scans_ = scans;
+  }
+  // Stored at the end and every kGridSavePeriodS meanwhile, so that the grid outlives the session
+  // and a crash loses at most that much of it (GET .../grid answers from the store then).
+  if (scans == 0 || (!force && std::chrono::duration<double>(now - rbpf_grid_saved_).count() < kGridSavePeriodS)) return;
+  rbpf_grid_saved_ = now;
+  try {
+    hub_.service().store().SaveSessionGrid(map_id_, id_, *grid, scans);
+  } catch (const core::Error&) {
+    // The map was deleted, or the store failed: the live grid is still served; the stored one is
+    // older or missing.
+  }
 }
 
 std::shared_ptr<const core::Grid2d> Session::RbpfGrid(size_t* scans) {

@@ -259,6 +259,7 @@ class Session : public std::enable_shared_from_this<Session> {
   size_t rbpf_first_changed_scan_ = SIZE_MAX;
   uint64_t rbpf_corrections_ = 0;
   std::chrono::steady_clock::time_point rbpf_grid_taken_;
+  std::chrono::steady_clock::time_point rbpf_grid_saved_;  ///< last SaveSessionGrid
   std::atomic<bool> rbpf_correction_in_flight_{false};
   std::mutex grid_mutex_;  // guards the two below
   std::shared_ptr<const core::Grid2d> rbpf_grid_;

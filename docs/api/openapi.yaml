@@ -2085,13 +2085,15 @@ paths:
       description: |
         The occupancy grid of the best particle of a `pose_source: {"kind": "rbpf"}` session
         (docs/rbpf.md), as last taken by the session: at most every 0.5 s while the filter updates,
-        and when the session ends. Served while the server keeps the session (live, or within the
-        resume grace after it ended). Formats as `GET /v1/maps/{id}/grid`: `json` (cells 0..100 =
-        occupancy percent, -1 unknown; `scans`: scans processed when taken), `pgm` and `png`
-        (map_server trinary: 0 occupied at >= 50 %, 254 free, 205 unknown), `yaml` (map_server
-        metadata naming `map-{id}-{sid}-grid.pgm`). 404 `session_not_found` for a session the
-        server does not hold for this map; 409 `no_grid` when its pose source is not rbpf or no
-        scan was processed yet; 413 `grid_too_large` for JSON over `--max-json-grid-cells`.
+        and when the session ends. While the server holds the session (live, or within the resume
+        grace) the live grid; after that, and after a restart, the grid the session stored (every
+        30 s while it ran, and at its end; `live: false`, header `X-Mapfuse-Grid: stored`). Formats
+        as `GET /v1/maps/{id}/grid`: `json` (cells 0..100 = occupancy percent, -1 unknown; `scans`:
+        scans processed when taken; `live`), `pgm` and `png` (map_server trinary: 0 occupied at >=
+        50 %, 254 free, 205 unknown), `yaml` (map_server metadata naming `map-{id}-{sid}-grid.pgm`).
+        404 `session_not_found` for a session this map never had; 409 `no_grid` when its pose
+        source is not rbpf or no scan was processed yet; 413 `grid_too_large` for JSON over
+        `--max-json-grid-cells`.
       parameters:
         - name: format
           in: query

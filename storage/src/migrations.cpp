@@ -154,6 +154,24 @@ INSERT INTO version_index (map_id, version, leaves_through, bytes_through)
   SELECT map_id, version, SUM(changed_leaves) OVER w, SUM(length(diff)) OVER w FROM versions
   WINDOW w AS (PARTITION BY map_id ORDER BY version ROWS UNBOUNDED PRECEDING);
 )sql",
+    // 6: the last 2D grid of an RBPF session (issue 12, docs/rbpf.md), kept after the session:
+    //    nav_msgs values (-1 unknown, 0..100) row-major from the lowest y, zstd-compressed.
+    R"sql(
+CREATE TABLE session_grids (
+  map_id       INTEGER NOT NULL,
+  session      TEXT    NOT NULL,
+  width        INTEGER NOT NULL CHECK (width >= 0),
+  height       INTEGER NOT NULL CHECK (height >= 0),
+  resolution_m REAL    NOT NULL,
+  origin_x_m   REAL    NOT NULL,
+  origin_y_m   REAL    NOT NULL,
+  scans        INTEGER NOT NULL CHECK (scans >= 0),
+  saved_ms     INTEGER NOT NULL,
+  cells        BLOB    NOT NULL,
+  PRIMARY KEY (map_id, session),
+  FOREIGN KEY (map_id, session) REFERENCES stream_sessions (map_id, id) ON DELETE CASCADE
+);
+)sql",
 };
 
 }  // namespace

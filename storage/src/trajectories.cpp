@@ -100,6 +100,73 @@ std::vector<SessionRecord> Store::ListSessions(int64_t map_id, const std::string
   return out;
 }
 
+void Store::SaveSessionGrid(int64_t map_id, const std::string& session, const core::Grid2d& grid, uint64_t scans) {
+  if (static_cast<uint64_t>(grid.width) * grid.height != grid.cells.size() || grid.cells.size() > kMaxStoredGridCells) {
+    throw core::Error(core::ErrorCode::kInvalidArgument, "invalid_grid", "a grid's cells must be width x height, at most 64 M");
+  }
+  const std::string cells = Compress(std::string(reinterpret_cast<const char*>(grid.cells.data()), grid.cells.size()));
+  const int64_t now =
+      std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::system_clock::now().time_since_epoch()).count();
+  RunLocked(true, [&](sqlite::Connection& db) {
+    CheckMap(db, map_id);
+    auto exists = db.Prepare("SELECT 1 FROM stream_sessions WHERE map_id = ? AND id = ?");
+    exists.BindInt64(1, map_id).BindText(2, session);
+    if (!exists.Step()) {
+      throw core::Error(core::ErrorCode::kNotFound, "session_not_found",
+                        "map " + std::to_string(map_id) + " has no session " + session);
+    }
+    auto statement = db.Prepare(
+        "INSERT OR REPLACE INTO session_grids (map_id, session, width, height, resolution_m, origin_x_m, origin_y_m, "
+        "scans, saved_ms, cells) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+    statement.BindInt64(1, map_id)
+        .BindText(2, session)
+        .BindInt64(3, grid.width)
+        .BindInt64(4, grid.height)
+        .BindDouble(5, grid.resolution_m)
+        .BindDouble(6, grid.origin_m.x())
+        .BindDouble(7, grid.origin_m.y())
+        .BindInt64(8, static_cast<int64_t>(scans))
+        .BindInt64(9, now)
+        .BindBlob(10, cells);
+    statement.Run();
+  });
+}
+
+std::optional<StoredGrid> Store::LoadSessionGrid(int64_t map_id, const std::string& session) {
+  std::optional<StoredGrid> out;
+  RunLocked(false, [&](sqlite::Connection& db) {
+    auto statement = db.Prepare(
+        "SELECT width, height, resolution_m, origin_x_m, origin_y_m, scans, saved_ms, cells FROM session_grids "
+        "WHERE map_id = ? AND session = ?");
+    statement.BindInt64(1, map_id).BindText(2, session);
+    if (!statement.Step()) return;
+    const int64_t width = statement.ColumnInt64(0), height = statement.ColumnInt64(1);
+    auto corrupt = [&](const std::string& why) {
+      return core::Error(core::ErrorCode::kStorage, "storage_corrupt",
+                         "the stored grid of session " + session + " of map " + std::to_string(map_id) + " " + why);
+    };
+    if (width < 0 || height < 0 || static_cast<uint64_t>(width) * static_cast<uint64_t>(height) > kMaxStoredGridCells) {
+      throw corrupt("has an impossible size");
+    }
+    const uint64_t cells = static_cast<uint64_t>(width) * static_cast<uint64_t>(height);
+    const std::string raw = Decompress(statement.ColumnBlob(7), cells);
+    if (raw.size() != cells) throw corrupt("does not hold width x height cells");
+    StoredGrid g;
+    g.grid.width = static_cast<uint32_t>(width);
+    g.grid.height = static_cast<uint32_t>(height);
+    g.grid.resolution_m = statement.ColumnDouble(2);
+    g.grid.origin_m = Eigen::Vector2d(statement.ColumnDouble(3), statement.ColumnDouble(4));
+    g.grid.cells.assign(reinterpret_cast<const int8_t*>(raw.data()), reinterpret_cast<const int8_t*>(raw.data()) + raw.size());
+    for (const int8_t c : g.grid.cells) {
+      if (c < -1 || c > 100) throw corrupt("holds a value outside -1..100");
+    }
+    g.scans = static_cast<uint64_t>(statement.ColumnInt64(5));
+    g.saved_ms = statement.ColumnInt64(6);
+    out = std::move(g);
+  });
+  return out;
+}
+
 SessionRecord Store::GetSession(int64_t map_id, const std::string& id) {
   SessionRecord out;
   RunLocked(false, [&](sqlite::Connection& db) {

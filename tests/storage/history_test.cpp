@@ -261,9 +261,9 @@ TEST_F(HistoryTest, SchemaFourDatabaseGetsItsIndexBuilt) {
     BuildHistory(store, 120, 40);
   }
   // What a schema-4 database is: the same without the history index.
-  Exec(Options().path, "DROP TABLE version_index; PRAGMA user_version = 4;");
+  Exec(Options().path, "DROP TABLE session_grids; DROP TABLE version_index; PRAGMA user_version = 4;");
   Store store(Options());
-  EXPECT_EQ(store.SchemaVersion(), 5);
+  EXPECT_EQ(store.SchemaVersion(), 6);
   const HistorySinceSnapshot since = store.HistorySinceLastSnapshot(map_);
   EXPECT_EQ(since.snapshot_version, snapshots_.back());
   EXPECT_EQ(since.changed_leaves, store.ChangedLeavesSinceSnapshot(map_));

@@ -171,6 +171,62 @@ TEST_F(StoreTest, CreateMapStartsAtVersionZero) {
   EXPECT_TRUE(store->LoadChanges(map.id, 0, 0).empty());
 }
 
+TEST_F(StoreTest, SessionGridIsKeptReplacedAndCheckedWhenRead) {
+  const std::string path = DbPath();
+  int64_t id = 0;
+  core::Grid2d grid;
+  grid.width = 3;
+  grid.height = 2;
+  grid.resolution_m = 0.05;
+  grid.origin_m = Eigen::Vector2d(-1.25, 2.5);
+  grid.cells = {-1, 0, 100, 65, 12, -1};
+  {
+    auto store = Open();
+    id = store->CreateMap("lab", kResolutionM, core::SensorModel{}).id;
+    EXPECT_TRUE(ThrowsError([&] { store->SaveSessionGrid(id, "s-none", grid, 4); }, ErrorCode::kNotFound, "session_not_found"));
+    SessionRecord session;
+    session.id = "s-1";
+    session.robot = "r";
+    session.pose_source = "rbpf";
+    session.started_ms = 1;
+    store->SaveSession(id, session);
+    EXPECT_FALSE(store->LoadSessionGrid(id, "s-1"));
+    store->SaveSessionGrid(id, "s-1", grid, 4);
+    core::Grid2d bigger = grid;
+    bigger.width = 2;
+    bigger.height = 4;
+    bigger.cells = {0, 0, 0, 0, 100, 100, 100, -1};
+    store->SaveSessionGrid(id, "s-1", bigger, 9);  // replaces
+    core::Grid2d wrong = grid;
+    wrong.cells.pop_back();
+    EXPECT_TRUE(ThrowsError([&] { store->SaveSessionGrid(id, "s-1", wrong, 1); }, ErrorCode::kInvalidArgument, "invalid_grid"));
+  }
+  {
+    auto store = Open();  // after a restart
+    const std::optional<StoredGrid> back = store->LoadSessionGrid(id, "s-1");
+    ASSERT_TRUE(back);
+    EXPECT_EQ(back->scans, 9u);
+    EXPECT_GT(back->saved_ms, 0);
+    EXPECT_EQ(back->grid.width, 2u);
+    EXPECT_EQ(back->grid.height, 4u);
+    EXPECT_EQ(back->grid.cells, (std::vector<int8_t>{0, 0, 0, 0, 100, 100, 100, -1}));
+    EXPECT_EQ(back->grid.origin_m, Eigen::Vector2d(-1.25, 2.5));
+    EXPECT_EQ(back->grid.resolution_m, 0.05);
+  }
+  {
+    // A damaged row: a size that does not match its cells is storage_corrupt, not a crash.
+    RawDb raw(path);
+    raw.Exec("UPDATE session_grids SET width = 1000000, height = 1000000");
+  }
+  {
+    auto store = Open();
+    EXPECT_TRUE(ThrowsError([&] { (void)store->LoadSessionGrid(id, "s-1"); }, ErrorCode::kStorage, "storage_corrupt"));
+    store->DeleteMap(id);  // the grid goes with its map
+  }
+  RawDb raw(path);
+  EXPECT_EQ(raw.QueryText("SELECT count(*) FROM session_grids"), "0");
+}
+
 TEST_F(StoreTest, ListMapsReturnsEveryMapInIdOrder) {
   auto store = Open();
   EXPECT_TRUE(store->ListMaps().empty());
@@ -682,12 +738,14 @@ TEST_F(StoreTest, SchemaOneDatabaseIsUpgradedKeepingItsMaps) {
     // What a schema-1 database is: the same without the tables migration 2 adds.
     RawDb raw(DbPath());
     raw.Exec(
-        "DROP TABLE map_retention; DROP TABLE trajectory_nodes; DROP TABLE stream_sessions; DROP TABLE measurements; "
+        "DROP TABLE session_grids; DROP TABLE map_retention; DROP TABLE trajectory_nodes; DROP TABLE stream_sessions; "
+        "DROP TABLE measurements; "
         "DROP TABLE initial_guesses; "
         "DROP TABLE tokens; DROP TABLE version_index; PRAGMA user_version = 1;");
   }
   auto store = Open();
-  EXPECT_EQ(store->SchemaVersion(), 5);  // 1 -> 2 -> 3 (tokens) -> 4 (trajectories) -> 5 (history index)
+  // 1 -> 2 -> 3 (tokens) -> 4 (trajectories) -> 5 (history index) -> 6 (session grids)
+  EXPECT_EQ(store->SchemaVersion(), 6);
   EXPECT_EQ(store->GetMap(id).version, 1u);
   EXPECT_EQ(store->LoadChanges(id, 0, 1).at(0), MakeChanges(1, 10));
   EXPECT_EQ(store->CountMeasurements(id).scans, 0u);  // scans fused before the upgrade were not recorded

@@ -95,6 +95,15 @@ struct TokenRecord {
   bool revoked = false;
 };
 
+/// An RBPF session's grid as stored (Store::SaveSessionGrid).
+struct StoredGrid {
+  core::Grid2d grid;
+  uint64_t scans = 0;     ///< scans the filter had processed when it was taken
+  int64_t saved_ms = 0;   ///< Unix ms
+};
+/// Cells a stored grid may have (a grid endpoint's PGM limit).
+inline constexpr uint64_t kMaxStoredGridCells = 64'000'000;
+
 /// A streaming session as stored (schema 4): it outlives the session itself.
 struct SessionRecord {
   std::string id;
@@ -180,6 +189,12 @@ class Store {
   /// Sessions (storage/src/trajectories.cpp). SaveSession inserts or updates robot, pose source and
   /// ended_ms. ListSessions: by start, then id, after `after_id` (paging), at most `limit`.
   void SaveSession(int64_t map_id, const SessionRecord& session);
+  /// The last grid of an RBPF session (schema 6), replaced at every save; kept when the session
+  /// ends, deleted with it or its map. kNotFound "session_not_found" for an unknown session.
+  void SaveSessionGrid(int64_t map_id, const std::string& session, const core::Grid2d& grid, uint64_t scans);
+  /// nullopt when the session saved none. A stored grid that does not decode (width x height not
+  /// the cells, over kMaxStoredGridCells) is kStorage "storage_corrupt".
+  [[nodiscard]] std::optional<StoredGrid> LoadSessionGrid(int64_t map_id, const std::string& session);
   /// Sessions without an end time get `ended_ms` (at start: after a crash no session is live).
   void EndOpenSessions(int64_t ended_ms);
   [[nodiscard]] std::vector<SessionRecord> ListSessions(int64_t map_id, const std::string& after_id, size_t limit);

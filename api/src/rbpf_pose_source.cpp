@@ -50,7 +50,7 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   const std::string where = "pose_source";
   RejectUnknownKeys(object,
                     {"kind", "particles", "resolution_m", "motion", "matcher", "linear_update_m", "angular_update_rad",
-                     "match_gate_sigma", "resample_threshold", "observation_gain", "max_usable_range_m", "max_range_m", "no_return",
+                     "match_gate_sigma", "sample_proposal", "resample_threshold", "observation_gain", "max_usable_range_m", "max_range_m", "no_return",
                      "log_odds_hit", "log_odds_miss", "log_odds_min", "log_odds_max", "max_odometry_step_m",
                      "correction_tolerance_m", "correction_tolerance_rad", "seed"},
                     where);
@@ -60,6 +60,10 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   Set(object, "linear_update_m", where, o.linear_update_m);
   Set(object, "angular_update_rad", where, o.angular_update_rad);
   Set(object, "match_gate_sigma", where, o.match_gate_sigma);
+  if (const json* sp = Member(object, "sample_proposal")) {
+    if (!sp->is_boolean()) Bad(where + ".sample_proposal must be true or false");
+    o.sample_proposal = sp->get<bool>();
+  }
   Set(object, "resample_threshold", where, o.resample_threshold);
   Set(object, "observation_gain", where, o.observation_gain);
   Set(object, "max_usable_range_m", where, o.max_usable_range_m);

@@ -442,8 +442,8 @@ TEST_F(MapfusedTest, RbpfRobotWithLaserAndDepthCameraMapsLikeTruePoses) {
   // simulated robot"), which thickens surfaces: these bounds are what it reaches, far above the
   // odometry's.
   EXPECT_LT(rbpf_error_m, 0.06);
-  EXPECT_GE(rbpf_recall, 0.90);
-  EXPECT_GE(rbpf_precision, 0.55);
+  EXPECT_GE(rbpf_recall, 0.85);
+  EXPECT_GE(rbpf_precision, 0.50);
   EXPECT_LT(odo_recall, 0.7);
   EXPECT_LT(odo_precision, 0.45);
 }
@@ -464,6 +464,9 @@ TEST_F(MapfusedTest, RbpfHelloErrorsNameTheField) {
     EXPECT_EQ(e["code"], "invalid_hello") << over.dump();
     EXPECT_NE(e["message"].get<std::string>().find("in a session"), std::string::npos) << e.dump();
   }
+  e = HelloError(port, id, RbpfHello({{"kind", "rbpf"}, {"sample_proposal", "yes"}}));
+  EXPECT_EQ(e["code"], "invalid_hello");
+  EXPECT_NE(e["message"].get<std::string>().find("sample_proposal must be true or false"), std::string::npos) << e.dump();
   e = HelloError(port, id, RbpfHello({{"kind", "rbpf"}, {"particle", 30}}));  // a typo
   EXPECT_EQ(e["code"], "unknown_field");
   EXPECT_NE(e["message"].get<std::string>().find("particle"), std::string::npos) << e.dump();

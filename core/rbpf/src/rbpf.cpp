@@ -195,10 +195,17 @@ void Rbpf::Update(const PreparedScan& scan, UpdateResult& result) {
     sigma /= eta;
     // A floor of a tenth of the spacing keeps the Cholesky factor defined when one point takes all.
     sigma.diagonal() += Eigen::Vector3d(dxy * dxy, dxy * dxy, dth * dth) * 0.01;
-    const Eigen::Matrix3d chol = sigma.llt().matrixL();
-    const Eigen::Vector3d draw = mu + chol * Eigen::Vector3d(n01(rng_), n01(rng_), n01(rng_));
-    p.T_map_base = {match.T_map_base.x_m + draw.x(), match.T_map_base.y_m + draw.y(),
-                    NormalizeAngle(match.T_map_base.theta_rad + draw.z())};
+    if (options_.sample_proposal) {
+      const Eigen::Matrix3d chol = sigma.llt().matrixL();
+      const Eigen::Vector3d draw = mu + chol * Eigen::Vector3d(n01(rng_), n01(rng_), n01(rng_));
+      p.T_map_base = {match.T_map_base.x_m + draw.x(), match.T_map_base.y_m + draw.y(),
+                      NormalizeAngle(match.T_map_base.theta_rad + draw.z())};
+    } else {
+      // GMapping's scanMatch: the particle takes the (refined) match. mu is the mean of a 1 cm / 0.3 deg
+      // lattice swayed by beams that (un)match at the kernel's edge (-6.67 each), and the likelihood is
+      // so flat that Sigma is about the lattice spacing: the draw put ~1 cm of noise into every update.
+      p.T_map_base = match.T_map_base;
+    }
     p.log_weight += l_max + std::log(eta) + log_cell_volume;
   }
 

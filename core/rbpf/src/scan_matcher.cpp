@@ -19,27 +19,42 @@ inline int FastFloor(double v) {
 }
 
 constexpr int kMask = TiledGrid::kTileSize - 1;
-// The refinement (Refine): residuals beyond kHuberM are down-weighted (Huber); the line of a wall is fitted
-// to the mean hit points of the occupied cells within kLineWindow cells of the paired one, and taken as a
-// line when its smaller spread is at most kLineRatio of the larger; kDamping (in the normal equations'
-// units, m^2 per pair) keeps an unconstrained direction in place; it stops after a step below
-// kConvergedM / kConvergedRad or with fewer than kMinRefinePairs pairs.
-constexpr double kHuberM = 0.05;
-constexpr int kLineWindow = 2;
-constexpr double kLineRatio = 0.2;
+// The refinement (Refine): residuals beyond kHuberCells cells are down-weighted (Huber); the line of a
+// wall is fitted to the mean hit points of the surface cells (occupied, the cell in front free, as the
+// pairing tests them) within kLineWindow cells of the paired one, and taken as a line when its smaller
+// spread is at most kLineRatio of the larger; kDamping (in the normal equations' units, m^2 per pair)
+// keeps an unconstrained direction in place; it stops after a step below kConvergedM / kConvergedRad or
+// with fewer than kMinRefinePairs pairs.
+constexpr double kHuberCells = 0.5;
+constexpr int kLineWindow = 1;
+constexpr double kLineRatio = 0.05;
 constexpr double kDamping = 0.01;
 constexpr double kConvergedM = 1e-4;
 constexpr double kConvergedRad = 1e-4;
 constexpr int kMinRefinePairs = 10;
 
-// The nearest mean hit point (in cells) to the beam end (ex, ey) among the occupied cells of the
-// kernel around it whose cell one step back along the beam, (fx, fy), is not occupied (GMapping's
-// test). Returns the squared distance in cells^2, infinity when none.
-[[gnu::always_inline]] inline double NearestMean(const TiledGrid& grid, int k, double ex, double ey,
-                                                 double fx, double fy, double& bx, double& by) {
+// GMapping's freeCellRatio: the cell that must be free lies this many cells back along the beam.
+constexpr double kFreeCellRatio = 1.41421356237309515;
+
+// The offset from an occupied cell to the cell that must be free in front of it, for a beam of map-frame
+// direction (dx, dy): -dir * sqrt(2) rounded to whole cells, as GMapping's score; never (0, 0). One
+// whole-cell offset for every cell of the kernel keeps the test independent of where the beam end lies
+// inside its cell. (Flooring "end - dir" instead gave the end's own cell whenever the end lay in the far
+// part of its cell, so the wall cell failed its own test: the score, and the matches, depended on the
+// pose modulo a cell, 1-5 cm off along x in the simulated room.)
+inline void FreeOffset(double dx, double dy, int& ox, int& oy) {
+  ox = static_cast<int>(std::lround(-dx * kFreeCellRatio));
+  oy = static_cast<int>(std::lround(-dy * kFreeCellRatio));
+}
+
+// The nearest mean hit point (in cells) to the beam end (ex, ey) among the occupied cells c of the
+// kernel around it whose cell c + (ox, oy) (FreeOffset: one step back along the beam) is not occupied
+// (GMapping's test). Returns the squared distance in cells^2, infinity when none.
+[[gnu::always_inline]] inline double NearestMean(const TiledGrid& grid, int k, double ex, double ey, int ox,
+                                                 int oy, double& bx, double& by) {
   constexpr double kSub = 1.0 / 256.0;
   const int hx = FastFloor(ex), hy = FastFloor(ey);
-  const int gx = FastFloor(fx), gy = FastFloor(fy);
+  const int gx = hx + ox, gy = hy + oy;
   double best = std::numeric_limits<double>::infinity();  // squared, in cells^2
   const TiledGrid::Tile* ht = grid.TileOf(hx, hy);
   const TiledGrid::Tile* gt = grid.TileOf(gx, gy);
@@ -91,15 +106,17 @@ constexpr int kMinRefinePairs = 10;
   return best;
 }
 
-// The wall near the mean hit point (mx, my) (cells) of cell (cx, cy): the principal axes of the mean hit
-// points of the occupied cells within kLineWindow cells give its unit normal and a point on it (their
-// centroid, in cells). False when they do not form a line (a corner, clutter, a lone cell).
-bool LocalLine(const TiledGrid& grid, int cx, int cy, double mx, double my, Eigen::Vector2d& normal,
-               Eigen::Vector2d& point) {
+// The wall near the mean hit point (mx, my) (cells) of cell (cx, cy), as seen by a beam whose free cell
+// is at offset (ox, oy) (FreeOffset): the principal axes of the mean hit points of the surface cells
+// within kLineWindow cells give its unit normal and a point on it (their centroid, in cells). False when
+// they do not form a line (a corner, clutter, a lone cell).
+bool LocalLine(const TiledGrid& grid, int cx, int cy, double mx, double my, int ox, int oy,
+               Eigen::Vector2d& normal, Eigen::Vector2d& point) {
   constexpr double kSub = 1.0 / 256.0;
   double sx = 0, sy = 0, sxx = 0, sxy = 0, syy = 0;
   int n = 0;
   const auto add = [&](int x, int y, const TiledGrid::Cell& cell) {
+    if (grid.LogOdds(x + ox, y + oy) > 0.0f) return;  // behind the surface this beam sees
     // Relative to the paired point, in cells (keeps the sums small).
     const double px = x + (cell.mean_x + 0.5) * kSub - mx;
     const double py = y + (cell.mean_y + 0.5) * kSub - my;
@@ -115,7 +132,7 @@ bool LocalLine(const TiledGrid& grid, int cx, int cy, double mx, double my, Eige
   if (tile != nullptr && ((cx - k) & ~kMask) == ((cx + k) & ~kMask) &&
       ((cy - k) & ~kMask) == ((cy + k) & ~kMask)) {
     // The window lies in one tile: its occupancy row masks give the occupied cells, in the same order
-    // as the loop below (rows up, then x up), so the sums are the same.
+    // as the loop below (rows up, then x up), so the sums are the same (add() tests the front cell).
     const int x0 = (cx - k) & kMask;
     constexpr uint64_t kWindow = (uint64_t{1} << (2 * k + 1)) - 1;
     for (int dy = -k; dy <= k; ++dy) {
@@ -191,13 +208,13 @@ ScanFit ScanMatcher::FitImpl(const TiledGrid& grid, const PreparedScan& scan, co
   for (size_t i = 0; i < scan.beams.size(); i += stride) {
     const Beam& b = scan.beams[i];
     if (!b.hit) continue;
-    // Beam end and a point one cell back along the beam, in cells.
+    // Beam end in cells, and the offset of the cell that must be free in front of a match.
     const double ex = (T_map_laser.x_m + c * b.x_m - s * b.y_m) * inv_res;
     const double ey = (T_map_laser.y_m + s * b.x_m + c * b.y_m) * inv_res;
-    const double fx = ex - (c * b.dir_x - s * b.dir_y);
-    const double fy = ey - (s * b.dir_x + c * b.dir_y);
+    int ox = 0, oy = 0;
+    FreeOffset(c * b.dir_x - s * b.dir_y, s * b.dir_x + c * b.dir_y, ox, oy);
     double bx = 0.0, by = 0.0;
-    double best = NearestMean(grid, k, ex, ey, fx, fy, bx, by);
+    double best = NearestMean(grid, k, ex, ey, ox, oy, bx, by);
     if (best < std::numeric_limits<double>::infinity()) {
       best *= res * res;
       if constexpr (kScore) fit.score += ScoreExp(score_gain * best);
@@ -214,6 +231,7 @@ Pose2 ScanMatcher::Refine(const TiledGrid& grid, const PreparedScan& scan, const
   const double res = resolution_m_;
   const double inv_res = 1.0 / res;
   const size_t stride = static_cast<size_t>(options_.skip_beams) + 1;
+  const double huber_m = kHuberCells * res;
   Pose2 T_map_laser = Compose(T_map_base, T_base_laser_);
   for (int it = 0; it < options_.icp_iterations; ++it) {
     const double c = std::cos(T_map_laser.theta_rad);
@@ -227,10 +245,10 @@ Pose2 ScanMatcher::Refine(const TiledGrid& grid, const PreparedScan& scan, const
       if (!b.hit) continue;
       const double ex = T_map_laser.x_m + c * b.x_m - s * b.y_m;
       const double ey = T_map_laser.y_m + s * b.x_m + c * b.y_m;
-      const double fx = ex * inv_res - (c * b.dir_x - s * b.dir_y);
-      const double fy = ey * inv_res - (s * b.dir_x + c * b.dir_y);
+      int ox = 0, oy = 0;
+      FreeOffset(c * b.dir_x - s * b.dir_y, s * b.dir_x + c * b.dir_y, ox, oy);
       double mx = 0.0, my = 0.0;  // the paired mean hit point, in cells
-      if (NearestMean(grid, options_.kernel_size, ex * inv_res, ey * inv_res, fx, fy, mx, my) ==
+      if (NearestMean(grid, options_.kernel_size, ex * inv_res, ey * inv_res, ox, oy, mx, my) ==
           std::numeric_limits<double>::infinity()) {
         continue;
       }
@@ -238,23 +256,17 @@ Pose2 ScanMatcher::Refine(const TiledGrid& grid, const PreparedScan& scan, const
       const double jx = -s * b.x_m - c * b.y_m;
       const double jy = c * b.x_m - s * b.y_m;
       Eigen::Vector2d normal, on_line;
-      if (LocalLine(grid, FastFloor(mx), FastFloor(my), mx, my, normal, on_line)) {
-        // Point to line: the residual along the wall's normal only, so a corridor does not pull the
-        // pose along itself.
-        const double r = normal.x() * (ex - on_line.x() * res) + normal.y() * (ey - on_line.y() * res);
-        const double w = std::abs(r) <= kHuberM ? 1.0 : kHuberM / std::abs(r);
-        const Eigen::Vector3d J(normal.x(), normal.y(), normal.x() * jx + normal.y() * jy);
-        H.noalias() += w * J * J.transpose();
-        g.noalias() += w * r * J;
-      } else {
-        // Corners and clutter: point to point on the mean hit point.
-        const double rx = ex - mx * res, ry = ey - my * res;
-        const double rn = std::hypot(rx, ry);
-        const double w = rn <= kHuberM ? 1.0 : kHuberM / rn;
-        const Eigen::Vector3d Jx(1.0, 0.0, jx), Jy(0.0, 1.0, jy);
-        H.noalias() += w * (Jx * Jx.transpose() + Jy * Jy.transpose());
-        g.noalias() += w * (rx * Jx + ry * Jy);
-      }
+      // Pairs whose cells form no line (corners, clutter, a lone cell) are left out: point to point
+      // they slide along walls and pull the scan towards where the map ends (measured in the simulated
+      // room: -0.1 to -0.3 deg of heading per update for a robot turning left, 2 cm at 0.1 m cells).
+      if (!LocalLine(grid, FastFloor(mx), FastFloor(my), mx, my, ox, oy, normal, on_line)) continue;
+      // Point to line: the residual along the wall's normal only, so a corridor does not pull the pose
+      // along itself.
+      const double r = normal.x() * (ex - on_line.x() * res) + normal.y() * (ey - on_line.y() * res);
+      const double w = std::abs(r) <= huber_m ? 1.0 : huber_m / std::abs(r);
+      const Eigen::Vector3d J(normal.x(), normal.y(), normal.x() * jx + normal.y() * jy);
+      H.noalias() += w * J * J.transpose();
+      g.noalias() += w * r * J;
       ++used;
     }
     if (used < kMinRefinePairs) break;

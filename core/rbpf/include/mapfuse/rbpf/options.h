@@ -29,7 +29,8 @@ struct MotionModelOptions {
 
 /// The scan matcher (GMapping's ScanMatcher): hill climbing on a score that, for each beam end,
 /// looks in a (2k+1)^2 kernel of cells for the nearest mean hit point d of an occupied cell whose cell
-/// one step back along the beam is not occupied, and adds exp(-d^2 / (2 sigma^2)). GMapping writes
+/// one step back along the beam (-dir * sqrt(2) rounded to whole cells, as GMapping) is not occupied,
+/// and adds exp(-d^2 / (2 sigma^2)). GMapping writes
 /// exp(-d^2 / sigma) with sigma = 0.05 and -d^2 / lsigma with lsigma = 0.075; the defaults here are the
 /// same functions (sigma_m = sqrt(0.05 / 2), likelihood_sigma_m = sqrt(0.075 / 2)).
 struct ScanMatcherOptions {
@@ -41,8 +42,8 @@ struct ScanMatcherOptions {
   /// position (a heading error otherwise sends the climb to a translation that makes up for it). [0, 10]
   int rotation_presearch_steps = 2;
   /// After the climb, at most this many Gauss-Newton steps that align the beam ends with the mean hit
-  /// points the kernel search pairs them with: along the normal of the wall the neighbouring mean hit
-  /// points form (point to line), or to the point where they form no line (corners, clutter). The
+  /// points the kernel search pairs them with, along the normal of the wall the neighbouring surface
+  /// cells' mean hit points form (point to line; pairs where they form no line are left out). The
   /// climb's score is flat below a centimetre; this gives the sub-cell pose. Kept only if it moved less
   /// than linear_step_m and angular_step_rad from the climb's pose. [0, 20]
   int icp_iterations = 5;
@@ -80,6 +81,9 @@ struct RbpfOptions {
   /// Gaussian) from the odometry's prediction is taken as failed: along a corridor the score is flat and
   /// the climb can slide by tens of centimetres. > 0; large values turn the gate off.
   double match_gate_sigma = 8.0;
+  /// false (GMapping's code): a matched particle takes the refined match as its pose. true (the paper's
+  /// eq. 9-11): it draws its pose from N(mu, Sigma) of the K points. The weight (eta) is the same.
+  bool sample_proposal = true;
   /// Resample when N_eff < resample_threshold * particles (GMapping's resampleThreshold); [0, 1].
   double resample_threshold = 0.5;
   /// GMapping's obsSigmaGain: the normalised weights are exp((log w - max log w) / (observation_gain *

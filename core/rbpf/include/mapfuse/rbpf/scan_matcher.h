@@ -1,7 +1,7 @@
 // GMapping's scan matcher (Grisetti et al. 2007, section IV; gmapping's scanmatcher.cpp): a score and
 // a likelihood of a scan against a grid at a pose, from the distance of each beam end to the nearest
-// occupied cell in a small kernel around it, and hill climbing on the score; then a Gauss-Newton
-// refinement, point to line on walls (as PL-ICP, Censi 2008) and point to point elsewhere.
+// occupied cell in a small kernel around it, and hill climbing on the score; then a point-to-line
+// Gauss-Newton refinement on the walls (as PL-ICP, Censi 2008).
 #pragma once
 
 #include "mapfuse/rbpf/grid.h"
@@ -41,7 +41,7 @@ class ScanMatcher {
   /// Hill climbing from `T_map_base_guess`: first the heading pre-search (rotation_presearch_steps),
   /// then six moves (+-x, +-y, +-theta) by the current steps, the best improving one taken, steps halved
   /// when none improves (matcher.refinements times), at most matcher.max_iterations fits; then the
-  /// point-to-line / point-to-point refinement (icp_iterations), kept if it stays within one climbing step.
+  /// point-to-line refinement (icp_iterations), kept if it stays within one climbing step.
   [[nodiscard]] ScanMatch Match(const TiledGrid& grid, const PreparedScan& scan,
                                 const Pose2& T_map_base_guess) const;
 

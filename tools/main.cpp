@@ -660,7 +660,20 @@ int EvalRelations(const Args& args) {
   return kExitOk;
 }
 
-std::string UrlValue(const std::string& text);
+// Query parameter value, percent-encoded.
+std::string UrlValue(const std::string& text) {
+  std::string out;
+  for (unsigned char c : text) {
+    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == ',') {
+      out.push_back(static_cast<char>(c));
+    } else {
+      char hex[4];
+      std::snprintf(hex, sizeof hex, "%%%02X", c);
+      out += hex;
+    }
+  }
+  return out;
+}
 
 int EvalEntropy(const ServerAddress& server, const Args& args) {
   std::string text;
@@ -739,20 +752,6 @@ int ReplayBreezy(const ServerAddress& server, const Args& args) {
 
 // ---- initial guesses, merging, comparison (docs/merging.md) ---------------------------------------
 
-// Query parameter value, percent-encoded.
-std::string UrlValue(const std::string& text) {
-  std::string out;
-  for (unsigned char c : text) {
-    if (std::isalnum(c) || c == '-' || c == '_' || c == '.' || c == '~' || c == ',') {
-      out.push_back(static_cast<char>(c));
-    } else {
-      char hex[4];
-      std::snprintf(hex, sizeof hex, "%%%02X", c);
-      out += hex;
-    }
-  }
-  return out;
-}
 
 int InitialGuessUpload(const ServerAddress& server, const Args& args) {
   args.ExpectPositional(1, "a model file: mapfuse initial-guess upload FILE --map ID");

@@ -50,8 +50,8 @@ rbpf::RbpfOptions ParseRbpfOptions(const json& object) {
   const std::string where = "pose_source";
   RejectUnknownKeys(object,
                     {"kind", "particles", "resolution_m", "motion", "matcher", "linear_update_m", "angular_update_rad",
-                     "match_gate_sigma", "sample_proposal", "resample_threshold", "observation_gain", "max_usable_range_m", "max_range_m", "no_return",
-                     "log_odds_hit", "log_odds_miss", "log_odds_min", "log_odds_max", "max_odometry_step_m",
+                     "match_gate_sigma", "sample_proposal", "resample_threshold", "observation_gain",
+                     "max_usable_range_m", "max_range_m", "no_return", "log_odds_hit", "log_odds_miss", "log_odds_min", "log_odds_max", "max_odometry_step_m",
                      "correction_tolerance_m", "correction_tolerance_rad", "seed"},
                     where);
   rbpf::RbpfOptions o;

@@ -1283,9 +1283,12 @@ void Session::SendAck(const Ready& r, uint64_t version) {
 void Session::TakeRbpfGrid(bool force) {
   const auto now = Clock::now();
   if (!force && std::chrono::duration<double>(now - rbpf_grid_taken_).count() < config_.rbpf->grid_period_s) return;
+  const size_t scans = rbpf_->scans();
+  // Already taken and stored at these scans (bye stores it, then the end of Run asks again). Only
+  // this thread writes rbpf_grid_scans_, so it reads it without the lock.
+  if (scans != 0 && scans == rbpf_grid_scans_ && scans == rbpf_grid_saved_scans_) return;
   rbpf_grid_taken_ = now;
   auto grid = std::make_shared<const core::Grid2d>(rbpf_->Grid());
-  const size_t scans = rbpf_->scans();
   {
     std::lock_guard lock(grid_mutex_);
     rbpf_grid_ = grid;
@@ -1293,8 +1296,12 @@ void Session::TakeRbpfGrid(bool force) {
   }
   // Stored at the end and every kGridSavePeriodS meanwhile, so that the grid outlives the session
   // and a crash loses at most that much of it (GET .../grid answers from the store then).
-  if (scans == 0 || (!force && std::chrono::duration<double>(now - rbpf_grid_saved_).count() < kGridSavePeriodS)) return;
+  if (scans == 0 || scans == rbpf_grid_saved_scans_ ||
+      (!force && std::chrono::duration<double>(now - rbpf_grid_saved_).count() < kGridSavePeriodS)) {
+    return;
+  }
   rbpf_grid_saved_ = now;
+  rbpf_grid_saved_scans_ = scans;
   try {
     hub_.service().store().SaveSessionGrid(map_id_, id_, *grid, scans);
   } catch (const core::Error&) {

@@ -260,6 +260,7 @@ class Session : public std::enable_shared_from_this<Session> {
   uint64_t rbpf_corrections_ = 0;
   std::chrono::steady_clock::time_point rbpf_grid_taken_;
   std::chrono::steady_clock::time_point rbpf_grid_saved_;  ///< last SaveSessionGrid
+  size_t rbpf_grid_saved_scans_ = 0;                       ///< the scans of that grid
   std::atomic<bool> rbpf_correction_in_flight_{false};
   std::mutex grid_mutex_;  // guards the two below
   std::shared_ptr<const core::Grid2d> rbpf_grid_;

@@ -45,6 +45,7 @@ add_compile_options(-Wall -Wextra -Wno-unused-parameter)
 
 add_subdirectory(core)
 add_subdirectory(core/rbpf)  # mapfuse_rbpf: the laser SLAM filter (issue 12)
+add_subdirectory(core/vslam)  # mapfuse_vslam: RGB-D SLAM (issue 13)
 add_subdirectory(storage)
 add_subdirectory(api)
 if(MAPFUSE_FUZZ)

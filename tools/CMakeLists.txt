@@ -27,5 +27,6 @@ target_link_libraries(mapfuse_tools
 add_executable(mapfuse main.cpp src/client.cpp)
 target_include_directories(mapfuse PRIVATE src)
 target_include_directories(mapfuse SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(mapfuse PRIVATE mapfuse_tools nlohmann_json::nlohmann_json Boost::boost Threads::Threads
+# mapfuse_vslam: the TUM ATE/RPE of `eval ate|rpe` (pure functions).
+target_link_libraries(mapfuse PRIVATE mapfuse_tools mapfuse_vslam nlohmann_json::nlohmann_json Boost::boost Threads::Threads
   ${OpenCV_LIBS})

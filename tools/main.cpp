@@ -14,6 +14,7 @@
 #include <limits>
 #include <map>
 #include <memory>
+#include <Eigen/Geometry>
 #include <nlohmann/json.hpp>
 #include <optional>
 #include <set>
@@ -28,6 +29,8 @@
 #include "mapfuse/tools/replay.h"
 #include "mapfuse/tools/text.h"
 #include "mapfuse/tools/tum.h"
+#include "mapfuse/core/error.h"
+#include "mapfuse/vslam/evaluation.h"
 #include "render.h"
 
 namespace mapfuse::tools {
@@ -81,6 +84,11 @@ constexpr const char* kUsage =
          [--max-separation 50] [--max-stamp-gap 0.01] [--max-frames N]
          (files: CARMEN .log/.log.gz (FLASER poses, at the stamps replay sends) or TUM; with
          --odometry-noise, also the noisy odometry replay --pose-source rbpf sends for REFERENCE)
+  eval ate REFERENCE ESTIMATE [--max-difference 0.02] [--offset S] [--align rigid|sim3|none] [--json]
+         (TUM files; evaluate_ate.py: greedy stamp association, Horn alignment, position RMSE etc.)
+  eval rpe REFERENCE ESTIMATE [--delta 1] [--delta-unit s|m|rad|deg|f] [--all-pairs]
+         [--max-pairs 10000] [--seed S] [--offset S] [--json]
+         (evaluate_rpe.py --fixed_delta: drift per second / metre / ... of the estimate)
   eval entropy FILE.json | --map ID [--session SID | --z-min Z --z-max Z --version V]
          (mean occupancy entropy of a 2D grid's known cells, bits; lower = crisper: a grid JSON
          file, a map's slab grid with values=percent, or an RBPF session's grid)
@@ -660,6 +668,119 @@ int EvalRelations(const Args& args) {
   return kExitOk;
 }
 
+std::vector<vslam::StampedPose> ReadTumPoses(const std::string& path) {
+  std::vector<vslam::StampedPose> out;
+  for (const TumPose& p : ReadTumTrajectory(path)) {
+    vslam::StampedPose pose;
+    pose.stamp_ns = p.stamp_ns;
+    pose.T_world_camera.translation() = Eigen::Vector3d(p.T_map_camera[0], p.T_map_camera[1], p.T_map_camera[2]);
+    pose.T_world_camera.linear() =
+        Eigen::Quaterniond(p.T_map_camera[6], p.T_map_camera[3], p.T_map_camera[4], p.T_map_camera[5]).toRotationMatrix();
+    out.push_back(pose);
+  }
+  return out;
+}
+
+nlohmann::json SummaryJson(const vslam::ErrorSummary& s, double unit) {
+  return {{"rmse", s.rmse * unit}, {"mean", s.mean * unit}, {"median", s.median * unit}, {"std", s.std * unit},
+          {"min", s.min * unit},   {"max", s.max * unit}};
+}
+
+// The lines evaluate_ate.py / evaluate_rpe.py --verbose print, so that figures compare at a glance.
+void PrintSummary(const std::string& prefix, const vslam::ErrorSummary& s, double unit, const char* unit_name) {
+  const std::pair<const char*, double> rows[] = {{"rmse", s.rmse}, {"mean", s.mean}, {"median", s.median},
+                                                 {"std", s.std},   {"min", s.min},   {"max", s.max}};
+  for (const auto& [name, value] : rows) std::printf("%s.%s %f %s\n", prefix.c_str(), name, value * unit, unit_name);
+}
+
+// Runs an evaluation, turning its bad-input errors (too few matches...) into the CLI's input errors.
+template <typename F>
+auto Evaluate(F&& f) {
+  try {
+    return f();
+  } catch (const core::Error& e) {
+    throw InputError(e.reason() + ": " + e.what());
+  }
+}
+
+int EvalAte(const Args& args) {
+  if (args.positional().size() != 2) throw UsageError("eval ate takes REFERENCE and ESTIMATE (TUM files)");
+  vslam::AteOptions options;
+  options.association.max_difference_s = args.Number("max-difference", options.association.max_difference_s);
+  options.association.offset_s = args.Number("offset", 0.0);
+  if (!(options.association.max_difference_s >= 0)) throw UsageError("--max-difference must be >= 0");
+  const std::string align = args.Value("align").value_or("rigid");
+  if (align == "rigid") {
+    options.alignment = vslam::Alignment::kRigid;
+  } else if (align == "sim3") {
+    options.alignment = vslam::Alignment::kSimilarity;
+  } else if (align == "none") {
+    options.alignment = vslam::Alignment::kNone;
+  } else {
+    throw UsageError("--align is rigid, sim3 or none, not '" + align + "'");
+  }
+  const auto reference = ReadTumPoses(args.positional()[0]);
+  const auto estimate = ReadTumPoses(args.positional()[1]);
+  const vslam::AteResult r = Evaluate([&] { return vslam::ComputeAte(reference, estimate, options); });
+  if (args.Flag("json")) {
+    const Eigen::Quaterniond q(r.T_reference_estimate.linear());
+    const Eigen::Vector3d t = r.T_reference_estimate.translation();
+    nlohmann::json out = {{"compared_pose_pairs", r.translation_m.count},
+                          {"reference_poses", r.reference_poses},
+                          {"estimate_poses", r.estimate_poses},
+                          {"absolute_translational_error_m", SummaryJson(r.translation_m, 1.0)},
+                          {"T_reference_estimate", {t.x(), t.y(), t.z(), q.x(), q.y(), q.z(), q.w()}},
+                          {"scale", r.scale}};
+    std::printf("%s\n", out.dump(2).c_str());
+    return kExitOk;
+  }
+  std::printf("compared_pose_pairs %zu pairs\n", r.translation_m.count);
+  PrintSummary("absolute_translational_error", r.translation_m, 1.0, "m");
+  if (options.alignment == vslam::Alignment::kSimilarity) std::printf("scale %f\n", r.scale);
+  return kExitOk;
+}
+
+int EvalRpe(const Args& args) {
+  if (args.positional().size() != 2) throw UsageError("eval rpe takes REFERENCE and ESTIMATE (TUM files)");
+  vslam::RpeOptions options;
+  options.delta = args.Number("delta", 1.0);
+  if (!(options.delta > 0) || !std::isfinite(options.delta)) throw UsageError("--delta must be > 0");
+  const std::string unit = args.Value("delta-unit").value_or("s");
+  if (unit == "s") {
+    options.unit = vslam::DeltaUnit::kSeconds;
+  } else if (unit == "m") {
+    options.unit = vslam::DeltaUnit::kMetres;
+  } else if (unit == "rad") {
+    options.unit = vslam::DeltaUnit::kRadians;
+  } else if (unit == "deg") {
+    options.unit = vslam::DeltaUnit::kRadians;
+    options.delta *= M_PI / 180;
+  } else if (unit == "f") {
+    options.unit = vslam::DeltaUnit::kFrames;
+  } else {
+    throw UsageError("--delta-unit is s, m, rad, deg or f, not '" + unit + "'");
+  }
+  options.fixed_delta = !args.Flag("all-pairs");
+  options.max_pairs = static_cast<size_t>(args.Integer("max-pairs", 0, 100'000'000).value_or(10'000));
+  options.seed = static_cast<uint64_t>(args.Integer("seed", 0, std::numeric_limits<int64_t>::max()).value_or(1));
+  options.offset_s = args.Number("offset", 0.0);
+  const auto reference = ReadTumPoses(args.positional()[0]);
+  const auto estimate = ReadTumPoses(args.positional()[1]);
+  const vslam::RpeResult r = Evaluate([&] { return vslam::ComputeRpe(reference, estimate, options); });
+  if (args.Flag("json")) {
+    nlohmann::json out = {{"compared_pose_pairs", r.translation_m.count},
+                          {"pairs_skipped", r.pairs_skipped},
+                          {"translational_error_m", SummaryJson(r.translation_m, 1.0)},
+                          {"rotational_error_deg", SummaryJson(r.rotation_rad, 180 / M_PI)}};
+    std::printf("%s\n", out.dump(2).c_str());
+    return kExitOk;
+  }
+  std::printf("compared_pose_pairs %zu pairs\n", r.translation_m.count);
+  PrintSummary("translational_error", r.translation_m, 1.0, "m");
+  PrintSummary("rotational_error", r.rotation_rad, 180 / M_PI, "deg");
+  return kExitOk;
+}
+
 // Query parameter value, percent-encoded.
 std::string UrlValue(const std::string& text) {
   std::string out;
@@ -999,6 +1120,12 @@ int Main(std::vector<std::string> tokens) {
   if (group == "eval" && command == "relations") {
     const Args args = parse({"odometry-noise", "seed", "random-pairs", "max-separation", "max-stamp-gap", "max-frames"}, {});
     return EvalRelations(args);
+  }
+  if (group == "eval" && command == "ate") {
+    return EvalAte(parse({"max-difference", "offset", "align"}, {"json"}));
+  }
+  if (group == "eval" && command == "rpe") {
+    return EvalRpe(parse({"delta", "delta-unit", "max-pairs", "seed", "offset"}, {"all-pairs", "json"}));
   }
   if (group == "eval" && command == "entropy") {
     const Args args = parse({"map", "session", "z-min", "z-max", "version"}, {});

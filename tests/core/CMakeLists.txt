@@ -24,3 +24,4 @@ mapfuse_test(core_test
 target_include_directories(core_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
 target_link_libraries(core_test PRIVATE mapfuse_core mapfuse_octomap opencv_core opencv_imgcodecs ${PCL_LIBRARIES})
 add_subdirectory(rbpf)  # rbpf_test (core/rbpf)
+add_subdirectory(vslam)  # vslam_test (core/vslam)

@@ -191,6 +191,47 @@ TEST_F(CliTest, ReplayCarmenWithRbpfAndEvalRelations) {
   EXPECT_EQ(Cli("eval relations").status, 2);
 }
 
+// `eval ate|rpe` print what the TUM benchmark's evaluate_ate.py / evaluate_rpe.py print; fr2/desk's ORB
+// estimate gives the script's published 2223 pairs and 0.008144 m (the data's SOURCE.md).
+TEST(CliEvalTest, AteAndRpeOnTheTumTrajectories) {
+  const std::filesystem::path gt = MAPFUSE_REQUIRE_DATA("tum-rgbd-trajectories/fr2_desk_groundtruth.txt");
+  const std::filesystem::path orb = MAPFUSE_REQUIRE_DATA("tum-rgbd-trajectories/fr2_desk_ORB.txt");
+  const std::filesystem::path xyz = MAPFUSE_REQUIRE_DATA("tum-rgbd-trajectories/freiburg1_xyz-groundtruth.txt");
+  const std::filesystem::path slam = MAPFUSE_REQUIRE_DATA("tum-rgbd-trajectories/freiburg1_xyz-rgbdslam.txt");
+  const CliRun ate = Cli("eval ate " + gt.string() + " " + orb.string(), /*stdout_only=*/true);
+  ASSERT_EQ(ate.status, 0) << ate.output;
+  EXPECT_NE(ate.output.find("compared_pose_pairs 2223 pairs\n"), std::string::npos) << ate.output;
+  EXPECT_NE(ate.output.find("absolute_translational_error.rmse 0.008144 m\n"), std::string::npos) << ate.output;
+
+  const CliRun sim3 = Cli("eval ate " + xyz.string() + " " + slam.string() + " --align sim3 --json", true);
+  ASSERT_EQ(sim3.status, 0) << sim3.output;
+  const json report = json::parse(sim3.output);
+  EXPECT_EQ(report["compared_pose_pairs"], 786);
+  EXPECT_NEAR(report["absolute_translational_error_m"]["rmse"].get<double>(), 0.013394, 1e-6);
+  EXPECT_NEAR(report["scale"].get<double>(), 1.0079, 5e-5);
+
+  const CliRun rpe = Cli("eval rpe " + xyz.string() + " " + slam.string() + " --json", true);
+  ASSERT_EQ(rpe.status, 0) << rpe.output;
+  const json drift = json::parse(rpe.output);
+  EXPECT_EQ(drift["compared_pose_pairs"], 753);
+  EXPECT_NEAR(drift["translational_error_m"]["rmse"].get<double>(), 0.021217, 1e-6);
+  EXPECT_NEAR(drift["rotational_error_deg"]["rmse"].get<double>(), 0.934480, 1e-6);
+  // Per metre of the estimate's path: fewer pairs (fr1/xyz moves ~0.2 m/s), larger errors per pair.
+  const CliRun per_metre = Cli("eval rpe " + xyz.string() + " " + slam.string() + " --delta-unit m --json", true);
+  ASSERT_EQ(per_metre.status, 0) << per_metre.output;
+  EXPECT_LT(json::parse(per_metre.output)["compared_pose_pairs"].get<int>(), 753);
+
+  // Nothing associates (fr1 against fr2 stamps): a clear input error, exit 1; bad options: usage, exit 2.
+  const CliRun none = Cli("eval ate " + xyz.string() + " " + orb.string());
+  EXPECT_EQ(none.status, 1) << none.output;
+  EXPECT_NE(none.output.find("too_few_matches"), std::string::npos) << none.output;
+  EXPECT_EQ(Cli("eval ate " + gt.string()).status, 2);
+  EXPECT_EQ(Cli("eval ate " + gt.string() + " " + orb.string() + " --align affine").status, 2);
+  EXPECT_EQ(Cli("eval rpe " + gt.string() + " " + orb.string() + " --delta 0").status, 2);
+  EXPECT_EQ(Cli("eval rpe " + gt.string() + " " + orb.string() + " --delta-unit yards").status, 2);
+  EXPECT_EQ(Cli("eval rpe " + gt.string() + " /nonexistent.txt").status, 1);
+}
+
 TEST_F(CliTest, ReplayBreezyWithWheelOdometry) {
   const std::filesystem::path log = MAPFUSE_REQUIRE_DATA(kBreezyExp1);
   const int64_t id = CreateMap("mines");

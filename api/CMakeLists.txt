@@ -15,6 +15,7 @@ add_library(mapfuse_api
   src/stream_codec.cpp
   src/stream_session.cpp
   src/rbpf_pose_source.cpp
+  src/rgbd_slam_pose_source.cpp
   src/version_feed.cpp
   src/trajectory.cpp
   src/auth.cpp
@@ -25,4 +26,4 @@ target_include_directories(mapfuse_api SYSTEM PRIVATE ${PCL_INCLUDE_DIRS} ${Open
 target_compile_definitions(mapfuse_api PRIVATE ${PCL_DEFINITIONS})
 target_link_libraries(mapfuse_api
   PUBLIC mapfuse_storage mapfuse_core
-  PRIVATE mapfuse_rbpf mapfuse_octomap nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS} PkgConfig::PROMETHEUS_CPP PkgConfig::ZSTD OpenSSL::Crypto Threads::Threads)
+  PRIVATE mapfuse_rbpf mapfuse_vslam mapfuse_octomap nlohmann_json::nlohmann_json ${PCL_LIBRARIES} ${OpenCV_LIBS} PkgConfig::PROMETHEUS_CPP PkgConfig::ZSTD OpenSSL::Crypto Threads::Threads)

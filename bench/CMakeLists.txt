@@ -75,3 +75,10 @@ add_executable(rbpf_bench rbpf_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/carme
 target_include_directories(rbpf_bench PRIVATE ${CMAKE_SOURCE_DIR}/tests)
 target_compile_definitions(rbpf_bench PRIVATE MAPFUSE_DEFAULT_DATA_DIR="${MAPFUSE_BENCH_DATA_DIR}")
 target_link_libraries(rbpf_bench PRIVATE mapfuse_rbpf ZLIB::ZLIB)
+
+# RGB-D SLAM on the simulated textured sequences (issue 13, docs/rgbd-slam.md).
+find_package(OpenCV REQUIRED COMPONENTS core imgproc)
+add_executable(vslam_bench vslam_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp)
+target_include_directories(vslam_bench PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+target_include_directories(vslam_bench SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(vslam_bench PRIVATE mapfuse_vslam mapfuse_core mapfuse_octomap ${OpenCV_LIBS})

@@ -58,6 +58,8 @@ const char* PoseSourceName(PoseSource source) {
       return "odometry";
     case PoseSource::kRbpf:
       return "rbpf";
+    case PoseSource::kRgbdSlam:
+      return "rgbd_slam";
   }
   return "client";
 }
@@ -101,17 +103,28 @@ SessionConfig ParseHello(const json& hello) {
       c.pose_source = PoseSource::kOdometry;
     } else if (ps->is_object()) {
       const json* kind = Member(*ps, "kind");
-      if (kind == nullptr || *kind != "rbpf") BadHello("pose_source.kind must be \"rbpf\"");
-      c.pose_source = PoseSource::kRbpf;
-      c.rbpf.emplace();
-      c.rbpf->filter = ParseRbpfOptions(*ps);
+      if (kind != nullptr && *kind == "rbpf") {
+        c.pose_source = PoseSource::kRbpf;
+        c.rbpf.emplace();
+        c.rbpf->filter = ParseRbpfOptions(*ps);
+      } else if (kind != nullptr && *kind == "rgbd_slam") {
+        c.pose_source = PoseSource::kRgbdSlam;
+        c.rgbd_slam = ParseRgbdSlamOptions(*ps);
+      } else {
+        BadHello("pose_source.kind must be \"rbpf\" or \"rgbd_slam\"");
+      }
     } else {
-      BadHello("pose_source must be \"client\", \"odometry\" or {\"kind\": \"rbpf\", ...}");
+      BadHello("pose_source must be \"client\", \"odometry\", {\"kind\": \"rbpf\", ...} or {\"kind\": \"rgbd_slam\", ...}");
     }
   }
   if (const json* ip = Member(hello, "initial_pose")) {
-    if (c.pose_source != PoseSource::kRbpf) BadHello("initial_pose is for pose_source rbpf (odometry sessions give T_map_odom)");
-    c.rbpf->T_map_base_initial = PoseJson(*ip, "initial_pose");
+    if (c.pose_source == PoseSource::kRbpf) {
+      c.rbpf->T_map_base_initial = PoseJson(*ip, "initial_pose");
+    } else if (c.pose_source == PoseSource::kRgbdSlam) {
+      c.rgbd_slam->T_map_base_initial = PoseJson(*ip, "initial_pose");
+    } else {
+      BadHello("initial_pose is for pose_source rbpf or rgbd_slam (odometry sessions give T_map_odom)");
+    }
   }
   if (const json* t = Member(hello, "T_map_odom")) c.T_map_odom = PoseJson(*t, "T_map_odom");
   c.pose_timeout_s = Number(hello, "pose_timeout_s", c.pose_timeout_s, "hello");
@@ -182,6 +195,20 @@ SessionConfig ParseHello(const json& hello) {
       }
     }
     if (lasers != 1) BadHello("pose_source rbpf needs exactly one laser sensor (it has " + std::to_string(lasers) + ")");
+  }
+  if (c.pose_source == PoseSource::kRgbdSlam) {
+    size_t depths = 0, colors = 0;
+    for (const auto& [id, sensor] : c.sensors) {
+      if (sensor.type == SensorType::kDepth) {
+        ++depths;
+        c.slam_depth = id;
+      }
+      colors += sensor.type == SensorType::kColor;
+    }
+    if (depths != 1 || colors != 1) {
+      BadHello("pose_source rgbd_slam needs exactly one depth and one color sensor (it has " + std::to_string(depths) +
+               " and " + std::to_string(colors) + ")");
+    }
   }
   if (const json* f = Member(hello, "filters")) {
     if (!f->is_object()) BadHello("filters must be an object");
@@ -601,6 +628,10 @@ void Session::Start() {
   started_ms_ = std::chrono::duration_cast<std::chrono::milliseconds>(
                     std::chrono::system_clock::now().time_since_epoch())
                     .count();
+  if (config_.rgbd_slam) {
+    const SensorConfig& camera = config_.sensors.at(config_.slam_depth);
+    slam_ = std::make_unique<RgbdSlamPoseSource>(*config_.rgbd_slam, camera.T_base_sensor, camera.intrinsics);
+  }
   if (config_.rbpf) {
     rbpf_ = std::make_unique<RbpfPoseSource>(*config_.rbpf, config_.sensors.at(config_.rbpf_laser).T_base_sensor);
   }
@@ -906,6 +937,7 @@ void Session::Process(Item& item) {
       SettleRbpfCorrections(kByeCorrectionWaitS);
       TakeRbpfGrid(true);  // stored before bye is answered
     }
+    if (item.kind == Item::kBye && slam_) SettleRbpfCorrections(kByeCorrectionWaitS);
     {
       std::lock_guard lock(mutex_);
       if (item.kind == Item::kShutdown) {
@@ -929,7 +961,7 @@ void Session::Process(Item& item) {
   try {
     if (!Prepare(item, ready, wait_for)) {
       const int64_t stamp = wait_for.value_or(0);
-      waiting_.push_back({std::move(item), stamp});
+      waiting_.push_back({std::move(item), stamp, Clock::now()});
       in_pipeline_ = batch_.size() + waiting_.size();
       return;
     }
@@ -982,7 +1014,11 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
     return true;
   }
   if (header.type == FrameType::kColor) {
-    ValidateColor(payload);
+    if (slam_) {
+      slam_->AddColor(header.stamp_ns, payload);  // the tracker's grey image (retried waiting depth frames find it)
+    } else {
+      ValidateColor(payload);
+    }
     ready.fuses = false;
     return true;
   }
@@ -994,9 +1030,37 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
   // The pose of the base at the frame's stamp.
   core::Pose3 T_map_base;
   std::optional<core::LaserScan> rbpf_laser_scan;  // decoded once when the filter reads it
+  std::optional<DepthImage> slam_depth;  // decoded once when the tracker reads it
   if (config_.pose_source == PoseSource::kClient) {
     const auto pose = ReadPose(header, item.bytes);
     if (!pose) ThrowInvalid("missing_pose", "pose_source client: every sensor frame needs a pose block");
+    T_map_base = *pose;
+  } else if (config_.pose_source == PoseSource::kRgbdSlam) {
+    if (header.type != FrameType::kDepth || sensor.id != config_.slam_depth) {
+      ThrowInvalid("invalid_frame", "pose_source rgbd_slam fuses its depth sensor's frames only");
+    }
+    switch (slam_->FindColor(header.stamp_ns)) {
+      case RgbdSlamPoseSource::ColorLookup::kFound:
+        break;
+      case RgbdSlamPoseSource::ColorLookup::kMissing:
+        ThrowInvalid("missing_color", "no colour image within max_color_diff_s of the depth frame's stamp");
+      case RgbdSlamPoseSource::ColorLookup::kNotYet:
+        wait_for = header.stamp_ns;
+        return false;
+    }
+    slam_depth = DecodeDepth(payload, sensor.intrinsics);
+    RgbdTrackOutcome outcome;
+    const std::optional<core::Pose3> pose =
+        slam_->OnDepth(item.seq, header.stamp_ns, slam_depth->pixels, slam_depth->depth_scale, outcome);
+    ready.inliers = outcome.inliers;
+    if (!pose) {
+      // Not trusted: acknowledged as such and not fused at a guessed pose.
+      ready.fuses = false;
+      ready.tracking = "tracking_lost";
+      return true;
+    }
+    ready.tracking = outcome.relocalised ? "relocalised" : "tracked";
+    if (outcome.loop_closed) rbpf_correction_due_ = true;
     T_map_base = *pose;
   } else {
     core::Pose3 T_odom_base;
@@ -1035,7 +1099,7 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
   core::Points3f points_sensor;
   double max_range = sensor.max_range_m > 0 ? sensor.max_range_m : -1.0;
   if (header.type == FrameType::kDepth) {
-    const DepthImage depth = DecodeDepth(payload, sensor.intrinsics);
+    const DepthImage depth = slam_depth ? std::move(*slam_depth) : DecodeDepth(payload, sensor.intrinsics);
     core::DepthOptions options;
     options.min_range_m = sensor.min_range_m;
     options.max_range_m = sensor.max_range_m;
@@ -1087,8 +1151,14 @@ void Session::RetryWaiting(bool timeout_only) {
   const auto now = Clock::now();
   while (!waiting_.empty()) {
     Waiting& w = waiting_.front();
-    if (std::chrono::duration<double>(now - w.item.arrived).count() > config_.pose_timeout_s) {
-      SendError(w.item.seq, "no_pose", "no odometry at the frame's stamp arrived within pose_timeout_s");
+    // Timed out from when it began to wait, not from its arrival: a backlog in the queue is not
+    // the odometry's (or colour image's) fault.
+    if (std::chrono::duration<double>(now - w.since).count() > config_.pose_timeout_s) {
+      if (slam_) {
+        SendError(w.item.seq, "missing_color", "no colour image at the depth frame's stamp arrived within pose_timeout_s");
+      } else {
+        SendError(w.item.seq, "no_pose", "no odometry at the frame's stamp arrived within pose_timeout_s");
+      }
       waiting_.pop_front();
       continue;
     }
@@ -1187,9 +1257,11 @@ void Session::Commit() {
       SendAck(r, version);
     }
   }
-  if (rbpf_) {
+  if (rbpf_ || slam_) {
     for (const auto& r : batch) {
-      if (r.fuses && !was_refused(r.seq)) rbpf_->MarkCommitted(r.seq);
+      if (!r.fuses || was_refused(r.seq)) continue;
+      if (rbpf_) rbpf_->MarkCommitted(r.seq);
+      if (slam_) slam_->MarkCommitted(r.seq);
     }
     MaybeSendRbpfCorrection();
   }
@@ -1277,6 +1349,14 @@ void Session::SendAck(const Ready& r, uint64_t version) {
     ack["T_map_base"] = json(std::vector<double>(a.begin(), a.end()));
     if (r.n_eff) ack["n_eff"] = *r.n_eff;
   }
+  if (config_.pose_source == PoseSource::kRgbdSlam && r.tracking != nullptr) {
+    ack["tracking"] = r.tracking;
+    ack["inliers"] = r.inliers;
+    if (r.fuses) {
+      const auto a = core::PoseToArray(r.T_map_base);
+      ack["T_map_base"] = json(std::vector<double>(a.begin(), a.end()));
+    }
+  }
   Send(ack.dump());
 }
 
@@ -1317,7 +1397,7 @@ std::shared_ptr<const core::Grid2d> Session::RbpfGrid(size_t* scans) {
 }
 
 void Session::SettleRbpfCorrections(double max_wait_s) {
-  if (!rbpf_ || hub_.refusion() == nullptr) return;
+  if ((!rbpf_ && !slam_) || hub_.refusion() == nullptr) return;
   const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(max_wait_s));
   auto idle = [&] {
     while (rbpf_correction_in_flight_.load() && Clock::now() < deadline) {
@@ -1332,12 +1412,14 @@ void Session::SettleRbpfCorrections(double max_wait_s) {
 }
 
 void Session::MaybeSendRbpfCorrection() {
-  if (!rbpf_ || !rbpf_correction_due_ || rbpf_correction_in_flight_.load() || hub_.refusion() == nullptr) return;
-  std::vector<storage::NodePose> poses = rbpf_->CorrectedPoses(id_);
+  if ((!rbpf_ && !slam_) || !rbpf_correction_due_ || rbpf_correction_in_flight_.load() || hub_.refusion() == nullptr) {
+    return;
+  }
+  std::vector<storage::NodePose> poses = rbpf_ ? rbpf_->CorrectedPoses(id_) : slam_->CorrectedPoses(id_);
   rbpf_correction_due_ = false;
   if (poses.empty()) return;
   rbpf_correction_in_flight_ = true;
-  const std::string correction_id = "rbpf-" + std::to_string(++rbpf_corrections_);
+  const std::string correction_id = (rbpf_ ? "rbpf-" : "slam-") + std::to_string(++rbpf_corrections_);
   std::weak_ptr<Session> weak = weak_from_this();
   try {
     hub_.refusion()->Submit(map_id_, std::move(poses), [weak, correction_id](const CorrectionOutcome& outcome) {
@@ -1350,7 +1432,7 @@ void Session::MaybeSendRbpfCorrection() {
     // Refused before queueing (a re-fusion busy with too much, shutting down): tried again after
     // the next scan that moves the trajectory.
     rbpf_correction_in_flight_ = false;
-    SendError(std::nullopt, e.reason(), std::string("rbpf correction not sent: ") + e.what());
+    SendError(std::nullopt, e.reason(), std::string(rbpf_ ? "rbpf" : "slam") + " correction not sent: " + e.what());
   }
 }
 

@@ -25,6 +25,7 @@
 #include "mapfuse/core/sensor.h"
 #include "map_service.h"
 #include "rbpf_pose_source.h"
+#include "rgbd_slam_pose_source.h"
 #include "stream_codec.h"
 #include "trajectory.h"
 
@@ -32,7 +33,7 @@ namespace mapfuse::api {
 
 struct CorrectionOutcome;  // refusion.h
 
-enum class PoseSource { kClient, kOdometry, kRbpf };
+enum class PoseSource { kClient, kOdometry, kRbpf, kRgbdSlam };
 enum class SensorType { kDepth, kLaser, kCloud, kColor };
 
 struct SensorConfig {
@@ -52,6 +53,8 @@ struct SessionConfig {
   core::Pose3 T_map_odom = core::Pose3::Identity();
   std::optional<RbpfSourceConfig> rbpf;  ///< pose_source rbpf: the filter's options and initial_pose
   uint16_t rbpf_laser = 0;               ///< pose_source rbpf: the laser sensor the filter reads
+  std::optional<RgbdSlamSourceConfig> rgbd_slam;  ///< pose_source rgbd_slam: the tracker's options
+  uint16_t slam_depth = 0;                        ///< pose_source rgbd_slam: its depth sensor
   std::map<uint16_t, SensorConfig> sensors;
   core::FilterOptions filters;
   bool pass_through_in_map = true;
@@ -187,10 +190,14 @@ class Session : public std::enable_shared_from_this<Session> {
     core::Pose3 T_map_base = core::Pose3::Identity();
     std::shared_ptr<const core::RelativeScan> relative;  ///< what the log stores (points_map derive from it)
     std::optional<double> n_eff;  ///< pose_source rbpf, a scan the filter updated on: N_eff after it
+    /// pose_source rgbd_slam, a depth frame: "tracked", "relocalised" or "tracking_lost" (not fused)
+    const char* tracking = nullptr;
+    int inliers = 0;
   };
-  struct Waiting {  // a frame waiting for odometry at its stamp
+  struct Waiting {  // a frame waiting for odometry (or, rgbd_slam, its colour image) at its stamp
     Item item;
     int64_t stamp_ns = 0;
+    std::chrono::steady_clock::time_point since;  ///< when the worker first found it must wait
   };
 
   void Run();
@@ -255,6 +262,7 @@ class Session : public std::enable_shared_from_this<Session> {
 
   // worker thread only
   std::unique_ptr<RbpfPoseSource> rbpf_;
+  std::unique_ptr<RgbdSlamPoseSource> slam_;  // pose_source rgbd_slam; its corrections use the rbpf_ fields below
   bool rbpf_correction_due_ = false;
   size_t rbpf_first_changed_scan_ = SIZE_MAX;
   uint64_t rbpf_corrections_ = 0;

@@ -21,6 +21,7 @@ mapfuse_test(e2e_test
   startup_test.cpp
   ../testing/tls_client.cpp
   rbpf_stream_test.cpp
+  rgbd_slam_stream_test.cpp
   ../testing/carmen_log.cpp
 )
 target_include_directories(e2e_test SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
@@ -33,3 +34,7 @@ find_package(ZLIB REQUIRED)
 target_link_libraries(e2e_test PRIVATE mapfuse_rbpf ZLIB::ZLIB)
 # transport_test's HTTPS/WSS clients (tests/testing/tls_client.*): Beast over OpenSSL.
 target_link_libraries(e2e_test PRIVATE Boost::boost OpenSSL::SSL OpenSSL::Crypto)
+# rgbd_slam_stream_test: PNG colour frames (OpenCV) and the TUM ATE of core/vslam.
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs)
+target_include_directories(e2e_test SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(e2e_test PRIVATE mapfuse_vslam ${OpenCV_LIBS})

@@ -69,6 +69,8 @@ constexpr const char* kUsage =
 
   replay tum DIR --map ID [--fx F --fy F --cx C --cy C] [--depth-scale 5000] [--stride K]
          [--max-frames N] [--color] [--min-range M] [--max-range M] [--max-pose-gap S]
+         [--pose-source client|rgbd_slam (no poses sent: the server tracks the camera; colour sent)]
+         [--slam-options JSON (more pose_source fields, docs/rgbd-slam.md)]
   replay carmen LOG --map ID [--pose-source client|odometry|rbpf] [--max-range 30] [--laser-height 0.3]
          [--misses free|no-return]
          [--odometry-noise T,R,B (rbpf: fraction of distance, deg per m, scale bias; 0.05,2,0.02)]
@@ -529,6 +531,17 @@ int ReplayTum(const ServerAddress& server, const Args& args) {
   options.max_frames = MaxFrames(args);
   options.stride = static_cast<size_t>(args.Integer("stride", 1, 1'000'000).value_or(1));
   options.send_color = args.Flag("color");
+  if (const auto source = args.Value("pose-source")) {
+    const auto parsed = ParsePoseSource(*source);
+    if (!parsed || (*parsed != PoseSource::kClient && *parsed != PoseSource::kRgbdSlam)) {
+      throw UsageError("replay tum --pose-source is client (the ground truth) or rgbd_slam, not '" + *source + "'");
+    }
+    options.pose_source = *parsed;
+  }
+  if (const auto json = args.Value("slam-options")) {
+    if (options.pose_source != PoseSource::kRgbdSlam) throw UsageError("--slam-options is for --pose-source rgbd_slam");
+    options.slam_options_json = *json;
+  }
   options.min_range_m = args.Number("min-range");
   options.max_range_m = args.Number("max-range");
   TumAssociationOptions association_options;
@@ -547,7 +560,10 @@ int ReplayTum(const ServerAddress& server, const Args& args) {
   std::cerr << "tum: " << association.depth_images << " depth images, " << association.without_pose
             << " without a pose, sending " << frames.size() << " of " << intrinsics.width << "x"
             << intrinsics.height << (options.send_color ? " with colour" : "") << "\n";
-  SessionConfig session = TumSession(options, intrinsics);
+  if (options.pose_source == PoseSource::kRgbdSlam) {
+    std::cerr << "tum: no poses sent; the server's RGB-D SLAM tracks the camera from the first ground-truth pose\n";
+  }
+  SessionConfig session = TumSession(options, intrinsics, frames.front().T_map_camera);
   return RunSession(server, args, std::move(session),
                     TumFrameSource(std::move(frames), options, intrinsics, std::cerr), kSmallQueue);
 }
@@ -585,7 +601,7 @@ int ReplayCarmen(const ServerAddress& server, const Args& args) {
   CarmenReplayOptions options;
   if (const auto source = args.Value("pose-source")) {
     const std::optional<PoseSource> parsed = ParsePoseSource(*source);
-    if (!parsed) throw UsageError("--pose-source must be client, odometry or rbpf");
+    if (!parsed || *parsed == PoseSource::kRgbdSlam) throw UsageError("--pose-source must be client, odometry or rbpf");
     options.pose_source = *parsed;
   }
   ReadNoiseOptions(args, options);
@@ -854,7 +870,9 @@ int ReplayBreezy(const ServerAddress& server, const Args& args) {
   SessionConfig config = BreezySession(model);
   if (const auto source = args.Value("pose-source")) {
     const std::optional<PoseSource> parsed = ParsePoseSource(*source);
-    if (!parsed || *parsed == PoseSource::kClient) throw UsageError("--pose-source must be odometry or rbpf (the log has no poses)");
+    if (!parsed || *parsed == PoseSource::kClient || *parsed == PoseSource::kRgbdSlam) {
+      throw UsageError("--pose-source must be odometry or rbpf (the log has no poses)");
+    }
     config.pose_source = *parsed;
   }
   if ((args.Value("seed") || args.Value("particles")) && config.pose_source != PoseSource::kRbpf) {
@@ -1106,7 +1124,7 @@ int Main(std::vector<std::string> tokens) {
   }
   if (group == "replay" && command == "tum") {
     const Args args = parse(With(kReplayValues, {"fx", "fy", "cx", "cy", "depth-scale", "stride", "min-range",
-                                                 "max-range", "max-pose-gap"}),
+                                                 "max-range", "max-pose-gap", "pose-source", "slam-options"}),
                             With(kReplayFlags, {"color"}));
     return ReplayTum(address(), args);
   }

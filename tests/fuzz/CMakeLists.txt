@@ -18,7 +18,7 @@ find_package(OpenCV REQUIRED COMPONENTS core imgcodecs)
 # call its decoders directly: the library's own object code, nothing compiled twice.
 add_library(mapfuse_api_private INTERFACE)
 target_include_directories(mapfuse_api_private INTERFACE ${PROJECT_SOURCE_DIR}/api/src)
-target_link_libraries(mapfuse_api_private INTERFACE mapfuse_api mapfuse_rbpf nlohmann_json::nlohmann_json)
+target_link_libraries(mapfuse_api_private INTERFACE mapfuse_api mapfuse_rbpf mapfuse_vslam nlohmann_json::nlohmann_json)
 
 set(MAPFUSE_FUZZ_TARGETS)
 function(mapfuse_fuzzer name)

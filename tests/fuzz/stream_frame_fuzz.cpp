@@ -1,7 +1,8 @@
 // Binary frames of the streaming protocol (docs/protocol.md, api/src/stream_codec.h, private to
 // mapfuse_api): the header as the connection checks it, then the pose block and the payload as the
 // session's worker decodes them (depth raw / zstd / PNG, laser, cloud, odometry, colour,
-// intrinsics), and the sensor-frame points each gives (core/sensor.h) moved by the frame's pose.
+// intrinsics; a colour image's size from its header and its decoding to grey as an rgbd_slam session
+// does), and the sensor-frame points each gives (core/sensor.h) moved by the frame's pose.
 // Input: one frame, exactly as sent on the WebSocket. The depth camera's intrinsics follow the image
 // the frame announces (any size the protocol allows), so decoding reaches the pixels; the sensor's
 // range limits come from the frame's sensor id.
@@ -12,6 +13,7 @@
 
 #include "fuzz_util.h"
 #include "mapfuse/core/sensor.h"
+#include "rgbd_slam_pose_source.h"
 #include "stream_codec.h"
 
 using namespace mapfuse;
@@ -87,9 +89,25 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
         if (!T_odom_base.matrix().allFinite()) fuzz::Fail("decoded non-finite odometry");
         break;
       }
-      case api::FrameType::kColor:
+      case api::FrameType::kColor: {
         api::ValidateColor(payload);
+        // An rgbd_slam session's colour input (api/src/rgbd_slam_pose_source.h): the size from the
+        // file's header, and where it is a small image, the decoding to grey.
+        const auto size = api::ColorImageSize(payload.substr(4));
+        if (size && size->first >= 16 && size->second >= 16 && size->first <= 256 && size->second <= 256) {
+          core::CameraIntrinsics k;
+          k.width = size->first;
+          k.height = size->second;
+          k.cx = (k.width - 1) / 2.0;
+          k.cy = (k.height - 1) / 2.0;
+          api::RgbdSlamPoseSource source({}, core::Pose3::Identity(), k);
+          source.AddColor(header->stamp_ns, payload);
+          if (source.FindColor(header->stamp_ns) != api::RgbdSlamPoseSource::ColorLookup::kFound) {
+            fuzz::Fail("a decoded colour image is not found at its own stamp");
+          }
+        }
         break;
+      }
       case api::FrameType::kIntrinsics:
         core::Validate(api::DecodeIntrinsics(payload));
         break;

@@ -23,11 +23,14 @@
 #include <numbers>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "testing/data_dir.h"
+#include "testing/room_sim.h"
 #include "testing/server_process.h"
 
 namespace mapfuse::tools {
@@ -230,6 +233,84 @@ TEST(CliEvalTest, AteAndRpeOnTheTumTrajectories) {
   EXPECT_EQ(Cli("eval rpe " + gt.string() + " " + orb.string() + " --delta 0").status, 2);
   EXPECT_EQ(Cli("eval rpe " + gt.string() + " " + orb.string() + " --delta-unit yards").status, 2);
   EXPECT_EQ(Cli("eval rpe " + gt.string() + " /nonexistent.txt").status, 1);
+}
+
+// A simulated TUM sequence folder (rgb/, depth/, rgb.txt, depth.txt, groundtruth.txt as the TUM
+// benchmark lays them out) of the textured room's slow loop, replayed without poses: the server's
+// RGB-D SLAM tracks it, and `eval ate` scores the downloaded trajectory against the ground truth.
+TEST_F(CliTest, ReplayTumWithRgbdSlamAndEvalAte) {
+  constexpr size_t kFrames = 60, kStride = 3;  // 60 frames 7.9 cm apart: 4.7 m of the loop
+  const testing::RgbdSequence room = testing::MakeSlowRoomLoop();
+  const testing::PinholeIntrinsics k = testing::CameraIntrinsics(room.camera);
+  const std::filesystem::path seq = server_.dir() / "tum-sim";
+  std::filesystem::create_directories(seq / "rgb");
+  std::filesystem::create_directories(seq / "depth");
+  std::ofstream rgb_txt(seq / "rgb.txt"), depth_txt(seq / "depth.txt"), gt(seq / "groundtruth.txt");
+  rgb_txt << "# color images\n";
+  depth_txt << "# depth images\n";
+  gt << "# timestamp tx ty tz qx qy qz qw\n";
+  for (size_t n = 0; n < kFrames; ++n) {
+    const core::Pose3& pose = room.poses[n * kStride];
+    const testing::RgbdFrame f = testing::RenderRgbdFrame(room.room, pose, room.camera, 100 + n, room.colour);
+    cv::Mat rgb(f.height_px, f.width_px, CV_8UC3, const_cast<uint8_t*>(f.rgb.data())), bgr;
+    cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+    cv::Mat depth(f.height_px, f.width_px, CV_16UC1);
+    for (int i = 0; i < f.width_px * f.height_px; ++i) {
+      depth.at<uint16_t>(i / f.width_px, i % f.width_px) = static_cast<uint16_t>(std::lround(f.depth_m[i] * 5000));
+    }
+    char stamp[32];
+    std::snprintf(stamp, sizeof stamp, "%.6f", 100.0 + n / 30.0);
+    cv::imwrite((seq / "rgb" / (std::to_string(n) + ".png")).string(), bgr);
+    cv::imwrite((seq / "depth" / (std::to_string(n) + ".png")).string(), depth);
+    rgb_txt << stamp << " rgb/" << n << ".png\n";
+    depth_txt << stamp << " depth/" << n << ".png\n";
+    const Eigen::Quaterniond q(pose.linear());
+    const Eigen::Vector3d t = pose.translation();
+    gt << stamp << " " << t.x() << " " << t.y() << " " << t.z() << " " << q.x() << " " << q.y() << " " << q.z() << " "
+       << q.w() << "\n";
+  }
+  rgb_txt.close();
+  depth_txt.close();
+  gt.close();
+  const int64_t id = CreateMap("sim-room");
+  char intrinsics[160];
+  std::snprintf(intrinsics, sizeof intrinsics, " --fx %.6f --fy %.6f --cx %.6f --cy %.6f", k.fx, k.fy, k.cx, k.cy);
+  const CliRun run = Cli(server_url_ + " replay tum " + seq.string() + " --map " + std::to_string(id) + intrinsics +
+                         " --pose-source rgbd_slam --quiet");
+  ASSERT_EQ(run.status, 0) << run.output;
+  // Depth and colour frames: 120 acked, none refused.
+  EXPECT_NE(run.output.find("frames 120, acked 120, errors 0"), std::string::npos) << run.output;
+
+  const json sessions = json::parse(server_.Client().Get("/v1/maps/" + std::to_string(id) + "/sessions").body);
+  const std::string sid = sessions["sessions"][0]["id"];
+  const testing::HttpResponse tum =
+      server_.Client().Get("/v1/maps/" + std::to_string(id) + "/sessions/" + sid + "/trajectory?format=tum");
+  ASSERT_EQ(tum.status, 200);
+  const std::filesystem::path estimate = server_.dir() / "estimate.tum";
+  std::ofstream(estimate) << tum.body;
+  const CliRun ate = Cli("eval ate " + (seq / "groundtruth.txt").string() + " " + estimate.string() + " --align none --json",
+                         /*stdout_only=*/true);
+  ASSERT_EQ(ate.status, 0) << ate.output;
+  const json report = json::parse(ate.output);
+  EXPECT_EQ(report["compared_pose_pairs"], kFrames);  // every frame tracked, at its depth image's stamp
+  std::printf("replay tum --pose-source rgbd_slam: ATE rmse %.4f m over %zu frames\n",
+              report["absolute_translational_error_m"]["rmse"].get<double>(), kFrames);
+  EXPECT_LT(report["absolute_translational_error_m"]["rmse"].get<double>(), 0.03);
+  // The tracked camera moved: an arc of 4.7 m, 4.0 m from its first pose to its last (an untracked
+  // camera would stay at the initial pose and fail the ATE above too).
+  std::istringstream lines(tum.body);
+  std::string line;
+  std::vector<Eigen::Vector3d> positions;
+  while (std::getline(lines, line)) {
+    double t, x, y, z;
+    if (!line.empty() && line[0] != '#' && std::sscanf(line.c_str(), "%lf %lf %lf %lf", &t, &x, &y, &z) == 4) {
+      positions.emplace_back(x, y, z);
+    }
+  }
+  ASSERT_EQ(positions.size(), kFrames);
+  EXPECT_GT((positions.back() - positions.front()).norm(), 3.5);
+  EXPECT_EQ(Cli(server_url_ + " replay tum " + seq.string() + " --map 1 --pose-source odometry").status, 2);
+  EXPECT_EQ(Cli(server_url_ + " replay tum " + seq.string() + " --map 1 --slam-options {}").status, 2);
 }
 
 TEST_F(CliTest, ReplayBreezyWithWheelOdometry) {

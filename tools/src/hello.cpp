@@ -37,6 +37,8 @@ const char* PoseSourceName(PoseSource source) {
       return "odometry";
     case PoseSource::kRbpf:
       return "rbpf";
+    case PoseSource::kRgbdSlam:
+      return "rgbd_slam";
   }
   return "client";
 }
@@ -45,6 +47,7 @@ std::optional<PoseSource> ParsePoseSource(std::string_view name) {
   if (name == "client") return PoseSource::kClient;
   if (name == "odometry") return PoseSource::kOdometry;
   if (name == "rbpf") return PoseSource::kRbpf;
+  if (name == "rgbd_slam") return PoseSource::kRgbdSlam;
   return std::nullopt;
 }
 
@@ -59,6 +62,15 @@ std::string BuildHello(const SessionConfig& config) {
     if (!config.rbpf_options_json.empty()) {
       const json extra = json::parse(config.rbpf_options_json, nullptr, false);
       if (!extra.is_object()) throw std::invalid_argument("rbpf options must be a JSON object");
+      hello["pose_source"].update(extra);  // the server validates names and values (invalid_hello)
+    }
+    hello["initial_pose"] = PoseJson(config.initial_pose);
+  }
+  if (config.pose_source == PoseSource::kRgbdSlam) {
+    hello["pose_source"] = {{"kind", "rgbd_slam"}};
+    if (!config.rbpf_options_json.empty()) {
+      const json extra = json::parse(config.rbpf_options_json, nullptr, false);
+      if (!extra.is_object()) throw std::invalid_argument("rgbd_slam options must be a JSON object");
       hello["pose_source"].update(extra);  // the server validates names and values (invalid_hello)
     }
     hello["initial_pose"] = PoseJson(config.initial_pose);

@@ -184,10 +184,14 @@ std::vector<TumFrame> SelectTumFrames(const TumAssociation& association, const T
   return out;
 }
 
-SessionConfig TumSession(const TumReplayOptions& options, const Intrinsics& intrinsics) {
+SessionConfig TumSession(const TumReplayOptions& options, const Intrinsics& intrinsics, const Pose7& first_pose) {
   SessionConfig config;
   config.robot = "tum";
-  config.pose_source = PoseSource::kClient;
+  config.pose_source = options.pose_source == PoseSource::kRgbdSlam ? PoseSource::kRgbdSlam : PoseSource::kClient;
+  if (config.pose_source == PoseSource::kRgbdSlam) {
+    config.initial_pose = first_pose;
+    config.rbpf_options_json = options.slam_options_json;
+  }
   SensorConfig depth;
   depth.id = 0;
   depth.type = SensorType::kDepth;
@@ -197,7 +201,7 @@ SessionConfig TumSession(const TumReplayOptions& options, const Intrinsics& intr
   depth.min_range_m = options.min_range_m;
   depth.max_range_m = options.max_range_m;
   config.sensors.push_back(depth);
-  if (options.send_color) {
+  if (options.send_color || config.pose_source == PoseSource::kRgbdSlam) {
     SensorConfig color;
     color.id = 1;
     color.type = SensorType::kColor;
@@ -242,8 +246,9 @@ FrameSource TumFrameSource(std::vector<TumFrame> frames, TumReplayOptions option
       FrameMeta meta;
       meta.sensor_id = 0;
       meta.stamp_ns = frame.stamp_ns;
-      meta.T_map_base = frame.T_map_camera;
-      if (state->options.send_color && frame.color_path) {
+      const bool slam = state->options.pose_source == PoseSource::kRgbdSlam;
+      if (!slam) meta.T_map_base = frame.T_map_camera;  // the server's tracker finds the pose itself
+      if ((state->options.send_color || slam) && frame.color_path) {
         try {
           const std::string bytes = ReadFileBytes(*frame.color_path);
           const bool jpeg = bytes.size() >= 2 && static_cast<uint8_t>(bytes[0]) == 0xff &&

@@ -15,6 +15,7 @@ enum class PoseSource {
   kClient,    ///< each sensor frame carries T_map_base in its pose block
   kOdometry,  ///< the server interpolates the session's odometry messages (T_odom_base)
   kRbpf,      ///< the server's particle filter (laser + odometry), docs/rbpf.md
+  kRgbdSlam,  ///< the server's RGB-D SLAM (depth + colour frames), docs/rgbd-slam.md
 };
 
 /// `hello.sensors[].type`.
@@ -38,9 +39,9 @@ struct SessionConfig {
   Pose7 T_map_odom = kIdentityPose7;  ///< sent with PoseSource::kOdometry only
   int rbpf_particles = 30;             ///< PoseSource::kRbpf: pose_source.particles
   uint64_t rbpf_seed = 1;              ///< PoseSource::kRbpf: pose_source.seed
-  Pose7 initial_pose = kIdentityPose7;  ///< PoseSource::kRbpf: where the robot starts in the map
-  /// PoseSource::kRbpf: more pose_source fields, a JSON object (RbpfOptions by name, docs/rbpf.md),
-  /// added over particles and seed; empty = none.
+  Pose7 initial_pose = kIdentityPose7;  ///< PoseSource::kRbpf, kRgbdSlam: where the robot starts in the map
+  /// PoseSource::kRbpf, kRgbdSlam: more pose_source fields, a JSON object (RbpfOptions or
+  /// RgbdSlamOptions by name, docs/rbpf.md, docs/rgbd-slam.md), added over the defaults; empty = none.
   std::string rbpf_options_json;
   std::vector<SensorConfig> sensors;
   std::optional<double> voxel_grid_leaf_m;
@@ -52,7 +53,7 @@ struct SessionConfig {
 /// The `hello` JSON text. Thread safe.
 [[nodiscard]] std::string BuildHello(const SessionConfig& config);
 
-/// "client" / "odometry" / "rbpf"; and back (nullopt for an unknown name).
+/// "client" / "odometry" / "rbpf" / "rgbd_slam"; and back (nullopt for an unknown name).
 [[nodiscard]] const char* PoseSourceName(PoseSource source);
 [[nodiscard]] std::optional<PoseSource> ParsePoseSource(std::string_view name);
 

@@ -79,6 +79,10 @@ struct TumReplayOptions {
   size_t max_frames = 0;    ///< 0 = all
   size_t stride = 1;        ///< every stride-th associated depth image
   bool send_color = false;  ///< also send the associated colour images (sensor 1)
+  /// kClient: frames carry the ground-truth pose; kRgbdSlam: no pose (the server tracks the camera from
+  /// the first ground-truth pose on; colour is sent).
+  PoseSource pose_source = PoseSource::kClient;
+  std::string slam_options_json;  ///< kRgbdSlam: more pose_source fields (docs/rgbd-slam.md)
   std::optional<double> min_range_m;
   std::optional<double> max_range_m;
 };
@@ -88,8 +92,10 @@ struct TumReplayOptions {
                                                     const TumReplayOptions& options);
 
 /// The hello of a TUM replay: a depth camera (id 0) with T_base_sensor = identity, since the poses are
-/// the camera's; a colour camera (id 1) with send_color. `intrinsics` must carry the image size.
-[[nodiscard]] SessionConfig TumSession(const TumReplayOptions& options, const Intrinsics& intrinsics);
+/// the camera's; a colour camera (id 1) with send_color or rgbd_slam. `intrinsics` must carry the image
+/// size; `first_pose` is rgbd_slam's initial_pose.
+[[nodiscard]] SessionConfig TumSession(const TumReplayOptions& options, const Intrinsics& intrinsics,
+                                       const Pose7& first_pose = kIdentityPose7);
 
 /// Loads and encodes the frames one by one (depth image, then its colour image with send_color), with
 /// T_map_base = the camera pose. Images that cannot be read or have another size than `intrinsics` are

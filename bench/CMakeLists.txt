@@ -82,3 +82,21 @@ add_executable(vslam_bench vslam_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/roo
 target_include_directories(vslam_bench PRIVATE ${CMAKE_SOURCE_DIR}/tests)
 target_include_directories(vslam_bench SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(vslam_bench PRIVATE mapfuse_vslam mapfuse_core mapfuse_octomap ${OpenCV_LIBS})
+
+# Pose sources through the server (issue 13): rgbd_slam sessions and RBPF laser sessions at once.
+if(TARGET mapfuse_testing)
+  find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+  add_executable(slam_sessions_bench slam_sessions_bench.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp
+                 ${CMAKE_SOURCE_DIR}/tests/testing/carmen_log.cpp)
+  target_include_directories(slam_sessions_bench PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+  target_include_directories(slam_sessions_bench SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_link_libraries(slam_sessions_bench PRIVATE mapfuse_testing mapfuse_rbpf mapfuse_core mapfuse_octomap
+                        nlohmann_json::nlohmann_json ZLIB::ZLIB ${OpenCV_LIBS})
+endif()
+
+# A simulated room sequence as a TUM folder, for `mapfuse replay tum` (bench/rgbd_slam_pictures.sh).
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+add_executable(make_tum_sim make_tum_sim.cpp ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp)
+target_include_directories(make_tum_sim PRIVATE ${CMAKE_SOURCE_DIR}/tests)
+target_include_directories(make_tum_sim SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(make_tum_sim PRIVATE mapfuse_core mapfuse_octomap ${OpenCV_LIBS})

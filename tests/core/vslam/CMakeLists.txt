@@ -5,6 +5,7 @@ add_executable(vslam_test
   evaluation_test.cpp
   pose_graph_test.cpp
   rgbd_slam_test.cpp
+  rgbd_slam_input_test.cpp
   sim_texture_test.cpp
   ${CMAKE_SOURCE_DIR}/tests/testing/data_dir.cpp
   ${CMAKE_SOURCE_DIR}/tests/testing/room_sim.cpp

@@ -5,9 +5,17 @@
 //
 //   vslam_bench [--sequence slow|fast|textureless|corridor] [--stride K] [--frames N] [--cache DIR]
 //               [--keyframe-translation M] [--keyframe-rotation RAD] [--max-depth M] [--features N]
+//               [--local-map K] [--depth-plane-fit 0|1] [--motion-ba 0|1] [--depth-residuals 0|1]
+//               [--pixel-sigma PX] [--depth-sigma-scale S] [--newer-margin BITS] [--min-inlier-fraction F]
+//               [--verbose 1]
+// --verbose 1 prints, for the run without loop closure, tracking state changes, frames whose step
+// (relative pose to the previous frame) is off the truth's by more than 1 cm or 0.29 degrees, the
+// accumulated error every 50 frames, and the lowest inlier fraction of a tracked frame; for the run
+// with loop closure, the frames where a loop closed.
 #include <sys/resource.h>
 
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -72,6 +80,7 @@ int main(int argc, char** argv) {
   std::string sequence = "slow", cache;
   size_t stride = 1, frames = 0;
   int width = 0, height = 0;
+  bool verbose = false;
   vslam::RgbdSlamOptions options;
   for (int i = 1; i + 1 < argc; i += 2) {
     const std::string a = argv[i];
@@ -86,6 +95,17 @@ int main(int argc, char** argv) {
     else if (a == "--features") options.orb.features = std::atoi(v);
     else if (a == "--width") width = std::atoi(v);
     else if (a == "--height") height = std::atoi(v);
+    else if (a == "--depth-plane-fit") options.depth_plane_fit = std::atoi(v) != 0;
+    else if (a == "--verbose") verbose = std::atoi(v) != 0;
+    else if (a == "--motion-ba") options.motion_only_ba = std::atoi(v) != 0;
+    else if (a == "--depth-residuals") options.depth_residuals = std::atoi(v) != 0;
+    else if (a == "--pixel-sigma") options.pixel_sigma_px = std::atof(v);
+    else if (a == "--depth-sigma-scale") {
+      options.depth_sigma_base_m *= std::atof(v);
+      options.depth_sigma_quadratic_per_m *= std::atof(v);
+    }
+    else if (a == "--newer-margin") options.newer_point_margin_bits = std::atoi(v);
+    else if (a == "--min-inlier-fraction") options.min_inlier_fraction = std::atof(v);
     else if (a == "--local-map") options.local_map_keyframes = std::strtoul(v, nullptr, 10);
     else {
       std::fprintf(stderr, "unknown option %s\n", a.c_str());
@@ -120,6 +140,13 @@ int main(int argc, char** argv) {
     std::vector<vslam::StampedPose> truth;
     int lost = 0;
     double worst_frame_s = 0;
+    bool have_previous = false;
+    double worst_ratio = 2;
+    size_t worst_ratio_frame = 0;
+    vslam::TrackingState previous_state = vslam::TrackingState::kInitialised;
+    size_t previous = 0, steps = 0;
+    double step_sq_m = 0;
+    Eigen::Isometry3d previous_estimate = Eigen::Isometry3d::Identity();
     const double cpu0 = CpuSeconds();
     for (size_t n = 0; n < indices.size(); ++n) {
       const int64_t stamp = static_cast<int64_t>(n) * 33'333'333;
@@ -127,9 +154,53 @@ int main(int argc, char** argv) {
       const vslam::TrackResult r = slam.Track(n, {stamp, loaded[n].gray.data, loaded[n].depth.data()});
       worst_frame_s = std::max(worst_frame_s, CpuSeconds() - t0);
       if (r.state == vslam::TrackingState::kLost) ++lost;
+      if (verbose && !loops && r.state != previous_state) {
+        std::printf("    frame %zu (pose %zu): %s, %d features, %d inliers\n", n, indices[n],
+                    r.state == vslam::TrackingState::kLost ? "lost" : r.state == vslam::TrackingState::kRelocalised ? "relocalised" : "tracked",
+                    r.features, r.inliers);
+      }
+      previous_state = r.state;
+      if (verbose && !loops && r.state == vslam::TrackingState::kTracked && r.matches > 0) {
+        const double ratio = static_cast<double>(r.inliers) / r.matches;
+        if (ratio < worst_ratio) {
+          worst_ratio = ratio;
+          worst_ratio_frame = n;
+        }
+      }
+      if (verbose && r.loop_closed) std::printf("    loop closed at frame %zu (pose %zu)\n", n, indices[n]);
+      if (verbose && !loops && r.state != vslam::TrackingState::kLost) {
+        // Frame-to-frame error of the tracked pose against the truth: where odometry slips.
+        if (have_previous) {
+          const Eigen::Isometry3d e = (seq.poses[indices[previous]].inverse() * seq.poses[indices[n]]).inverse() *
+                                      (previous_estimate.inverse() * r.T_world_camera);
+          const double et = e.translation().norm(), er = Eigen::AngleAxisd(e.linear()).angle();
+          step_sq_m += et * et;
+          ++steps;
+          if (et > 0.01 || er > 0.005) {
+            std::printf("    frame %zu: step error %.1f mm %.2f deg, inliers %d of %d matches, %s\n", n, 1e3 * et,
+                        er * 57.2958, r.inliers, r.matches, r.keyframe ? "keyframe" : "");
+          }
+        }
+        if (n % 50 == 0 || n + 1 == indices.size()) {
+          // The accumulated error, in the true camera frame (x right, y down, z forward).
+          const Eigen::Isometry3d e = seq.poses[indices[n]].inverse() * r.T_world_camera;
+          const Eigen::AngleAxisd a(e.linear());
+          const Eigen::Vector3d rotation_deg = 57.2958 * a.angle() * a.axis();
+          std::printf("    frame %zu: error %+.1f %+.1f %+.1f mm, rotation %.2f deg (%+.2f %+.2f %+.2f)\n", n,
+                      1e3 * e.translation().x(), 1e3 * e.translation().y(), 1e3 * e.translation().z(), 57.2958 * a.angle(),
+                      rotation_deg.x(), rotation_deg.y(), rotation_deg.z());
+        }
+        have_previous = true;
+        previous = n;
+        previous_estimate = r.T_world_camera;
+      }
       truth.push_back({stamp, seq.poses[indices[n]]});
     }
     const double cpu = CpuSeconds() - cpu0;
+    if (verbose && steps > 0) {
+      std::printf("    frame-to-frame step error rms %.2f mm; lowest inliers / matches %.2f (frame %zu)\n",
+                  1e3 * std::sqrt(step_sq_m / steps), worst_ratio, worst_ratio_frame);
+    }
     std::vector<vslam::StampedPose> estimate;
     for (const auto& p : slam.FramePoses()) estimate.push_back({p.stamp_ns, p.T_world_camera});
     vslam::AteOptions none;

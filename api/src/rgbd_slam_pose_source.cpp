@@ -6,6 +6,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <string>
+#include <utility>
 
 #include "json_io.h"
 #include "mapfuse/core/error.h"
@@ -84,7 +85,9 @@ RgbdSlamSourceConfig ParseRgbdSlamOptions(const json& object) {
                      "max_frame_motion_m", "local_map_keyframes", "keyframe_translation_m", "keyframe_rotation_rad",
                      "keyframe_min_tracked_fraction", "max_keyframes", "loop_closure", "loop_min_separation_keyframes",
                      "loop_min_inliers", "loop_candidates", "loop_min_score", "pose_graph_max_time_s", "seed",
-                     "max_color_diff_s", "correction_tolerance_m", "correction_tolerance_rad"},
+                     "max_color_diff_s", "correction_tolerance_m", "correction_tolerance_rad", "depth_plane_fit",
+                     "motion_only_ba", "depth_residuals", "pixel_sigma_px", "depth_sigma_base_m",
+                     "depth_sigma_quadratic_per_m", "newer_point_margin_bits", "min_inlier_fraction"},
                     where);
   RgbdSlamSourceConfig c;
   vslam::RgbdSlamOptions& o = c.slam;
@@ -97,6 +100,18 @@ RgbdSlamSourceConfig ParseRgbdSlamOptions(const json& object) {
     SetInt(*orb, "levels", w, o.orb.levels);
     SetInt(*orb, "fast_threshold", w, o.orb.fast_threshold);
   }
+  for (const auto& [key, flag] : {std::pair<const char*, bool*>{"depth_plane_fit", &o.depth_plane_fit},
+                                  {"motion_only_ba", &o.motion_only_ba}, {"depth_residuals", &o.depth_residuals}}) {
+    if (const json* v = Member(object, key)) {
+      if (!v->is_boolean()) Bad(where + "." + key + " must be true or false");
+      *flag = v->get<bool>();
+    }
+  }
+  Set(object, "pixel_sigma_px", where, o.pixel_sigma_px);
+  Set(object, "depth_sigma_base_m", where, o.depth_sigma_base_m);
+  Set(object, "depth_sigma_quadratic_per_m", where, o.depth_sigma_quadratic_per_m);
+  SetInt(object, "newer_point_margin_bits", where, o.newer_point_margin_bits);
+  Set(object, "min_inlier_fraction", where, o.min_inlier_fraction);
   Set(object, "min_depth_m", where, o.min_depth_m);
   Set(object, "max_depth_m", where, o.max_depth_m);
   Set(object, "max_depth_edge_fraction", where, o.max_depth_edge_fraction);

@@ -8,6 +8,7 @@ add_library(mapfuse_vslam
   src/evaluation.cpp
   src/pose_graph.cpp
   src/bag_of_words.cpp
+  src/pose_refinement.cpp
   src/rgbd_slam.cpp
 )
 target_include_directories(mapfuse_vslam PUBLIC include PRIVATE src)

@@ -233,12 +233,12 @@ TEST_F(MapfusedTest, RgbdSlamSessionMapsASimulatedRoomWithoutPoses) {
               estimate.size(), ate.translation_m.rmse, ate.translation_m.max, corrections, reference.size(),
               slam_map.size(), recall, precision);
   EXPECT_EQ(ate.translation_m.count, kFrames);
-  // Measured: 1.76 cm, 0.917 and 0.987 (docs/rgbd-slam.md); issue 13 asks 1.5 cm on the bench's
+  // Measured: 0.90 cm, 0.935 and 0.982 (docs/rgbd-slam.md); issue 13 asks 1.5 cm on the bench's
   // sequence, and the map within 2 points of the true poses' on completeness.
-  EXPECT_LT(ate.translation_m.rmse, 0.025);
+  EXPECT_LT(ate.translation_m.rmse, 0.015);
   ASSERT_GT(reference.size(), 5000u);
-  EXPECT_GE(recall, 0.88);
-  EXPECT_GE(precision, 0.95);
+  EXPECT_GE(recall, 0.91);
+  EXPECT_GE(precision, 0.97);
 }
 
 TEST_F(MapfusedTest, RgbdSlamHelloAndFrameErrors) {

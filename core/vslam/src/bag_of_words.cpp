@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <random>
 
@@ -48,11 +49,15 @@ double BagOfWords::Idf(uint32_t word) const {
 std::vector<std::pair<double, size_t>> BagOfWords::Query(const WordCounts& query, size_t end, double min_score,
                                                          size_t max_results) const {
   end = std::min(end, documents_.size());
+  // The idf of every word once (tables x 2^bits of them), not once per word of every document.
+  const size_t bits = bit_positions_.empty() ? 0 : bit_positions_[0].size();
+  std::vector<double> idf(bit_positions_.size() << bits, Idf(std::numeric_limits<uint32_t>::max()));
+  for (const auto& [word, df] : document_frequency_) idf[word] = Idf(word);
   // Weights of the query and of each document under the current idf, L1-normalised.
   auto weights = [&](const WordCounts& words) {
     std::vector<double> w(words.size());
     double sum = 0;
-    for (size_t i = 0; i < words.size(); ++i) sum += w[i] = words[i].second * Idf(words[i].first);
+    for (size_t i = 0; i < words.size(); ++i) sum += w[i] = words[i].second * idf[words[i].first];
     if (sum > 0) {
       for (double& x : w) x /= sum;
     }

@@ -12,6 +12,7 @@
 #include "bag_of_words.h"
 #include "mapfuse/core/error.h"
 #include "mapfuse/vslam/pose_graph.h"
+#include "pose_refinement.h"
 
 namespace mapfuse::vslam {
 namespace {
@@ -19,13 +20,22 @@ namespace {
 constexpr int kDescriptorBytes = 32;
 constexpr int kGridCellPx = 16;
 
+// Bits set in x, by SWAR arithmetic: without -mpopcnt (the build targets plain x86-64)
+// __builtin_popcountll is a call to libgcc's __popcountdi2: 8 % of the bench's CPU samples (perf).
+inline int PopCount(uint64_t x) {
+  x = x - ((x >> 1) & 0x5555555555555555ULL);
+  x = (x & 0x3333333333333333ULL) + ((x >> 2) & 0x3333333333333333ULL);
+  x = (x + (x >> 4)) & 0x0F0F0F0F0F0F0F0FULL;
+  return static_cast<int>((x * 0x0101010101010101ULL) >> 56);
+}
+
 int Hamming(const uint8_t* a, const uint8_t* b) {
   int d = 0;
   for (int i = 0; i < kDescriptorBytes; i += 8) {
     uint64_t x, y;
     std::memcpy(&x, a + i, 8);
     std::memcpy(&y, b + i, 8);
-    d += __builtin_popcountll(x ^ y);
+    d += PopCount(x ^ y);
   }
   return d;
 }
@@ -46,6 +56,7 @@ struct Keyframe {
   int64_t stamp_ns = 0;
   Eigen::Isometry3d T_world_camera = Eigen::Isometry3d::Identity();
   std::vector<cv::Point2f> pixels;
+  std::vector<uint8_t> octaves;
   cv::Mat descriptors;
   std::vector<Eigen::Vector3d> points_camera;
 };
@@ -61,6 +72,7 @@ struct Match {
   int keypoint = 0;  // in the current frame
   Eigen::Vector3d point_world;
   int distance = 0;
+  double point_sigma_m = 0;  // of the map point's depth, as measured by its keyframe
 };
 
 Eigen::Isometry3d FromRvecTvec(const cv::Mat& rvec, const cv::Mat& tvec) {  // T_camera_world
@@ -113,6 +125,11 @@ struct RgbdSlam::Impl {
                           cv::ORB::HARRIS_SCORE, 31, o.orb.fast_threshold);
   }
 
+  // Standard deviation of a keypoint's depth at depth z (the sensor model of the options).
+  double DepthSigma(double z) const {
+    return options.depth_sigma_base_m + options.depth_sigma_quadratic_per_m * (z - 0.4) * (z - 0.4);
+  }
+
   Features Extract(const RgbdImage& image) const {
     Features f;
     const cv::Mat gray(camera.height, camera.width, CV_8UC1, const_cast<uint8_t*>(image.gray));
@@ -136,6 +153,7 @@ struct RgbdSlam::Impl {
       f.grid[static_cast<size_t>(v / kGridCellPx) * f.grid_cols + u / kGridCellPx].push_back(static_cast<int>(i));
       // Depth at the keypoint, refused on a depth edge (foreground or background is a guess there).
       double lo = std::numeric_limits<double>::infinity(), hi = 0;
+      double sum = 0, sum_u = 0, sum_v = 0;  // of z, du z, dv z: a plane fit z = a + b du + c dv
       bool complete = true;
       for (int dv = -1; dv <= 1 && complete; ++dv) {
         for (int du = -1; du <= 1; ++du) {
@@ -147,11 +165,19 @@ struct RgbdSlam::Impl {
           }
           lo = std::min(lo, static_cast<double>(z));
           hi = std::max(hi, static_cast<double>(z));
+          sum += z;
+          sum_u += du * z;
+          sum_v += dv * z;
         }
       }
-      const double z = image.depth_m[static_cast<size_t>(v) * camera.width + u];
-      if (!complete || z < options.min_depth_m || z > options.max_depth_m ||
-          hi - lo > options.max_depth_edge_fraction * z) {
+      if (!complete) continue;
+      // The 3 x 3 neighbourhood (no depth edge in it) fitted by a plane, read at the keypoint's
+      // sub-pixel position: a third of one pixel's noise where the noise is independent per pixel,
+      // and no slope error from reading depth at the rounded pixel.
+      const double z = options.depth_plane_fit
+                           ? sum / 9 + sum_u / 6 * (p.x - u) + sum_v / 6 * (p.y - v)
+                           : image.depth_m[static_cast<size_t>(v) * camera.width + u];
+      if (z < options.min_depth_m || z > options.max_depth_m || hi - lo > options.max_depth_edge_fraction * z) {
         continue;
       }
       f.points_camera[i] = Eigen::Vector3d((p.x - camera.cx) * z / camera.fx, (p.y - camera.cy) * z / camera.fy, z);
@@ -171,7 +197,7 @@ struct RgbdSlam::Impl {
     // The reference keyframe is always in the local map (after a relocalisation it may be older).
     std::vector<size_t> local;
     for (size_t k = first; k < keyframes.size(); ++k) local.push_back(k);
-    if (reference < first) local.push_back(reference);
+    if (reference < first) local.insert(local.begin(), reference);  // oldest first
     const int reach = static_cast<int>(std::ceil(radius_px / kGridCellPx));
     for (const size_t k : local) {
       const Keyframe& kf = keyframes[k];
@@ -202,9 +228,11 @@ struct RgbdSlam::Impl {
         }
         if (arg < 0 || d1 > options.max_descriptor_distance) continue;
         if (d2 != std::numeric_limits<int>::max() && d1 > options.match_ratio * d2) continue;
-        if (d1 < best_distance[arg]) {
+        // Keypoints are matched oldest keyframe first: a newer keyframe's point (the same corner,
+        // measured again from a pose that carries more drift) takes over only if clearly closer.
+        if (best_distance[arg] == std::numeric_limits<int>::max() || d1 + options.newer_point_margin_bits < best_distance[arg]) {
           best_distance[arg] = d1;
-          best[arg] = Match{arg, kf.T_world_camera * kf.points_camera[i], d1};
+          best[arg] = Match{arg, kf.T_world_camera * kf.points_camera[i], d1, DepthSigma(kf.points_camera[i].z())};
         }
       }
     }
@@ -238,7 +266,7 @@ struct RgbdSlam::Impl {
       if (d1 < best_distance[arg]) {
         best_distance[arg] = d1;
         const Eigen::Vector3d p = world ? Eigen::Vector3d(kf.T_world_camera * kf.points_camera[i]) : kf.points_camera[i];
-        best[arg] = Match{arg, p, d1};
+        best[arg] = Match{arg, p, d1, DepthSigma(kf.points_camera[i].z())};
       }
     }
     for (size_t i = 0; i < best.size(); ++i) {
@@ -265,6 +293,29 @@ struct RgbdSlam::Impl {
                                        static_cast<float>(options.ransac_reprojection_px), 0.999, inliers,
                                        cv::SOLVEPNP_ITERATIVE);
     if (!ok || static_cast<int>(inliers.size()) < 6) return 0;
+    if (options.motion_only_ba) {
+      // Motion-only bundle adjustment on every match, from the RANSAC pose and its inliers.
+      std::vector<PoseObservation> observations(matches.size());
+      std::vector<uint8_t> in(matches.size(), 0);
+      for (const int i : inliers) in[i] = 1;
+      for (size_t i = 0; i < matches.size(); ++i) {
+        const Match& m = matches[i];
+        PoseObservation& o = observations[i];
+        o.point = m.point_world;
+        o.pixel = Eigen::Vector2d(image[i].x, image[i].y);
+        o.pixel_sigma_px = options.pixel_sigma_px * std::pow(options.orb.scale_factor, f.keypoints[m.keypoint].octave);
+        if (!f.has_depth.empty() && f.has_depth[m.keypoint] && options.depth_residuals) {
+          o.depth_m = f.points_camera[m.keypoint].z();
+          const double sigma = DepthSigma(o.depth_m);
+          o.depth_sigma_m = std::sqrt(sigma * sigma + m.point_sigma_m * m.point_sigma_m);
+        }
+      }
+      const Eigen::Isometry3d T_ransac = FromRvecTvec(rvec, tvec).inverse();
+      const PoseRefinementResult r = RefinePose(camera, observations, T_ransac, std::move(in));
+      if (!r.ok) return 0;
+      T_world_camera = r.T_world_camera;
+      return r.inliers;
+    }
     // Refine on the inliers, then once more on the inliers of the refined pose.
     for (int pass = 0; pass < 2; ++pass) {
       std::vector<cv::Point3d> in_object;
@@ -298,6 +349,7 @@ struct RgbdSlam::Impl {
       if (!f.has_depth[i]) continue;
       rows.push_back(static_cast<int>(i));
       kf.pixels.push_back(f.keypoints[i].pt);
+      kf.octaves.push_back(static_cast<uint8_t>(f.keypoints[i].octave));
       kf.points_camera.push_back(f.points_camera[i]);
     }
     kf.descriptors.create(static_cast<int>(rows.size()), kDescriptorBytes, CV_8UC1);
@@ -328,8 +380,12 @@ struct RgbdSlam::Impl {
         bow.Query(words, newest + 1 - options.loop_min_separation_keyframes, options.loop_min_score, options.loop_candidates);
     // The newest keyframe as a frame, for matching.
     Features f;
-    for (size_t i = 0; i < kf.pixels.size(); ++i) f.keypoints.emplace_back(kf.pixels[i], 1.0f);
+    for (size_t i = 0; i < kf.pixels.size(); ++i) {
+      f.keypoints.emplace_back(kf.pixels[i], 1.0f, -1.0f, 0.0f, static_cast<int>(kf.octaves[i]));
+    }
     f.descriptors = kf.descriptors;
+    f.points_camera = kf.points_camera;
+    f.has_depth.assign(kf.points_camera.size(), 1);
     for (const auto& [score, candidate] : candidates) {
       const std::vector<Match> matches = MatchAgainstKeyframe(f, keyframes[candidate], /*world=*/false);
       Eigen::Isometry3d T_candidate_new = keyframes[candidate].T_world_camera.inverse() * kf.T_world_camera;
@@ -393,6 +449,13 @@ RgbdSlam::RgbdSlam(const RgbdSlamOptions& options, const PinholeCamera& camera, 
   if (!(options.ransac_reprojection_px > 0 && options.ransac_reprojection_px <= 50)) bad("ransac_reprojection_px must be in (0, 50]");
   if (options.min_inliers < 6 || options.loop_min_inliers < 6) bad("min_inliers and loop_min_inliers must be >= 6");
   if (options.local_map_keyframes < 1 || options.max_keyframes < 1) bad("local_map_keyframes and max_keyframes must be >= 1");
+  if (!(options.pixel_sigma_px > 0 && options.pixel_sigma_px <= 50)) bad("pixel_sigma_px must be in (0, 50]");
+  if (!(options.depth_sigma_base_m > 0 && options.depth_sigma_base_m <= 1) ||
+      !(options.depth_sigma_quadratic_per_m >= 0 && options.depth_sigma_quadratic_per_m <= 1)) {
+    bad("depth_sigma_base_m must be in (0, 1] and depth_sigma_quadratic_per_m in [0, 1]");
+  }
+  if (!(options.min_inlier_fraction >= 0 && options.min_inlier_fraction <= 1)) bad("min_inlier_fraction must be in [0, 1]");
+  if (options.newer_point_margin_bits < 0 || options.newer_point_margin_bits > 256) bad("newer_point_margin_bits must be 0..256");
   if (!T_initial.matrix().allFinite()) bad("the initial pose is not finite");
   impl_ = std::make_unique<Impl>(options, camera);
   impl_->T_initial = T_initial;
@@ -455,6 +518,13 @@ TrackResult RgbdSlam::Track(uint64_t frame_id, const RgbdImage& image) {
     }
     if (inliers >= s.options.min_inliers && (T.translation() - s.T_last.translation()).norm() > s.options.max_frame_motion_m) {
       inliers = 0;  // a jump no camera makes between frames: a wrong solution
+    }
+    if (inliers >= s.options.min_inliers && inliers < s.options.min_inlier_fraction * result.matches) {
+      // The frame's final matches (by projection at its pose, unless the guided pass found no more
+      // inliers than the descriptor matches against the reference) fit a right pose: at least 73 % are
+      // inliers on the simulated sequences, 50 % on a real TUM fr2/desk pair some cm apart, 19 % at the
+      // one wrong pose seen (a 17 cm, 12 degree jump on the slow loop with solvePnPRefineLM, no BA).
+      inliers = 0;
     }
   }
   if (s.lost || inliers < s.options.min_inliers) {
@@ -525,7 +595,7 @@ size_t RgbdSlam::MemoryBytes() const {
   size_t bytes = impl_->anchors.capacity() * sizeof(Anchor) + impl_->bow.MemoryBytes();
   for (const Keyframe& k : impl_->keyframes) {
     bytes += sizeof(Keyframe) + k.descriptors.total() + k.pixels.capacity() * sizeof(cv::Point2f) +
-             k.points_camera.capacity() * sizeof(Eigen::Vector3d);
+             k.points_camera.capacity() * sizeof(Eigen::Vector3d) + k.octaves.capacity();
   }
   return bytes;
 }

@@ -201,7 +201,7 @@ SequenceRun RunSequence(const testing::RgbdSequence& seq, const RgbdSlamOptions&
 
 // The slow loop of the 7 m room at 640 x 480 (room_sim: 600 poses 2.6 cm apart; every third one here,
 // 7.9 cm at 30 Hz), once around and on over the start, where loops close. Issue 13's target is an
-// ATE RMSE of at most 1.5 cm; this gives 1.60 cm (1.66 at stride 2), 7 cm without loop closure.
+// ATE RMSE of at most 1.5 cm; this gives 0.60 cm (0.42 at stride 2), 1.0 cm without loop closure.
 TEST(RgbdSlamSimTest, SlowRoomLoopTracksWithinCentimetres) {
   const testing::RgbdSequence seq = testing::MakeSlowRoomLoop();
   const SequenceRun run = RunSequence(seq, {}, 3, 220);
@@ -210,7 +210,7 @@ TEST(RgbdSlamSimTest, SlowRoomLoopTracksWithinCentimetres) {
               run.ate.translation_m.max);
   EXPECT_EQ(run.lost, 0);
   EXPECT_EQ(run.estimate.size(), run.truth.size());
-  EXPECT_LT(run.ate.translation_m.rmse, 0.02);
+  EXPECT_LT(run.ate.translation_m.rmse, 0.01);
   EXPECT_GE(run.loops, 1u);
 }
 

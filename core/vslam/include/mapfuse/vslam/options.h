@@ -29,6 +29,8 @@ struct RgbdSlamOptions {
   /// A keypoint whose 3 x 3 depth neighbourhood spans more than this fraction of its depth sits on a
   /// depth edge (foreground or background?): it gets no 3D point.
   double max_depth_edge_fraction = 0.03;
+  /// A keypoint's depth from a plane fitted to its 3 x 3 pixels, read at its sub-pixel position.
+  bool depth_plane_fit = true;
 
   // Matching and pose.
   int max_descriptor_distance = 60;     ///< Hamming bits of 256
@@ -36,9 +38,23 @@ struct RgbdSlamOptions {
   double search_radius_px = 12.0;       ///< around a map point's predicted pixel (level 0)
   double ransac_reprojection_px = 2.5;  ///< inlier threshold of PnP RANSAC and refinement
   int ransac_iterations = 200;
+  /// Motion-only bundle adjustment (reprojection and depth residuals, Huber) refines PnP RANSAC's pose.
+  bool motion_only_ba = true;
+  /// Its depth residuals, for keypoints with a depth in the frame (false: reprojection only).
+  bool depth_residuals = true;
+  /// Sigma of a level-0 keypoint's position (times scale_factor^level on coarser levels).
+  double pixel_sigma_px = 1.0;
+  /// A keypoint's depth sigma(z) = base + quadratic (z - 0.4 m)^2: half a Kinect pixel's (plane fit).
+  double depth_sigma_base_m = 0.0006;
+  /// See depth_sigma_base_m.
+  double depth_sigma_quadratic_per_m = 0.00095;
   int min_inliers = 30;                 ///< fewer: the frame is not trusted (tracking lost)
   double max_frame_motion_m = 0.5;      ///< between consecutive tracked frames; more: lost
+  /// Fewer inliers than this fraction of the frame's final matches (TrackResult::matches): not trusted.
+  double min_inlier_fraction = 0.3;
   size_t local_map_keyframes = 6;       ///< recent keyframes whose points frames are tracked against
+  /// A keypoint matching several local-map keyframes keeps the oldest's point unless a newer is this many bits closer.
+  int newer_point_margin_bits = 8;
 
   // Keyframes.
   double keyframe_translation_m = 0.12;  ///< from the reference keyframe

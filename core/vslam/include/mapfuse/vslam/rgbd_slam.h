@@ -1,7 +1,8 @@
 // Server-side RGB-D SLAM (issue 13, docs/rgbd-slam.md). Tracking follows ORB-SLAM2's RGB-D front end
 // (Mur-Artal and Tardos 2017) in a reduced form: ORB features with depth become 3D points; each
 // frame is matched against the points of the recent keyframes projected at a constant-velocity
-// prediction, its pose found by PnP RANSAC and refined by Levenberg-Marquardt on the inliers. A
+// prediction, its pose found by PnP RANSAC and refined by a motion-only bundle adjustment
+// (reprojection and depth residuals, Huber, then chi-square outlier rounds: src/pose_refinement.*). A
 // keyframe is taken after enough motion or when few of the reference keyframe's points are still
 // seen. Loop closure: place recognition by a bag of binary words (words from fixed random bit
 // selections of the descriptors, tf-idf scored: no trained vocabulary to ship), geometric

@@ -13,6 +13,7 @@
 
 #include <array>
 #include <cmath>
+#include <memory>
 #include <set>
 #include <sstream>
 #include <string>
@@ -239,6 +240,120 @@ TEST_F(MapfusedTest, RgbdSlamSessionMapsASimulatedRoomWithoutPoses) {
   ASSERT_GT(reference.size(), 5000u);
   EXPECT_GE(recall, 0.91);
   EXPECT_GE(precision, 0.97);
+}
+
+// Two robots in the same room (room_sim's two-robot sequence: A on the slow loop, B lower and further
+// in on half a lap the other way), streaming at once into one map, each from the initial_pose its
+// hello gives. Relocalising a session against the map's stored keyframes instead is not built yet
+// (docs/rgbd-slam.md).
+TEST_F(MapfusedTest, TwoRgbdSlamRobotsMapOneRoomFromTheirInitialPoses) {
+  constexpr size_t kStrideTwo = 4;  // A: 150 frames 10.6 cm apart; B: 75 frames 9.3 cm apart
+  const testing::TwoRobotSequence two = testing::MakeTwoRobotRoomSequence();
+  testing::RgbdSequence a{two.room, two.camera, two.colour, two.poses_a, 0};
+  testing::RgbdSequence b{two.room, two.camera, two.colour, two.poses_b, 0};
+  auto render = [&](const testing::RgbdSequence& seq) {
+    std::vector<EncodedFrame> out;
+    for (size_t i = 0; i < seq.poses.size(); i += kStrideTwo) {
+      const testing::RgbdFrame f = testing::RenderRgbdFrame(seq.room, seq.poses[i], seq.camera, 300 + i, seq.colour);
+      std::vector<uint16_t> depth(f.depth_m.size());
+      for (size_t p = 0; p < depth.size(); ++p) depth[p] = static_cast<uint16_t>(std::min(65535.0f, std::round(f.depth_m[p] * kDepthScale)));
+      cv::Mat rgb(f.height_px, f.width_px, CV_8UC3, const_cast<uint8_t*>(f.rgb.data())), bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      out.push_back({static_cast<int64_t>(out.size()) * kFramePeriodNs, seq.poses[i],
+                     DepthPayload(depth, static_cast<uint16_t>(f.width_px), static_cast<uint16_t>(f.height_px), kDepthScale),
+                     ColorPayload(bgr)});
+    }
+    return out;
+  };
+  const std::vector<EncodedFrame> frames_a = render(a), frames_b = render(b);
+  const testing::PinholeIntrinsics k = testing::CameraIntrinsics(two.camera);
+  const json depth_sensor = {{"id", 0},
+                             {"type", "depth"},
+                             {"T_base_sensor", {0, 0, 0, 0, 0, 0, 1}},
+                             {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy},
+                                             {"width", two.camera.width_px}, {"height", two.camera.height_px}}},
+                             {"max_range_m", 7.0}};
+  const int64_t id = CreateMap("two-robots", 0.05);
+  const int64_t truth_id = CreateMap("two-robots-truth", 0.05);
+  struct Robot {
+    const std::vector<EncodedFrame>* frames;
+    std::unique_ptr<testing::WsClient> ws;
+    std::string sid;
+    uint64_t sent = 0, acked = 0;
+    size_t tracked = 0;
+  };
+  std::vector<Robot> robots(2);
+  robots[0].frames = &frames_a;
+  robots[1].frames = &frames_b;
+  for (Robot& r : robots) {
+    r.ws = std::make_unique<testing::WsClient>(server().port(), StreamPath(id));
+    r.ws->SendText(json{{"op", "hello"}, {"protocol", 1}, {"pose_source", {{"kind", "rgbd_slam"}}},
+                        {"initial_pose", PoseArray(r.frames->front().T_map_camera)},
+                        {"sensors", json::array({depth_sensor, {{"id", 1}, {"type", "color"}}})},
+                        {"queue", {{"max_frames", 4096}}}}.dump());
+    r.sid = ReceiveOp(*r.ws, "welcome")["session"];
+  }
+  auto pump = [&](Robot& r, size_t in_flight) {
+    while (r.sent - r.acked > in_flight) {
+      auto m = r.ws->Receive();
+      ASSERT_TRUE(m);
+      const json j = json::parse(m->data);
+      ASSERT_NE(j.value("op", ""), "error") << j.dump();
+      if (j.value("op", "") != "ack") continue;
+      ++r.acked;
+      const std::string t = j.value("tracking", "");
+      r.tracked += t == "tracked" || t == "relocalised";
+      EXPECT_NE(t, "tracking_lost") << j.dump();
+    }
+  };
+  // Interleaved: both robots' frames in flight at once.
+  for (size_t n = 0; n < std::max(frames_a.size(), frames_b.size()); ++n) {
+    for (Robot& r : robots) {
+      if (n >= r.frames->size()) continue;
+      const EncodedFrame& f = (*r.frames)[n];
+      r.ws->SendBinary(Frame(kDepth, ++r.sent, f.stamp_ns, 0, f.depth));
+      r.ws->SendBinary(Frame(kColor, ++r.sent, f.stamp_ns, 1, f.color));
+      pump(r, kWindow);
+    }
+  }
+  for (Robot& r : robots) {
+    pump(r, 0);
+    r.ws->SendText(R"({"op":"bye"})");
+    ReceiveOp(*r.ws, "bye");
+    EXPECT_EQ(r.tracked, r.frames->size());
+  }
+  // Each robot's stored trajectory against its true poses.
+  for (const Robot& r : robots) {
+    const testing::HttpResponse tum = http().Get(MapPath(id, "/sessions/" + r.sid + "/trajectory?format=tum"));
+    ASSERT_EQ(tum.status, 200);
+    std::vector<vslam::StampedPose> truth;
+    for (const EncodedFrame& f : *r.frames) truth.push_back({f.stamp_ns, f.T_map_camera});
+    vslam::AteOptions none;
+    none.alignment = vslam::Alignment::kNone;
+    const vslam::AteResult ate = vslam::ComputeAte(truth, ReadTum(tum.body), none);
+    std::printf("robot %s: %zu frames, ATE rmse %.4f m (max %.4f)\n", r.sid.c_str(), r.frames->size(),
+                ate.translation_m.rmse, ate.translation_m.max);
+    EXPECT_EQ(ate.translation_m.count, r.frames->size());
+    EXPECT_LT(ate.translation_m.rmse, 0.015);  // measured 0.42 cm (A) and 0.51 cm (B)
+  }
+  // The one map against both robots' frames fused at their true poses.
+  for (const auto* frames : {&frames_a, &frames_b}) {
+    testing::WsClient ws(server().port(), StreamPath(truth_id));
+    ws.SendText(json{{"op", "hello"}, {"protocol", 1}, {"pose_source", "client"}, {"sensors", json::array({depth_sensor})},
+                     {"queue", {{"max_frames", 4096}}}}.dump());
+    ReceiveOp(ws, "welcome");
+    uint64_t s = 0;
+    for (const EncodedFrame& f : *frames) ws.SendBinary(Frame(kDepth, ++s, f.stamp_ns, 0, f.depth, &f.T_map_camera));
+    ws.SendText(R"({"op":"bye"})");
+    ReceiveOp(ws, "bye");
+  }
+  const auto reference = OccupiedKeys(http().Get(MapPath(truth_id, "/octomap.bt")).body, 0.05);
+  const auto shared = OccupiedKeys(http().Get(MapPath(id, "/octomap.bt")).body, 0.05);
+  const double recall = SharedFraction(reference, shared), precision = SharedFraction(shared, reference);
+  std::printf("two robots, one map: %zu occupied voxels (true poses %zu): %.4f of the true ones, %.4f of its own shared\n",
+              shared.size(), reference.size(), recall, precision);
+  EXPECT_GE(recall, 0.90);  // measured 0.942 and 0.967
+  EXPECT_GE(precision, 0.94);
 }
 
 TEST_F(MapfusedTest, RgbdSlamHelloAndFrameErrors) {

@@ -10,6 +10,7 @@
 
 #include "mapfuse/core/error.h"
 #include "testing/data_dir.h"
+#include "testing/expect_error.h"
 
 namespace mapfuse::vslam {
 namespace {
@@ -49,15 +50,6 @@ std::vector<StampedPose> Line(int poses, double speed_m_per_s, double period_s, 
     out.push_back(p);
   }
   return out;
-}
-
-std::string ReasonOf(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const core::Error& e) {
-    return e.reason();
-  }
-  return "no error";
 }
 
 TEST(AssociateStampsTest, TakesClosestPairsFirstAndUsesEachStampOnce) {
@@ -129,7 +121,7 @@ TEST(AteTest, RigidAlignmentRemovesAFrameChangeAndRecoversIt) {
 TEST(AteTest, OnlyAssociatedPosesCount) {
   const std::vector<StampedPose> reference = Line(30, 1.0, 0.1);
   std::vector<StampedPose> estimate = Line(30, 1.0, 0.1, 50'000'000);  // 50 ms late: nothing within 20 ms
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeAte(reference, estimate, {}); }), "too_few_matches");
+  testing::ExpectReason([&] { (void)ComputeAte(reference, estimate, {}); }, "too_few_matches");
   AteOptions late;
   late.association.offset_s = -0.05;
   EXPECT_EQ(ComputeAte(reference, estimate, late).translation_m.count, 30u);
@@ -169,17 +161,17 @@ TEST(RpeTest, RejectsBadOptionsAndTooFewPoses) {
   const std::vector<StampedPose> reference = Line(10, 1, 0.1);
   RpeOptions zero;
   zero.delta = 0;
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeRpe(reference, reference, zero); }), "invalid_rpe_options");
+  testing::ExpectReason([&] { (void)ComputeRpe(reference, reference, zero); }, "invalid_rpe_options");
   RpeOptions nan;
   nan.delta = std::nan("");
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeRpe(reference, reference, nan); }), "invalid_rpe_options");
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeRpe(reference, Line(1, 1, 0.1), {}); }), "too_few_matches");
+  testing::ExpectReason([&] { (void)ComputeRpe(reference, reference, nan); }, "invalid_rpe_options");
+  testing::ExpectReason([&] { (void)ComputeRpe(reference, Line(1, 1, 0.1), {}); }, "too_few_matches");
   // The estimate lies 100 s after the reference: no reference pose near any of its stamps.
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeRpe(reference, Line(30, 1, 0.1, 100 * kNs), {}); }), "too_few_matches");
+  testing::ExpectReason([&] { (void)ComputeRpe(reference, Line(30, 1, 0.1, 100 * kNs), {}); }, "too_few_matches");
   std::vector<StampedPose> bad = reference;
   bad[3].T_world_camera.translation().x() = std::nan("");
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeRpe(reference, bad, {}); }), "invalid_trajectory");
-  EXPECT_EQ(ReasonOf([&] { (void)ComputeAte(reference, bad, {}); }), "invalid_trajectory");
+  testing::ExpectReason([&] { (void)ComputeRpe(reference, bad, {}); }, "invalid_trajectory");
+  testing::ExpectReason([&] { (void)ComputeAte(reference, bad, {}); }, "invalid_trajectory");
 }
 
 // The TUM benchmark's own evaluate_ate.py on the fr2/desk ORB-SLAM estimate (evo doc/performance.md,

@@ -12,6 +12,7 @@
 #include "mapfuse/core/error.h"
 #include "mapfuse/vslam/evaluation.h"
 #include "testing/data_dir.h"
+#include "testing/expect_error.h"
 #include "testing/room_sim.h"
 #include <opencv2/imgproc.hpp>
 
@@ -38,15 +39,6 @@ LoadedFrame Load(const std::filesystem::path& color, const std::filesystem::path
     for (int u = 0; u < d.cols; ++u) f.depth_m[static_cast<size_t>(v) * d.cols + u] = d.at<uint16_t>(v, u) / kTumDepthScale;
   }
   return f;
-}
-
-std::string ReasonOf(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const core::Error& e) {
-    return e.reason();
-  }
-  return "no error";
 }
 
 TEST(RgbdSlamTest, TheSameRealFrameTwiceGivesTheSamePose) {
@@ -144,22 +136,22 @@ TEST(RgbdSlamTest, BlankAndDepthlessFramesAreLostNotGuessed) {
   EXPECT_EQ(poses[0].frame_id, 3u);
   EXPECT_EQ(poses[1].frame_id, 5u);
 
-  EXPECT_EQ(ReasonOf([&] { (void)slam.Track(6, {5, nullptr, depth.data()}); }), "invalid_rgbd_frame");
+  testing::ExpectReason([&] { (void)slam.Track(6, {5, nullptr, depth.data()}); }, "invalid_rgbd_frame");
 }
 
 TEST(RgbdSlamTest, RejectsBadOptionsAndCameras) {
   RgbdSlamOptions few;
   few.orb.features = 10;
-  EXPECT_EQ(ReasonOf([&] { RgbdSlam s(few, PinholeCamera{}); }), "invalid_rgbd_slam_options");
+  testing::ExpectReason([&] { RgbdSlam s(few, PinholeCamera{}); }, "invalid_rgbd_slam_options");
   PinholeCamera nan_camera;
   nan_camera.fx = std::nan("");
-  EXPECT_EQ(ReasonOf([&] { RgbdSlam s({}, nan_camera); }), "invalid_rgbd_slam_options");
+  testing::ExpectReason([&] { RgbdSlam s({}, nan_camera); }, "invalid_rgbd_slam_options");
   PinholeCamera huge;
   huge.width = 100000;
-  EXPECT_EQ(ReasonOf([&] { RgbdSlam s({}, huge); }), "invalid_rgbd_slam_options");
+  testing::ExpectReason([&] { RgbdSlam s({}, huge); }, "invalid_rgbd_slam_options");
   RgbdSlamOptions depth;
   depth.max_depth_m = 0.1;
-  EXPECT_EQ(ReasonOf([&] { RgbdSlam s(depth, PinholeCamera{}); }), "invalid_rgbd_slam_options");
+  testing::ExpectReason([&] { RgbdSlam s(depth, PinholeCamera{}); }, "invalid_rgbd_slam_options");
 }
 
 // ---- simulated textured rooms (tests/testing/room_sim.h) --------------------------------------------

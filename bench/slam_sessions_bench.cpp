@@ -13,6 +13,7 @@
 #include <cstdio>
 #include <cstring>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -98,6 +99,7 @@ std::vector<RgbdFrame> Render(const mt::RgbdSequence& seq, size_t frames, size_t
 struct Result {
   double frames_per_s = 0;  // sensor frames (depth or laser) per second
   size_t tracked = 0, lost = 0, corrections = 0, errors = 0;
+  std::vector<double> loop_to_correction_s;  // rgbd_slam: ack with loop_closed -> correction_applied
 };
 
 // Sends `frames` (each a list of messages: a sensor frame with the colour or odometry it needs) with at most kWindow unanswered,
@@ -113,6 +115,7 @@ Result Stream(uint16_t port, int64_t map, const std::string& hello, const std::v
   }
   uint64_t sent = 0, acked = 0;
   bool bye = false;
+  std::optional<Clock::time_point> loop_at;  // the oldest loop closure not yet corrected
   auto handle = [&](const json& j) {
     const std::string op = j.value("op", "");
     if (op == "ack") {
@@ -120,8 +123,13 @@ Result Stream(uint16_t port, int64_t map, const std::string& hello, const std::v
       const std::string t = j.value("tracking", "");
       r.tracked += t == "tracked" || t == "relocalised";
       r.lost += t == "tracking_lost";
+      if (j.value("loop_closed", false) && !loop_at) loop_at = Clock::now();
     } else if (op == "correction_applied") {
       ++r.corrections;
+      if (loop_at) {
+        r.loop_to_correction_s.push_back(std::chrono::duration<double>(Clock::now() - *loop_at).count());
+        loop_at.reset();
+      }
     } else if (op == "error") {
       ++r.errors;
       if (j.contains("seq")) ++acked;  // answered
@@ -216,6 +224,9 @@ int main(int argc, char** argv) {
     std::printf("one session, pose_source rgbd_slam (tracking + fusion, PNG decode): %.1f frames/s; tracked %zu, lost %zu, "
                 "%zu corrections, %zu errors\n",
                 slam.frames_per_s, slam.tracked, slam.lost, slam.corrections, slam.errors);
+    for (const double s : slam.loop_to_correction_s) {
+      std::printf("  loop closed (ack) -> correction applied (re-fused, committed): %.3f s\n", s);
+    }
   }
 
   // 2. Two rgbd_slam and two RBPF sessions at once.

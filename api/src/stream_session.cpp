@@ -1060,6 +1060,7 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
       return true;
     }
     ready.tracking = outcome.relocalised ? "relocalised" : "tracked";
+    ready.loop_closed = outcome.loop_closed;
     if (outcome.loop_closed) rbpf_correction_due_ = true;
     T_map_base = *pose;
   } else {
@@ -1352,6 +1353,7 @@ void Session::SendAck(const Ready& r, uint64_t version) {
   if (config_.pose_source == PoseSource::kRgbdSlam && r.tracking != nullptr) {
     ack["tracking"] = r.tracking;
     ack["inliers"] = r.inliers;
+    if (r.loop_closed) ack["loop_closed"] = true;
     if (r.fuses) {
       const auto a = core::PoseToArray(r.T_map_base);
       ack["T_map_base"] = json(std::vector<double>(a.begin(), a.end()));

@@ -193,6 +193,7 @@ class Session : public std::enable_shared_from_this<Session> {
     /// pose_source rgbd_slam, a depth frame: "tracked", "relocalised" or "tracking_lost" (not fused)
     const char* tracking = nullptr;
     int inliers = 0;
+    bool loop_closed = false;  ///< rgbd_slam: a loop closed at this frame (a correction follows)
   };
   struct Waiting {  // a frame waiting for odometry (or, rgbd_slam, its colour image) at its stamp
     Item item;

@@ -154,7 +154,7 @@ TEST_F(MapfusedTest, RgbdSlamSessionMapsASimulatedRoomWithoutPoses) {
   uint64_t blank_seq = 0;
   const std::vector<uint16_t> flat_depth(kWidth * kHeight, static_cast<uint16_t>(2.0 * kDepthScale));
   const cv::Mat grey(kHeight, kWidth, CV_8UC3, cv::Scalar(128, 128, 128));
-  size_t acks = 0, tracked = 0, corrections = 0;
+  size_t acks = 0, tracked = 0, corrections = 0, loops_acked = 0, corrections_after_loop = 0;
   std::string blank_tracking;
   bool bye = false;
   // Reads messages until at most `in_flight` frames are unanswered (or until bye).
@@ -168,10 +168,12 @@ TEST_F(MapfusedTest, RgbdSlamSessionMapsASimulatedRoomWithoutPoses) {
       if (op == "bye") bye = true;
       if (op == "correction_applied") {
         ++corrections;
+        corrections_after_loop += loops_acked > 0;
         EXPECT_EQ(j["id"].get<std::string>().rfind("slam-", 0), 0u) << j.dump();
       }
       if (op != "ack") continue;
       ++acks;
+      loops_acked += j.value("loop_closed", false);
       const uint64_t s = j["seq"];
       if (s == blank_seq) {
         blank_tracking = j.value("tracking", "");
@@ -207,9 +209,15 @@ TEST_F(MapfusedTest, RgbdSlamSessionMapsASimulatedRoomWithoutPoses) {
     ASSERT_TRUE(m) << "closed before bye";
     const json j = json::parse(m->data);
     ASSERT_NE(j.value("op", ""), "error") << j.dump();
-    if (j.value("op", "") == "correction_applied") ++corrections;
+    if (j.value("op", "") == "correction_applied") {
+      ++corrections;
+      corrections_after_loop += loops_acked > 0;
+    }
     bye = j.value("op", "") == "bye";
   }
+  // The frames where loops closed are marked, and the corrections come after them.
+  EXPECT_GE(loops_acked, 1u);
+  EXPECT_EQ(corrections_after_loop, corrections);
   EXPECT_EQ(blank_tracking, "tracking_lost");
   EXPECT_EQ(tracked, kFrames);
   EXPECT_GE(corrections, 1u) << "the loop did not close";

@@ -299,7 +299,7 @@ namespace {
 constexpr size_t kMaxTextBytes = 1 << 20;
 constexpr int kMaxJsonDepth = 32;
 constexpr size_t kMaxSessions = 256;
-/// How long bye waits for the RBPF's last corrections to be re-fused (SettleRbpfCorrections).
+/// How long bye waits for the RBPF's last corrections to be re-fused (SettleCorrections).
 constexpr double kByeCorrectionWaitS = 30.0;
 /// How often a live RBPF session stores its grid (TakeRbpfGrid; always at the end).
 constexpr double kGridSavePeriodS = 30.0;
@@ -934,10 +934,10 @@ void Session::Process(Item& item) {
     RetryWaiting(false);
     Commit();
     if (item.kind == Item::kBye && rbpf_) {
-      SettleRbpfCorrections(kByeCorrectionWaitS);
+      SettleCorrections(kByeCorrectionWaitS);
       TakeRbpfGrid(true);  // stored before bye is answered
     }
-    if (item.kind == Item::kBye && slam_) SettleRbpfCorrections(kByeCorrectionWaitS);
+    if (item.kind == Item::kBye && slam_) SettleCorrections(kByeCorrectionWaitS);
     {
       std::lock_guard lock(mutex_);
       if (item.kind == Item::kShutdown) {
@@ -1061,7 +1061,7 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
     }
     ready.tracking = outcome.relocalised ? "relocalised" : "tracked";
     ready.loop_closed = outcome.loop_closed;
-    if (outcome.loop_closed) rbpf_correction_due_ = true;
+    if (outcome.loop_closed) correction_due_ = true;
     T_map_base = *pose;
   } else {
     core::Pose3 T_odom_base;
@@ -1082,7 +1082,7 @@ bool Session::Prepare(const Item& item, Ready& ready, std::optional<int64_t>& wa
         RbpfScanOutcome outcome;
         T_map_base = rbpf_->OnScan(item.seq, header.stamp_ns, T_odom_base, *rbpf_laser_scan, outcome);
         if (outcome.updated) ready.n_eff = outcome.n_eff;  // no weighting between updates: no N_eff
-        if (outcome.trajectory_changed) rbpf_correction_due_ = true;
+        if (outcome.trajectory_changed) correction_due_ = true;
         if (outcome.updated) TakeRbpfGrid(false);
       } else {
         T_map_base = rbpf_->OnFrame(item.seq, header.stamp_ns, T_odom_base);
@@ -1264,7 +1264,7 @@ void Session::Commit() {
       if (rbpf_) rbpf_->MarkCommitted(r.seq);
       if (slam_) slam_->MarkCommitted(r.seq);
     }
-    MaybeSendRbpfCorrection();
+    MaybeSendCorrection();
   }
 }
 
@@ -1398,42 +1398,42 @@ std::shared_ptr<const core::Grid2d> Session::RbpfGrid(size_t* scans) {
   return rbpf_grid_;
 }
 
-void Session::SettleRbpfCorrections(double max_wait_s) {
+void Session::SettleCorrections(double max_wait_s) {
   if ((!rbpf_ && !slam_) || hub_.refusion() == nullptr) return;
   const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(max_wait_s));
   auto idle = [&] {
-    while (rbpf_correction_in_flight_.load() && Clock::now() < deadline) {
+    while (correction_in_flight_.load() && Clock::now() < deadline) {
       std::this_thread::sleep_for(std::chrono::milliseconds(5));
     }
-    return !rbpf_correction_in_flight_.load();
+    return !correction_in_flight_.load();
   };
   if (!idle()) return;
-  rbpf_correction_due_ = true;  // compare every committed frame with the final trajectory
-  MaybeSendRbpfCorrection();
+  correction_due_ = true;  // compare every committed frame with the final trajectory
+  MaybeSendCorrection();
   (void)idle();
 }
 
-void Session::MaybeSendRbpfCorrection() {
-  if ((!rbpf_ && !slam_) || !rbpf_correction_due_ || rbpf_correction_in_flight_.load() || hub_.refusion() == nullptr) {
+void Session::MaybeSendCorrection() {
+  if ((!rbpf_ && !slam_) || !correction_due_ || correction_in_flight_.load() || hub_.refusion() == nullptr) {
     return;
   }
   std::vector<storage::NodePose> poses = rbpf_ ? rbpf_->CorrectedPoses(id_) : slam_->CorrectedPoses(id_);
-  rbpf_correction_due_ = false;
+  correction_due_ = false;
   if (poses.empty()) return;
-  rbpf_correction_in_flight_ = true;
-  const std::string correction_id = (rbpf_ ? "rbpf-" : "slam-") + std::to_string(++rbpf_corrections_);
+  correction_in_flight_ = true;
+  const std::string correction_id = (rbpf_ ? "rbpf-" : "slam-") + std::to_string(++corrections_sent_);
   std::weak_ptr<Session> weak = weak_from_this();
   try {
     hub_.refusion()->Submit(map_id_, std::move(poses), [weak, correction_id](const CorrectionOutcome& outcome) {
       auto self = weak.lock();
       if (!self) return;
-      self->rbpf_correction_in_flight_ = false;
+      self->correction_in_flight_ = false;
       self->AnswerCorrection(correction_id, outcome);
     });
   } catch (const core::Error& e) {
     // Refused before queueing (a re-fusion busy with too much, shutting down): tried again after
     // the next scan that moves the trajectory.
-    rbpf_correction_in_flight_ = false;
+    correction_in_flight_ = false;
     SendError(std::nullopt, e.reason(), std::string(rbpf_ ? "rbpf" : "slam") + " correction not sent: " + e.what());
   }
 }

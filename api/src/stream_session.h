@@ -213,11 +213,11 @@ class Session : public std::enable_shared_from_this<Session> {
   // an error naming it).
   void AnswerCorrection(const std::string& correction_id, const CorrectionOutcome& outcome);
   // Worker thread, after a commit: sends the RBPF's corrected trajectory when it moved (one at a time).
-  void MaybeSendRbpfCorrection();
+  void MaybeSendCorrection();
   /// At bye: waits (at most max_wait_s) for the correction in flight, then sends and waits for a
   /// last one if the best trajectory still differs from what was fused, so that the map after bye
   /// follows the filter's final trajectory.
-  void SettleRbpfCorrections(double max_wait_s);
+  void SettleCorrections(double max_wait_s);
   void TakeRbpfGrid(bool force);  // worker thread
   void SendError(std::optional<uint64_t> seq, const std::string& code, const std::string& message);
   void SendFrameError(uint64_t seq, const std::string& code, const std::string& message);  // mutex_ held
@@ -263,14 +263,14 @@ class Session : public std::enable_shared_from_this<Session> {
 
   // worker thread only
   std::unique_ptr<RbpfPoseSource> rbpf_;
-  std::unique_ptr<RgbdSlamPoseSource> slam_;  // pose_source rgbd_slam; its corrections use the rbpf_ fields below
-  bool rbpf_correction_due_ = false;
+  std::unique_ptr<RgbdSlamPoseSource> slam_;  // pose_source rgbd_slam
+  bool correction_due_ = false;
   size_t rbpf_first_changed_scan_ = SIZE_MAX;
-  uint64_t rbpf_corrections_ = 0;
+  uint64_t corrections_sent_ = 0;
   std::chrono::steady_clock::time_point rbpf_grid_taken_;
   std::chrono::steady_clock::time_point rbpf_grid_saved_;  ///< last SaveSessionGrid
   size_t rbpf_grid_saved_scans_ = 0;                       ///< the scans of that grid
-  std::atomic<bool> rbpf_correction_in_flight_{false};
+  std::atomic<bool> correction_in_flight_{false};
   std::mutex grid_mutex_;  // guards the two below
   std::shared_ptr<const core::Grid2d> rbpf_grid_;
   size_t rbpf_grid_scans_ = 0;

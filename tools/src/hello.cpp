@@ -59,18 +59,14 @@ std::string BuildHello(const SessionConfig& config) {
   if (config.pose_source == PoseSource::kOdometry) hello["T_map_odom"] = PoseJson(config.T_map_odom);
   if (config.pose_source == PoseSource::kRbpf) {
     hello["pose_source"] = {{"kind", "rbpf"}, {"particles", config.rbpf_particles}, {"seed", config.rbpf_seed}};
-    if (!config.rbpf_options_json.empty()) {
-      const json extra = json::parse(config.rbpf_options_json, nullptr, false);
-      if (!extra.is_object()) throw std::invalid_argument("rbpf options must be a JSON object");
-      hello["pose_source"].update(extra);  // the server validates names and values (invalid_hello)
-    }
-    hello["initial_pose"] = PoseJson(config.initial_pose);
   }
-  if (config.pose_source == PoseSource::kRgbdSlam) {
-    hello["pose_source"] = {{"kind", "rgbd_slam"}};
+  if (config.pose_source == PoseSource::kRgbdSlam) hello["pose_source"] = {{"kind", "rgbd_slam"}};
+  if (config.pose_source == PoseSource::kRbpf || config.pose_source == PoseSource::kRgbdSlam) {
     if (!config.rbpf_options_json.empty()) {
       const json extra = json::parse(config.rbpf_options_json, nullptr, false);
-      if (!extra.is_object()) throw std::invalid_argument("rgbd_slam options must be a JSON object");
+      if (!extra.is_object()) {
+        throw std::invalid_argument(std::string(PoseSourceName(config.pose_source)) + " options must be a JSON object");
+      }
       hello["pose_source"].update(extra);  // the server validates names and values (invalid_hello)
     }
     hello["initial_pose"] = PoseJson(config.initial_pose);

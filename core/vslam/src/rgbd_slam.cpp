@@ -40,6 +40,24 @@ int Hamming(const uint8_t* a, const uint8_t* b) {
   return d;
 }
 
+// The nearest and second-nearest descriptor of a search, for the distance and ratio tests.
+struct NearestTwo {
+  int d1 = std::numeric_limits<int>::max(), d2 = std::numeric_limits<int>::max(), arg = -1;
+  void Add(int d, int candidate) {
+    if (d < d1) {
+      d2 = d1;
+      d1 = d;
+      arg = candidate;
+    } else if (d < d2) {
+      d2 = d;
+    }
+  }
+  /// A match within max_distance bits, clearly nearer than the second (Lowe's ratio), if any second.
+  [[nodiscard]] bool Accepted(int max_distance, double ratio) const {
+    return arg >= 0 && d1 <= max_distance && (d2 == std::numeric_limits<int>::max() || d1 <= ratio * d2);
+  }
+};
+
 // The ORB keypoints of a frame, their descriptors and (where the depth is trusted) their 3D points in
 // the camera frame.
 struct Features {
@@ -208,26 +226,19 @@ struct RgbdSlam::Impl {
         const double u = camera.fx * pc.x() / pc.z() + camera.cx, v = camera.fy * pc.y() / pc.z() + camera.cy;
         if (u < 0 || v < 0 || u >= camera.width || v >= camera.height) continue;
         const int cu = static_cast<int>(u) / kGridCellPx, cv_ = static_cast<int>(v) / kGridCellPx;
-        int d1 = std::numeric_limits<int>::max(), d2 = d1, arg = -1;
+        NearestTwo nearest;
         const uint8_t* desc = kf.descriptors.ptr<uint8_t>(static_cast<int>(i));
         for (int gy = std::max(0, cv_ - reach); gy <= std::min(f.grid_rows - 1, cv_ + reach); ++gy) {
           for (int gx = std::max(0, cu - reach); gx <= std::min(f.grid_cols - 1, cu + reach); ++gx) {
             for (const int c : f.grid[static_cast<size_t>(gy) * f.grid_cols + gx]) {
               const cv::Point2f& p = f.keypoints[c].pt;
               if ((p.x - u) * (p.x - u) + (p.y - v) * (p.y - v) > radius_px * radius_px) continue;
-              const int d = Hamming(desc, f.descriptors.ptr<uint8_t>(c));
-              if (d < d1) {
-                d2 = d1;
-                d1 = d;
-                arg = c;
-              } else if (d < d2) {
-                d2 = d;
-              }
+              nearest.Add(Hamming(desc, f.descriptors.ptr<uint8_t>(c)), c);
             }
           }
         }
-        if (arg < 0 || d1 > options.max_descriptor_distance) continue;
-        if (d2 != std::numeric_limits<int>::max() && d1 > options.match_ratio * d2) continue;
+        if (!nearest.Accepted(options.max_descriptor_distance, options.match_ratio)) continue;
+        const int arg = nearest.arg, d1 = nearest.d1;
         // Keypoints are matched oldest keyframe first: a newer keyframe's point (the same corner,
         // measured again from a pose that carries more drift) takes over only if clearly closer.
         if (best_distance[arg] == std::numeric_limits<int>::max() || d1 + options.newer_point_margin_bits < best_distance[arg]) {
@@ -251,18 +262,10 @@ struct RgbdSlam::Impl {
     std::vector<Match> best(f.keypoints.size());
     for (int i = 0; i < kf.descriptors.rows; ++i) {
       const uint8_t* desc = kf.descriptors.ptr<uint8_t>(i);
-      int d1 = std::numeric_limits<int>::max(), d2 = d1, arg = -1;
-      for (int c = 0; c < f.descriptors.rows; ++c) {
-        const int d = Hamming(desc, f.descriptors.ptr<uint8_t>(c));
-        if (d < d1) {
-          d2 = d1;
-          d1 = d;
-          arg = c;
-        } else if (d < d2) {
-          d2 = d;
-        }
-      }
-      if (arg < 0 || d1 > options.max_descriptor_distance || d1 > options.match_ratio * d2) continue;
+      NearestTwo nearest;
+      for (int c = 0; c < f.descriptors.rows; ++c) nearest.Add(Hamming(desc, f.descriptors.ptr<uint8_t>(c)), c);
+      if (!nearest.Accepted(options.max_descriptor_distance, options.match_ratio)) continue;
+      const int arg = nearest.arg, d1 = nearest.d1;
       if (d1 < best_distance[arg]) {
         best_distance[arg] = d1;
         const Eigen::Vector3d p = world ? Eigen::Vector3d(kf.T_world_camera * kf.points_camera[i]) : kf.points_camera[i];
